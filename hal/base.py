@@ -1,0 +1,104 @@
+"""The driver contract between the control loop and a device.
+
+The loop calls, per tick, exactly one ``read()`` and one ``write()`` on each
+device. Both work on flat, preallocated sequences in the order of the
+channels the device was bound to, because at 10 kHz a dict per tick costs
+more than the estimator.
+
+``disable()`` is the safe state. It must never raise and must be idempotent:
+it is called from fault paths, from ``finally`` blocks and from signal
+handling, possibly twice.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar, Sequence
+
+NAN = math.nan
+
+
+@dataclass(frozen=True)
+class SenseSpec:
+    """What the estimator needs to know about a channel's converters, for tuning.
+
+    Noise figures are 1-sigma and include quantisation (LSB / sqrt(12)).
+    """
+
+    voltage_noise_v: float
+    current_noise_a: float
+    voltage_range_v: float = math.inf
+    current_range_a: float = math.inf
+
+
+class Driver(ABC):
+    """Base class of every device driver.
+
+    Subclasses set ``name``, define a frozen dataclass ``Options`` (the keys
+    the device accepts in YAML, validated like every other key) and implement
+    the abstract methods.
+    """
+
+    name: ClassVar[str] = ""
+    #: True for drivers that need no hardware; a config made only of them runs in virtual time.
+    simulated: ClassVar[bool] = False
+
+    @dataclass(frozen=True)
+    class Options:
+        pass
+
+    @classmethod
+    def channels(cls, options: Any) -> Sequence[str] | None:
+        """Channel names this device offers, or None if any name is accepted."""
+        return None
+
+    def __init__(self, options: Any, channels: Sequence[str], *, dt: float):
+        self.options = options
+        self.bound = list(channels)
+        self.dt = dt
+        #: reused by read(): [v0, i0, x0, v1, i1, x1, ...]; x is NaN without an encoder
+        self.sample = [NAN] * (3 * len(self.bound))
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect and configure. Outputs stay at zero and disabled."""
+
+    @abstractmethod
+    def read(self) -> list[float]:
+        """This tick's ``[v, i, x_validation]`` per bound channel, flat.
+
+        Raises :class:`~vcmd.errors.DaqTimeout`, :class:`~vcmd.errors.LinkLost`
+        or :class:`~vcmd.errors.FrameError`.
+        """
+
+    @abstractmethod
+    def write(self, amps: Sequence[float]) -> None:
+        """Command current [A] per bound channel, in bound order."""
+
+    def enable(self) -> None:
+        """Energise the outputs (amplifier enable chain). Default: nothing to do."""
+
+    @abstractmethod
+    def disable(self) -> None:
+        """Zero and disable every output. Never raises; idempotent."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the device. Calls disable() first if needed."""
+
+    def sense_spec(self, channel: str) -> SenseSpec:
+        """Converter figures for a channel, used to tune the estimator."""
+        return SenseSpec(voltage_noise_v=1e-3, current_noise_a=1e-4)
+
+    def status(self) -> dict:
+        """Counters worth showing a person (dropped frames, retries...)."""
+        return {}
+
+    def __enter__(self) -> "Driver":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,255 @@
+"""``sim``: the built-in plant, behind converters as a real board would have them.
+
+Each channel is an :class:`~vcmd.hal.plant.AxisPlant` (stage, coil and a
+linear current amplifier). The driver adds what a bench adds: ADC range,
+resolution, noise and offsets on the voltage and current readings, a
+ground-vibration force, XY cross-coupling of the flexure and coil heating.
+It also returns the true position, as the paper's optical encoder did, so
+every run can be scored.
+
+Timing: ``read()`` at tick n advances the plant from t(n-1) to t(n) with the
+command written at tick n-1 held, then samples. The first ``read()`` samples
+the initial state at t = 0.
+
+Everything random comes from one seeded generator, so a run is repeatable to
+the bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal, Mapping, Sequence
+
+import numpy as np
+
+from vcmd.config import CoilConfig, StageConfig
+from vcmd.errors import ConfigError
+from vcmd.schema import bounds
+
+from .base import Driver, SenseSpec
+from .plant import AxisPlant, PlantParams
+
+_DPF_COIL = CoilConfig(resistance_ohm=9.1, inductance_h=0.0042, force_constant_n_per_a=8.81)
+#: Paper Table 1: k = 0.63 N/mm, c = 0.0345 N s/mm, m = 11.7 g.
+_DPF_STAGE = StageConfig(stiffness_n_per_m=630.0, damping_n_s_per_m=34.5, mass_kg=0.0117)
+#: Paper section 4: m = 6.335 kg, K = 3.688 N/mm, zeta = 0.0128 -> c = 2 zeta sqrt(k m).
+_BIFLEX_STAGE = StageConfig(stiffness_n_per_m=3688.0, damping_n_s_per_m=3.91, mass_kg=6.335)
+
+PRESETS: dict[str, dict[str, tuple[CoilConfig, StageConfig]]] = {
+    "biflex-xy": {"x": (_DPF_COIL, _BIFLEX_STAGE), "y": (_DPF_COIL, _BIFLEX_STAGE)},
+    "dpf": {"x": (_DPF_COIL, _DPF_STAGE)},
+}
+
+
+@dataclass(frozen=True)
+class AmplifierOptions:
+    bandwidth_hz: float = bounds(gt=0, le=1e6, default=2000.0, doc="current-loop bandwidth")
+    supply_v: float = bounds(gt=0, le=1000, default=24.0, doc="output clips at +-supply")
+
+
+@dataclass(frozen=True)
+class AdcOptions:
+    bits: int = bounds(ge=0, le=32, default=16, doc="0 = ideal, unquantised converters")
+    voltage_range_v: float = bounds(gt=0, le=1e4, default=20.0, doc="full scale is +-range")
+    current_range_a: float = bounds(gt=0, le=1e3, default=2.5)
+    voltage_noise_v: float = bounds(ge=0, le=10, default=0.0006, doc="1-sigma, about 1 LSB at 16 bits")
+    current_noise_a: float = bounds(ge=0, le=10, default=0.000076)
+    voltage_offset_v: float = bounds(ge=-10, le=10, default=0.0)
+    current_offset_a: float = bounds(ge=-10, le=10, default=0.0)
+
+
+@dataclass(frozen=True)
+class HeatingOptions:
+    thermal_resistance_k_per_w: float = bounds(ge=0, le=1e4, default=0.0, doc="0 = no heating")
+    thermal_time_constant_s: float = bounds(gt=0, le=1e6, default=60.0)
+    temperature_coefficient_per_k: float = bounds(ge=0, le=0.1, default=0.0039, doc="copper: 0.39 %/K")
+
+
+@dataclass(frozen=True)
+class VibrationOptions:
+    force_rms_n: float = bounds(ge=0, le=1e3, default=0.0, doc="ground-vibration force on each axis")
+    bandwidth_hz: float = bounds(gt=0, le=1e5, default=20.0)
+
+
+@dataclass(frozen=True)
+class CoilOverride:
+    resistance_ohm: float | None = bounds(gt=0, le=1e4, default=None)
+    inductance_h: float | None = bounds(gt=0, le=10, default=None)
+    force_constant_n_per_a: float | None = bounds(gt=0, le=1e4, default=None)
+
+
+@dataclass(frozen=True)
+class StageOverride:
+    stiffness_n_per_m: float | None = bounds(gt=0, le=1e9, default=None)
+    damping_n_s_per_m: float | None = bounds(ge=0, le=1e7, default=None)
+    mass_kg: float | None = bounds(gt=0, le=1e4, default=None)
+
+
+@dataclass(frozen=True)
+class SimChannelOptions:
+    """The *true* plant of one channel: overrides of the preset, or all of it without one."""
+
+    coil: CoilOverride = field(default_factory=CoilOverride)
+    stage: StageOverride = field(default_factory=StageOverride)
+
+
+def _apply(base, override):
+    if base is None:
+        values = {k: v for k, v in vars(override).items()}
+        missing = [k for k, v in values.items() if v is None]
+        if missing:
+            raise ConfigError(f"missing {', '.join(missing)} (no 'stage' preset to take them from)")
+        return values
+    out = {k: v for k, v in vars(base).items()}
+    out.update({k: v for k, v in vars(override).items() if v is not None})
+    return out
+
+
+class SimDriver(Driver):
+    name = "sim"
+    simulated = True
+
+    @dataclass(frozen=True)
+    class Options:
+        stage: Literal["biflex-xy", "dpf"] | None = None
+        seed: int = bounds(ge=0, le=2**63 - 1, default=1)
+        amplifier: AmplifierOptions = field(default_factory=AmplifierOptions)
+        adc: AdcOptions = field(default_factory=AdcOptions)
+        heating: HeatingOptions = field(default_factory=HeatingOptions)
+        vibration: VibrationOptions = field(default_factory=VibrationOptions)
+        xy_coupling_n_per_m: float = bounds(ge=-1e9, le=1e9, default=0.0,
+                                            doc="stiffness coupling channel x and channel y")
+        channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
+
+        def validate(self) -> None:
+            preset = PRESETS.get(self.stage, {}) if self.stage else {}
+            if not preset and not self.channels:
+                raise ConfigError("give a 'stage' preset (biflex-xy, dpf) or 'channels' with the true plant")
+            for name, ch in self.channels.items():
+                coil, stage = preset.get(name, (None, None))
+                for part, base, over in (("coil", coil, ch.coil), ("stage", stage, ch.stage)):
+                    try:
+                        _apply(base, over)
+                    except ConfigError as err:
+                        raise ConfigError(err.message, path=f"channels.{name}.{part}") from None
+
+    @classmethod
+    def channels(cls, options: "SimDriver.Options") -> Sequence[str]:
+        names = list(PRESETS.get(options.stage, {})) if options.stage else []
+        names += [n for n in options.channels if n not in names]
+        return names
+
+    @classmethod
+    def plant_params(cls, options: "SimDriver.Options", channel: str) -> PlantParams:
+        """The true plant of ``channel`` (also used by the board and drive emulators)."""
+        coil, stage = PRESETS.get(options.stage, {}).get(channel, (None, None)) if options.stage else (None, None)
+        over = options.channels.get(channel, SimChannelOptions())
+        values = {**_apply(coil, over.coil), **_apply(stage, over.stage)}
+        return PlantParams(**values,
+                           amplifier_bandwidth_hz=options.amplifier.bandwidth_hz,
+                           supply_v=options.amplifier.supply_v,
+                           temperature_coefficient_per_k=options.heating.temperature_coefficient_per_k,
+                           thermal_resistance_k_per_w=options.heating.thermal_resistance_k_per_w,
+                           thermal_time_constant_s=options.heating.thermal_time_constant_s)
+
+    def __init__(self, options: "SimDriver.Options", channels: Sequence[str], *, dt: float):
+        super().__init__(options, channels, dt=dt)
+        self.plants = [AxisPlant(self.plant_params(options, ch), dt) for ch in self.bound]
+        self.commands = [0.0] * len(self.bound)
+        self.enabled = False
+        self.ticks = 0
+        adc = options.adc
+        self._lsb_v = 2.0 * adc.voltage_range_v / 2 ** adc.bits if adc.bits else 0.0
+        self._lsb_i = 2.0 * adc.current_range_a / 2 ** adc.bits if adc.bits else 0.0
+        self._rng = np.random.default_rng(options.seed)
+        self._noise: list[float] = []
+        self._noise_at = 0
+        vib = options.vibration
+        self._vib_a = math.exp(-2.0 * math.pi * vib.bandwidth_hz * dt)
+        self._vib_b = vib.force_rms_n * math.sqrt(1.0 - self._vib_a ** 2)
+        self._vib = [0.0] * len(self.bound)
+        self._pair = None
+        if options.xy_coupling_n_per_m and "x" in self.bound and "y" in self.bound:
+            self._pair = (self.bound.index("x"), self.bound.index("y"))
+        #: extra force per channel [N], settable by tests and fault injection
+        self.external_force = [0.0] * len(self.bound)
+
+    # -- the driver contract -------------------------------------------------------------------
+    def open(self) -> None:
+        self.enabled = False
+
+    def enable(self) -> None:
+        self.enabled = True
+
+    def disable(self) -> None:
+        self.enabled = False
+        for k in range(len(self.commands)):
+            self.commands[k] = 0.0
+
+    def close(self) -> None:
+        self.disable()
+
+    def write(self, amps: Sequence[float]) -> None:
+        if self.enabled:
+            for k, a in enumerate(amps):
+                self.commands[k] = a
+        # disabled: commands stay zero whatever is asked
+
+    def read(self) -> list[float]:
+        plants = self.plants
+        if self.ticks:
+            forces = self._forces()
+            for k, plant in enumerate(plants):
+                plant.step(self.commands[k], forces[k])
+        self.ticks += 1
+        adc = self.options.adc
+        out = self.sample
+        for k, plant in enumerate(plants):
+            v = plant.v + adc.voltage_offset_v + adc.voltage_noise_v * self._gauss()
+            i = plant.s[2] + adc.current_offset_a + adc.current_noise_a * self._gauss()
+            out[3 * k] = self._quantise(v, self._lsb_v, adc.voltage_range_v)
+            out[3 * k + 1] = self._quantise(i, self._lsb_i, adc.current_range_a)
+            out[3 * k + 2] = plant.s[0]
+        return out
+
+    def sense_spec(self, channel: str) -> SenseSpec:
+        adc = self.options.adc
+        return SenseSpec(voltage_noise_v=math.hypot(adc.voltage_noise_v, self._lsb_v / math.sqrt(12)),
+                         current_noise_a=math.hypot(adc.current_noise_a, self._lsb_i / math.sqrt(12)),
+                         voltage_range_v=adc.voltage_range_v, current_range_a=adc.current_range_a)
+
+    def status(self) -> dict:
+        return {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _gauss(self) -> float:
+        at = self._noise_at
+        if at >= len(self._noise):
+            self._noise = self._rng.standard_normal(8192).tolist()
+            at = 0
+        self._noise_at = at + 1
+        return self._noise[at]
+
+    @staticmethod
+    def _quantise(value: float, lsb: float, full_scale: float) -> float:
+        if lsb:
+            value = round(value / lsb) * lsb
+        if value > full_scale:
+            return full_scale
+        if value < -full_scale:
+            return -full_scale
+        return value
+
+    def _forces(self) -> list[float]:
+        forces = list(self.external_force)
+        if self._vib_b:
+            for k in range(len(forces)):
+                self._vib[k] = self._vib_a * self._vib[k] + self._vib_b * self._gauss()
+                forces[k] += self._vib[k]
+        if self._pair:
+            kx, ky = self._pair
+            kc = self.options.xy_coupling_n_per_m
+            forces[kx] -= kc * self.plants[ky].s[0]
+            forces[ky] -= kc * self.plants[kx].s[0]
+        return forces

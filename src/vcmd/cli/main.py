@@ -1,0 +1,212 @@
+"""``vcmd``: run a job, check a config, estimate from a recording.
+
+Every user mistake ends as one line on stderr and a non-zero exit code, never
+a traceback: a traceback means a bug in vcmd, and should be reported.
+
+Exit codes: 0 done; 1 bad input (config, spec, recording); 3 the job ran but
+a fault latched; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from ..errors import VcmdError
+
+EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
+
+EPILOG = """\
+examples:
+  vcmd run config/sim-xy.yaml --scan circle:diameter=2mm,frequency=0.15Hz
+  vcmd run config/sim-xy.yaml --scan lissajous:amplitude=1mm,fx=5Hz,fy=4Hz --record out.csv
+  vcmd run config/sim-dpf.yaml --scan sine:axis=x,amplitude=2.5mm,frequency=1Hz --json
+  vcmd check config/sim-xy.yaml
+  vcmd estimate config/sim-xy.yaml out.csv --axis x -o x.csv
+
+trajectory specs (units on every value; bare numbers are SI):
+  hold[:position=0.5mm]                    step:amplitude=1mm[,at=0.5s,rise=20ms]
+  sine|triangle|square:amplitude=..,frequency=..[,axis=x,phase=90deg,offset=..]
+  circle:diameter=2mm,frequency=0.15Hz[,direction=cw,axes=x/y]
+  lissajous:amplitude=1mm,fx=5Hz,fy=4Hz    zigzag:amplitude=1mm,fx=0.15Hz,fy=0.75Hz
+  raster:width=2mm,height=2mm,lines=10,frequency=0.5Hz
+  every scan also takes ramp=S (smooth blend-in time) and duration=S
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="vcmd",
+        description="Sensorless position control of voice-coil flexure stages: the stage position is "
+                    "estimated from the coil's voltage and current, and a PID loop closes on it.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    run = sub.add_parser("run", help="run one scan from start to finish and print how well it tracked",
+                         description="Open the devices disabled, zero the converters' offsets, enable, "
+                                     "run the scan (smoothly from where the stage is), disable. On the "
+                                     "simulator this runs in virtual time, as fast as the machine allows.",
+                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("config", help="YAML config, for example config/sim-xy.yaml")
+    run.add_argument("--scan", metavar="SPEC", help="trajectory spec (default: the config's 'scan', else hold)")
+    run.add_argument("--duration", metavar="S", type=float,
+                     help="seconds of scan after the settle time (default: one period plus the ramp)")
+    run.add_argument("--record", metavar="FILE", help="write every tick to this CSV recording")
+    run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
+    run.add_argument("--realtime", action="store_true",
+                     help="run in real time even on the simulator (default: virtual time on sim)")
+
+    check = sub.add_parser("check", help="validate a config and print it resolved, with every default",
+                           description="Load CONFIG with every check the loop would make; print the "
+                                       "resolved config (defaults filled in) or the first problem.")
+    check.add_argument("config")
+    check.add_argument("--json", action="store_true", help="print the resolved config as JSON")
+
+    est = sub.add_parser("estimate", help="run the estimator on a recording (t, v, i columns)",
+                         description="Run an axis's estimator on a CSV recording with columns t [s], "
+                                     "v [V] and i [A] (axis-prefixed columns such as x.v_V are found by "
+                                     "--axis). Writes t_s,x_m with one row per input row.")
+    est.add_argument("config")
+    est.add_argument("recording")
+    est.add_argument("--axis", help="which axis (needed when the recording has several)")
+    est.add_argument("-o", "--output", required=True, metavar="OUT.csv")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "check": cmd_check, "estimate": cmd_estimate}[args.command](args)
+    except VcmdError as err:
+        print(f"vcmd: error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("vcmd: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+def cmd_check(args) -> int:
+    from .. import config as cfgmod
+
+    cfg = cfgmod.load(args.config)
+    plain = cfgmod.to_plain(cfg)
+    if args.json:
+        print(json.dumps(plain, indent=2))
+    else:
+        import yaml
+
+        print(f"# {args.config}: OK ({len(cfg.axes)} axes, {len(cfg.devices)} devices, "
+              f"{cfg.loop.rate_hz:g} Hz, {'virtual' if cfg.virtual_time() else 'real'} time)")
+        print(yaml.safe_dump(plain, sort_keys=False, default_flow_style=None), end="")
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    from .. import config as cfgmod
+    from ..job import resolve_scan, run_job
+    from .progress import Progress
+
+    cfg = cfgmod.load(args.config)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise VcmdError(f"--duration must be a positive number of seconds, got {args.duration}")
+    scan = resolve_scan(cfg, args.scan, args.duration)
+    _check_writable(args.record)
+    bar = Progress("vcmd run", unit="s")
+    try:
+        result = run_job(cfg, scan, record=args.record, progress=bar,
+                         virtual=False if args.realtime else None)
+    finally:
+        bar.close()
+    s = result.summary
+    if args.json:
+        print(json.dumps(s, allow_nan=False, default=_json_default))
+    else:
+        print(format_summary(s))
+    if s["interrupted"]:
+        return EXIT_INTERRUPTED
+    return EXIT_FAULT if result.faults else EXIT_OK
+
+
+def _check_writable(path: str | None) -> None:
+    if not path:
+        return
+    try:
+        with open(path, "a", encoding="ascii"):
+            pass
+    except OSError as err:
+        raise VcmdError(f"cannot write the recording {path}: {err.strerror}") from None
+
+
+def _json_default(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    raise TypeError(type(obj).__name__)
+
+
+def _um(value) -> str:
+    return "-" if value is None else f"{value * 1e6:9.3f}"
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"{s['scan']} on {s['config']}: {s['sim_time_s']:.3f} s of stage time "
+             f"({s['ticks']} ticks at {s['rate_hz']:g} Hz) in {s['wall_time_s']:.2f} s wall"
+             + (f", {s['realtime_factor']:.1f}x real time" if s.get("realtime_factor") else "")]
+    lines.append(f"{'axis':6s} {'estimator':9s} {'est rms':>9s} {'est max':>9s} {'track rms':>9s} "
+                 f"{'track max':>9s} {'accuracy':>9s} {'R est':>8s}")
+    lines.append(f"{'':6s} {'':9s} {'[um]':>9s} {'[um]':>9s} {'[um]':>9s} {'[um]':>9s} {'[%]':>9s} "
+                 f"{'[ohm]':>8s}")
+    for name, a in s["axes"].items():
+        acc = "-" if a.get("accuracy_percent") is None else f"{a['accuracy_percent']:9.2f}"
+        res = "-" if a.get("resistance_estimate_ohm") is None else f"{a['resistance_estimate_ohm']:8.3f}"
+        lines.append(f"{name:6s} {a['estimator']:9s} {_um(a['estimate_error_rms_m'])} "
+                     f"{_um(a['estimate_error_max_m'])} {_um(a['tracking_error_rms_m'])} "
+                     f"{_um(a['tracking_error_max_m'])} {acc:>9s} {res:>8s}")
+    if not s["virtual_time"]:
+        sched = s["scheduling"]
+        lines.append(f"real time: {s['overruns']} overruns, worst lateness {s['max_lateness_s'] * 1e6:.0f} us, "
+                     f"{sched['policy']}" + "".join(f"\n  note: {n}" for n in sched["notes"]))
+    if s.get("telemetry_dropped_rows"):
+        lines.append(f"telemetry: {s['telemetry_dropped_rows']} rows dropped (ring full)")
+    if s["recording"]:
+        lines.append(f"recording: {s['recording']} ({s['recorded_rows']} rows)")
+    for f in s["faults"]:
+        lines.append(f"FAULT axis {f['axis']}: {f['cause']} at t={f['t_s']:.4f} s (tick {f['tick']})"
+                     + (f": {f['detail']}" if f["detail"] else ""))
+    if s["interrupted"]:
+        lines.append("interrupted: outputs zeroed, recording flushed")
+    return "\n".join(lines)
+
+
+def cmd_estimate(args) -> int:
+    from .. import config as cfgmod
+    from .. import recording
+    from ..offline import estimate
+    from .progress import Progress
+
+    cfg = cfgmod.load(args.config)
+    rec = recording.read(args.recording)
+    axis = args.axis
+    if axis is None:
+        axis = rec.select_axis(None) or (list(cfg.axes)[0] if len(cfg.axes) == 1 else None)
+        if axis is None:
+            raise VcmdError(f"the config has axes {', '.join(cfg.axes)}: choose one with --axis")
+    _check_writable(args.output)
+    bar = Progress("vcmd estimate", unit="samples")
+    try:
+        t, x, _ = estimate(cfg, rec, axis, progress=bar)
+    finally:
+        bar.close()
+    recording.write_columns(args.output, ["t_s", "x_m"], [t, x])
+    if rec.dropped_partial_line:
+        print(f"vcmd: note: {args.recording} ended in a partial line (a crash?); it was ignored",
+              file=sys.stderr)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

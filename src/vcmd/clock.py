@@ -1,0 +1,147 @@
+"""The loop's clock: real time with absolute deadlines, or virtual time.
+
+Both clocks answer the same two questions for the loop: *what time is tick
+n* and *wait until tick n is due*. In virtual time the wait returns at once,
+so a simulated run is as fast as the machine allows and exactly repeatable.
+In real time the deadline of tick n is ``t0 + n dt`` - never "now + dt" - so
+lateness does not accumulate as drift; the clock sleeps until shortly
+before the deadline and spins for the last stretch, because ``sleep`` on a
+stock kernel overshoots by tens of microseconds.
+
+:func:`apply_realtime` asks the kernel for what a control loop wants
+(SCHED_FIFO, locked memory, minimal timer slack) and reports what it got,
+so a run on an unprivileged laptop says so instead of silently jittering.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import time
+from dataclasses import dataclass, field
+
+from .config import RealtimeConfig
+
+
+class VirtualClock:
+    """Ticks take no time: ``now`` is ``n dt`` and waiting is free."""
+
+    realtime = False
+
+    def __init__(self, dt: float):
+        self.dt = dt
+        self.start_wall = time.perf_counter()
+
+    def start(self) -> None:
+        self.start_wall = time.perf_counter()
+
+    def wait(self, n: int) -> float:
+        """Return lateness of tick ``n`` [s]: always zero in virtual time."""
+        return 0.0
+
+    def elapsed(self, n: int) -> float:
+        return n * self.dt
+
+
+class RealClock:
+    """Absolute deadlines on CLOCK_MONOTONIC; sleep, then spin for the last ``spin_s``."""
+
+    realtime = True
+
+    def __init__(self, dt: float, spin_s: float = 0.0002):
+        self.dt = dt
+        self.spin_s = spin_s
+        self.t0 = time.monotonic()
+
+    def start(self) -> None:
+        self.t0 = time.monotonic()
+
+    def deadline(self, n: int) -> float:
+        return self.t0 + n * self.dt
+
+    def wait(self, n: int) -> float:
+        """Block until tick ``n`` is due; return how late we woke [s] (>= 0)."""
+        deadline = self.t0 + n * self.dt
+        now = time.monotonic()
+        ahead = deadline - now - self.spin_s
+        if ahead > 0:
+            time.sleep(ahead)
+        while True:
+            now = time.monotonic()
+            if now >= deadline:
+                return now - deadline
+
+    def elapsed(self, n: int) -> float:
+        return time.monotonic() - self.t0
+
+
+def make_clock(virtual: bool, dt: float, rt: RealtimeConfig):
+    return VirtualClock(dt) if virtual else RealClock(dt, rt.spin_s)
+
+
+@dataclass
+class SchedulingReport:
+    """What the kernel granted. ``notes`` says, in words, what was refused and why."""
+
+    policy: str = "SCHED_OTHER"
+    priority: int = 0
+    memory_locked: bool = False
+    timer_slack_ns: int | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"policy": self.policy, "priority": self.priority, "memory_locked": self.memory_locked,
+                "timer_slack_ns": self.timer_slack_ns, "notes": list(self.notes)}
+
+
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def _libc():
+    name = ctypes.util.find_library("c")
+    return ctypes.CDLL(name, use_errno=True) if name else None
+
+
+def apply_realtime(rt: RealtimeConfig) -> SchedulingReport:
+    """Ask for SCHED_FIFO, mlockall and a small timer slack, for the calling thread.
+
+    Never raises: each refusal becomes a note in the report.
+    """
+    report = SchedulingReport()
+    libc = _libc()
+    if rt.priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
+            report.policy, report.priority = "SCHED_FIFO", rt.priority
+        except (PermissionError, OSError, AttributeError) as err:
+            report.notes.append(f"SCHED_FIFO {rt.priority} refused ({getattr(err, 'strerror', err)}); "
+                                "give the user LimitRTPRIO or CAP_SYS_NICE")
+    if rt.lock_memory:
+        if libc is not None and libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            report.memory_locked = True
+        else:
+            err = ctypes.get_errno() if libc is not None else 0
+            report.notes.append(f"mlockall refused ({os.strerror(err) if err else 'no libc'}); "
+                                "raise LimitMEMLOCK")
+    if libc is not None:
+        if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(rt.timer_slack_ns), 0, 0, 0) == 0:
+            report.timer_slack_ns = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        else:
+            report.notes.append("timer slack could not be set")
+    return report
+
+
+def release_realtime(report: SchedulingReport) -> None:
+    """Undo :func:`apply_realtime` for the calling thread (for tools that run once and go on)."""
+    if report.policy == "SCHED_FIFO":
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+    if report.memory_locked:
+        libc = _libc()
+        if libc is not None:
+            libc.munlockall()

@@ -1,0 +1,286 @@
+"""The configuration: YAML in, frozen dataclasses out, SI units in every key name.
+
+The dataclasses below are the whole schema (see :mod:`vcmd.schema`). The
+``coil`` and ``stage`` keys are fixed by DESIGN.md: tools outside vcmd read
+and write them (``vcmd identify`` writes sections you can paste back here).
+
+Loading never executes anything from the file (``yaml.safe_load`` only),
+rejects unknown keys, checks every bound, and reports the first problem as one
+line naming file, line and key path.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+from .errors import ConfigError
+from .schema import LineMap, bounds, build, dotted, load_yaml
+
+
+@dataclass(frozen=True)
+class CoilConfig:
+    """The voice coil, paper eq. 1: ``v = R i + L di/dt + alpha xdot``."""
+
+    resistance_ohm: float = bounds(gt=0, le=1e4, doc="coil resistance R at the commissioning temperature")
+    inductance_h: float = bounds(ge=0, le=10, doc="coil inductance L")
+    force_constant_n_per_a: float = bounds(gt=0, le=1e4, doc="alpha: force constant = back-EMF constant [V s/m]")
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """The flexure stage, paper eq. 2 side: ``m xddot + c xdot + k x = alpha i + f``."""
+
+    stiffness_n_per_m: float = bounds(gt=0, le=1e9, doc="flexure stiffness k")
+    damping_n_s_per_m: float = bounds(ge=0, le=1e7, doc="viscous damping c")
+    mass_kg: float = bounds(gt=0, le=1e4, doc="moving mass m")
+
+    @property
+    def natural_frequency_rad_s(self) -> float:
+        return math.sqrt(self.stiffness_n_per_m / self.mass_kg)
+
+    @property
+    def damping_ratio(self) -> float:
+        return self.damping_n_s_per_m / (2.0 * math.sqrt(self.stiffness_n_per_m * self.mass_kg))
+
+
+@dataclass(frozen=True)
+class ChannelRef:
+    """Which device and which of its channels an axis reads (``sense``) or drives (``drive``)."""
+
+    device: str
+    channel: str
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How x is estimated from v and i. ``kalman`` is the default; ``backemf`` is the paper's eq. 3."""
+
+    kind: Literal["kalman", "backemf"] = "kalman"
+    track_resistance: bool = True
+    zero_offsets: bool = True
+    voltage_noise_v: float | None = bounds(ge=0, le=10, default=None,
+                                           doc="1-sigma voltage noise; default: from the sense device")
+    current_noise_a: float | None = bounds(ge=0, le=10, default=None,
+                                           doc="1-sigma current noise; default: from the sense device")
+    disturbance_force_n: float = bounds(ge=0, le=1e4, default=1e-3,
+                                        doc="RMS of unmodelled force (ground vibration, cable drag)")
+    disturbance_bandwidth_hz: float = bounds(gt=0, le=1e5, default=50.0,
+                                             doc="bandwidth of that unmodelled force")
+    resistance_drift_ohm_per_sqrt_s: float = bounds(ge=0, le=100, default=0.02,
+                                                    doc="random-walk rate of R (coil heating)")
+    resistance_averaging_s: float = bounds(gt=0, le=1000, default=1.0,
+                                           doc="time over which the R estimate averages innovations")
+    offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
+                                              doc="random-walk rate of the voltage-equivalent offset")
+
+
+@dataclass(frozen=True)
+class PidConfig:
+    """PID on the estimate, simple-pid style. Gains in SI: kp [A/m], ki [A/(m s)], kd [A s/m]."""
+
+    kp: float = bounds(ge=0, le=1e9, default=0.0)
+    ki: float = bounds(ge=0, le=1e12, default=0.0)
+    kd: float = bounds(ge=0, le=1e6, default=0.0)
+    derivative_filter_hz: float = bounds(gt=0, le=1e5, default=500.0,
+                                         doc="first-order low-pass on the derivative term")
+    integral_limit_a: float | None = bounds(gt=0, le=1e3, default=None,
+                                            doc="clamp of the integral term; default: limits.current_a")
+    feedforward: bool = True
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """The supervisor's bounds for one axis. Any breach latches a fault."""
+
+    current_a: float = bounds(gt=0, le=1e3, doc="amplifier command clamp")
+    position_m: tuple[float, float] = bounds(default=(-0.005, 0.005), doc="soft limits on the estimate")
+    following_error_m: float = bounds(gt=0, le=1.0, default=0.0005, doc="max |reference - estimate|")
+
+    def validate(self) -> None:
+        low, high = self.position_m
+        if not low < high:
+            raise ConfigError(f"lower limit {low:g} must be below upper limit {high:g}", path="position_m")
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    coil: CoilConfig
+    stage: StageConfig
+    sense: ChannelRef
+    drive: ChannelRef
+    limits: LimitsConfig
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    pid: PidConfig = field(default_factory=PidConfig)
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """Scheduling asked for in real-time mode; what could not be had is reported, not fatal."""
+
+    priority: int = bounds(ge=0, le=99, default=80, doc="SCHED_FIFO priority; 0 = do not ask")
+    lock_memory: bool = True
+    timer_slack_ns: int = bounds(ge=1, le=10_000_000, default=1)
+    spin_s: float = bounds(ge=0, le=0.01, default=0.0002, doc="busy-wait the last stretch before a deadline")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = bounds(ge=1, le=100_000, default=10_000.0)
+    clock: Literal["auto", "virtual", "real"] = "auto"
+    settle_s: float = bounds(ge=0, le=60, default=0.05,
+                             doc="time held disabled at start, for offset zeroing, before a job enables")
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    ring_s: float = bounds(gt=0, le=60, default=2.0, doc="telemetry ring length in seconds of ticks")
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """A device: one driver instance. ``options`` is the driver's own option dataclass."""
+
+    driver: str
+    options: Any
+    driver_class: Any = field(compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class Config:
+    loop: LoopConfig
+    devices: Mapping[str, DeviceConfig]
+    axes: Mapping[str, AxisConfig]
+    telemetry: TelemetryConfig
+    scan: str | None = None
+    source: str | None = None
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.loop.rate_hz
+
+    def virtual_time(self) -> bool:
+        """``auto`` means virtual time when every device is a simulator."""
+        if self.loop.clock != "auto":
+            return self.loop.clock == "virtual"
+        return all(getattr(d.driver_class, "simulated", False) for d in self.devices.values())
+
+
+@dataclass(frozen=True)
+class _TopLevel:
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    devices: Mapping[str, Any] = field(default_factory=dict)
+    axes: Mapping[str, Any] = field(default_factory=dict)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    scan: str | None = None
+
+
+def load(path: str | Path) -> Config:
+    """Load and validate a config file. Raises :class:`ConfigError` with file, line and key."""
+    path = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", file=path) from None
+    except OSError as err:
+        raise ConfigError(f"cannot read: {err.strerror}", file=path) from err
+    except UnicodeDecodeError as err:
+        raise ConfigError("not a UTF-8 text file", file=path) from err
+    return loads(text, file=path)
+
+
+def loads(text: str, file: str | None = None) -> Config:
+    """Validate config text (the string form of :func:`load`)."""
+    data, lines = load_yaml(text, file)
+    if data is None:
+        raise ConfigError("the file is empty; it needs at least 'devices' and 'axes'", file=file, line=1)
+    top = build(_TopLevel, data, lines)
+    return _resolve(top, data, lines, file)
+
+
+def _resolve(top: _TopLevel, data: dict, lines: LineMap, file: str | None) -> Config:
+    from vcmd.hal.registry import resolve_driver  # late: the registry imports drivers lazily
+
+    if not top.devices:
+        raise lines.error(("devices",), "at least one device is needed (for example: plant: {driver: sim})")
+    if not top.axes:
+        raise lines.error(("axes",), "at least one axis is needed")
+    devices = {}
+    for name, raw in top.devices.items():
+        where = ("devices", name)
+        if not isinstance(raw, dict):
+            raise lines.error(where, "must be a mapping with at least 'driver'")
+        if "driver" not in raw:
+            raise lines.error(where + ("driver",), "missing required key (a driver name such as 'sim')")
+        driver_name = raw["driver"]
+        if not isinstance(driver_name, str):
+            raise lines.error(where + ("driver",), f"must be a driver name, got {driver_name!r}")
+        try:
+            cls = resolve_driver(driver_name)
+        except ConfigError as err:
+            raise lines.error(where + ("driver",), err.message) from None
+        options_data = {k: v for k, v in raw.items() if k != "driver"}
+        options = build(cls.Options, options_data, lines, where)
+        devices[name] = DeviceConfig(driver=driver_name, options=options, driver_class=cls)
+    axes = {}
+    for name, raw in top.axes.items():
+        axis = build(AxisConfig, raw, lines, ("axes", name))
+        for role in ("sense", "drive"):
+            ref: ChannelRef = getattr(axis, role)
+            where = ("axes", name, role)
+            if ref.device not in devices:
+                known = ", ".join(devices)
+                raise lines.error(where + ("device",), f"no device {ref.device!r}; devices: {known}")
+            dev = devices[ref.device]
+            channels = dev.driver_class.channels(dev.options)
+            if channels is not None and ref.channel not in channels:
+                raise lines.error(where + ("channel",),
+                                  f"device {ref.device!r} has no channel {ref.channel!r}; "
+                                  f"channels: {', '.join(channels)}")
+        axes[name] = axis
+    used = {}
+    for name, axis in axes.items():
+        key = (axis.drive.device, axis.drive.channel)
+        if key in used:
+            raise lines.error(("axes", name, "drive", "channel"),
+                              f"channel already driven by axis {used[key]!r}")
+        used[key] = name
+    if top.scan is not None:
+        from .trajectory import parse_scan  # validate the default scan now, not mid-run
+
+        try:
+            parse_scan(top.scan, list(axes))
+        except ConfigError as err:
+            raise lines.error(("scan",), err.message) from None
+    return Config(loop=top.loop, devices=types.MappingProxyType(devices),
+                  axes=types.MappingProxyType(axes), telemetry=top.telemetry,
+                  scan=top.scan, source=file)
+
+
+def to_plain(obj: Any) -> Any:
+    """The resolved config as plain data (what ``vcmd check`` prints)."""
+    if isinstance(obj, Config):
+        return {
+            "loop": to_plain(obj.loop),
+            "devices": {n: {"driver": d.driver, **to_plain(d.options)} for n, d in obj.devices.items()},
+            "axes": {n: to_plain(a) for n, a in obj.axes.items()},
+            "telemetry": to_plain(obj.telemetry),
+            **({"scan": obj.scan} if obj.scan else {}),
+        }
+    if is_dataclass(obj):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in fields(obj) if not f.name.startswith("_")
+                and f.repr}
+    if isinstance(obj, Mapping):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+__all__ = ["AxisConfig", "ChannelRef", "CoilConfig", "Config", "ConfigError", "DeviceConfig",
+           "EstimatorConfig", "LimitsConfig", "LoopConfig", "PidConfig", "StageConfig", "load",
+           "loads", "to_plain", "dotted"]

@@ -1,0 +1,266 @@
+"""The tick: read, supervise, estimate, control, limit, write, record.
+
+::
+
+    daq.read() -> supervisor checks -> estimator.update(v, i) -> xhat
+    trajectory.at(t) -> r, r', r'' -> pid(r - xhat) + feedforward(r) -> u
+    clamp(u) -> amplifier.write(u) -> telemetry ring
+
+:class:`Controller` owns the axes and the devices' command buffers and does
+exactly one tick per :meth:`tick` call; *when* ticks happen is the clock's
+business (:mod:`vcmd.loop`), so the same controller runs in virtual time for
+``vcmd run`` on the simulator and in real time in the daemon.
+
+Safety (DESIGN.md): every axis starts disabled; :meth:`enable` starts the
+reference at the estimate and the integrator at zero; a fault zeroes and
+disables every output in the tick it is found and stays latched until
+:meth:`clear_faults`, after which every axis is still disabled.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Mapping, Sequence
+
+from vcmd.hal.base import Driver
+
+from .config import AxisConfig, Config
+from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
+from .estimators import make_estimator
+from .pid import PID
+from .supervisor import Fault, Supervisor
+from .telemetry import AXIS_COLUMNS, Telemetry
+from .trajectory import AxisTrajectory, Scan
+
+_DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
+
+
+class Axis:
+    """One axis at run time: its estimator, PID, limits, reference and bookkeeping."""
+
+    def __init__(self, name: str, cfg: AxisConfig, dt: float, sense: Driver, sense_slot: int,
+                 drive: Driver, drive_slot: int):
+        self.name = name
+        self.cfg = cfg
+        self.sense, self.sense_slot = sense, sense_slot
+        self.drive, self.drive_slot = drive, drive_slot
+        spec = sense.sense_spec(cfg.sense.channel)
+        self.v_range, self.i_range = spec.voltage_range_v, spec.current_range_a
+        self.est = make_estimator(cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
+        lim = cfg.limits
+        self.i_max = lim.current_a
+        self.x_low, self.x_high = lim.position_m
+        self.follow_max = lim.following_error_m
+        p = cfg.pid
+        self.pid = PID(p.kp, p.ki, p.kd, dt, derivative_filter_hz=p.derivative_filter_hz,
+                       integral_limit=p.integral_limit_a or lim.current_a)
+        alpha = cfg.coil.force_constant_n_per_a
+        st = cfg.stage
+        self.feedforward = p.feedforward
+        self.ff_m, self.ff_c, self.ff_k = st.mass_kg / alpha, st.damping_n_s_per_m / alpha, st.stiffness_n_per_m / alpha
+        self.enabled = False
+        self.trajectory: AxisTrajectory | None = None
+        self.r = 0.0
+        self.u = 0.0
+        self.ff = 0.0
+        self.xhat = 0.0
+        # offsets are averaged over the latest stretch spent disabled
+        self.off_n = 0
+        self.off_v = 0.0
+        self.off_i = 0.0
+
+
+class Controller:
+    def __init__(self, config: Config, devices: Mapping[str, Driver], telemetry: Telemetry):
+        self.config = config
+        self.dt = config.dt
+        self.devices = dict(devices)
+        self.telemetry = telemetry
+        self.supervisor = Supervisor()
+        self.n = 0
+        self.axes: list[Axis] = []
+        for name, cfg in config.axes.items():
+            sdev, ddev = self.devices[cfg.sense.device], self.devices[cfg.drive.device]
+            self.axes.append(Axis(name, cfg, self.dt, sdev, sdev.bound.index(cfg.sense.channel),
+                                  ddev, ddev.bound.index(cfg.drive.channel)))
+        self.by_name = {a.name: a for a in self.axes}
+        self._device_list = list(self.devices.values())
+        self._commands = {id(d): [0.0] * len(d.bound) for d in self._device_list}
+        self._samples: dict[int, list[float]] = {}
+        self._settle_ticks = int(round(config.loop.settle_s / self.dt))
+        #: called with each new Fault (the daemon logs them; tests watch them)
+        self.on_fault: Callable[[Fault], None] | None = None
+
+    # -- commands (called between ticks, from the loop's thread or under its lock) -------------
+    @property
+    def t(self) -> float:
+        return self.n * self.dt
+
+    def enable(self, names: Sequence[str] | None = None) -> None:
+        """Enable axes: reference at the estimate, integrator at zero. Refused while faulted."""
+        if self.supervisor.tripped:
+            first = self.supervisor.faults[0]
+            raise SafetyTrip(first.axis, "fault latched; clear it first", first.cause)
+        for axis in self._select(names):
+            if axis.enabled:
+                continue
+            est = axis.est
+            if axis.cfg.estimator.zero_offsets and axis.off_n >= max(1, self._settle_ticks):
+                # the amplifier was off: the mean readings are the converters' offsets
+                v_last, i_last = self._last_reading(axis)
+                est.set_offsets(axis.off_v / axis.off_n, axis.off_i / axis.off_n)
+                est.reset(v_last, i_last, x0=0.0)
+                axis.xhat = est.position
+            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            axis.pid.reset(axis.xhat)
+            axis.enabled = True
+        for dev in {id(a.drive): a.drive for a in self._select(names)}.values():
+            dev.enable()
+
+    def disable(self, names: Sequence[str] | None = None) -> None:
+        for axis in self._select(names):
+            axis.enabled = False
+            axis.off_n, axis.off_v, axis.off_i = 0, 0.0, 0.0
+        if all(not a.enabled for a in self.axes):
+            for dev in self._device_list:
+                dev.disable()
+
+    def start_scan(self, scan: Scan) -> None:
+        """Start ``scan`` now from where each enabled axis is (no jump at the start)."""
+        positions = {a.name: a.xhat for a in self.axes if a.enabled}
+        for name, traj in scan.start(self.t, positions).items():
+            self.by_name[name].trajectory = traj
+
+    def clear_faults(self) -> list[Fault]:
+        """Reset latched faults. Every axis stays disabled."""
+        for axis in self.axes:
+            axis.enabled = False
+        return self.supervisor.clear()
+
+    @property
+    def faults(self) -> list[Fault]:
+        return self.supervisor.faults
+
+    def _select(self, names: Sequence[str] | None) -> list[Axis]:
+        if names is None:
+            return list(self.axes)
+        unknown = [n for n in names if n not in self.by_name]
+        if unknown:
+            raise KeyError(f"no axis {unknown[0]!r}; axes: {', '.join(self.by_name)}")
+        return [self.by_name[n] for n in names]
+
+    def _last_reading(self, axis: Axis) -> tuple[float, float]:
+        s = self._samples.get(id(axis.sense))
+        if s is None:
+            return 0.0, 0.0
+        k = 3 * axis.sense_slot
+        return s[k], s[k + 1]
+
+    # -- faults --------------------------------------------------------------------------------
+    def trip(self, axis: str, cause: str, detail: str = "") -> Fault:
+        """The one fault path: latch, then zero and disable every output in this tick."""
+        fault = self.supervisor.trip(axis, cause, detail, self.n, self.t)
+        for a in self.axes:
+            a.enabled = False
+            a.u = 0.0
+        for dev in self._device_list:
+            cmds = self._commands[id(dev)]
+            for k in range(len(cmds)):
+                cmds[k] = 0.0
+            dev.disable()
+        if self.on_fault is not None:
+            self.on_fault(fault)
+        return fault
+
+    # -- the tick ------------------------------------------------------------------------------
+    def tick(self) -> None:
+        t = self.n * self.dt
+        samples = self._samples
+        faults_before = len(self.supervisor.faults)
+        for dev in self._device_list:
+            try:
+                samples[id(dev)] = dev.read()
+            except DriverError as err:
+                samples[id(dev)] = [math.nan] * (3 * len(dev.bound))
+                cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
+                for axis in self.axes:
+                    if axis.sense is dev and not any(f.axis == axis.name and f.cause == cause
+                                                     for f in self.supervisor.faults):
+                        self.trip(axis.name, cause, str(err))
+        row = self.telemetry.row
+        row[0] = t
+        width = len(AXIS_COLUMNS)
+        base = 1
+        for axis in self.axes:
+            s = samples[id(axis.sense)]
+            k = 3 * axis.sense_slot
+            v, i, x_true = s[k], s[k + 1], s[k + 2]
+            est = axis.est
+            valid = math.isfinite(v) and math.isfinite(i) and abs(v) < axis.v_range and abs(i) < axis.i_range
+            if valid:
+                xhat = est.update(v, i)
+            else:
+                # never feed a bad sample to the estimator: hold the last estimate
+                xhat = est.position if est.started else 0.0
+                cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) \
+                    else "reading out of range"
+                if not self._has_fault(axis.name, cause):
+                    self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
+            axis.xhat = xhat
+            if axis.enabled:
+                r, rd, rdd = axis.trajectory.at(t)
+                i_max = axis.i_max
+                ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
+                u = ff + axis.pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
+                u = i_max if u > i_max else (-i_max if u < -i_max else u)
+                axis.r, axis.ff, axis.u = r, ff, u
+                if abs(r - xhat) > axis.follow_max:
+                    self.trip(axis.name, "following error",
+                              f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
+            else:
+                axis.r, axis.ff, axis.u = xhat, 0.0, 0.0
+                if valid:
+                    axis.off_n += 1
+                    axis.off_v += v
+                    axis.off_i += i
+            if not (axis.x_low <= xhat <= axis.x_high) and not self._has_fault(axis.name, "position limit"):
+                self.trip(axis.name, "position limit",
+                          f"xhat = {xhat * 1e3:.4f} mm outside [{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm")
+            self._commands[id(axis.drive)][axis.drive_slot] = axis.u
+            pid = axis.pid
+            row[base] = v
+            row[base + 1] = i
+            row[base + 2] = x_true
+            row[base + 3] = xhat
+            row[base + 4] = axis.r
+            row[base + 5] = axis.u
+            row[base + 6] = axis.ff
+            row[base + 7] = pid.p if axis.enabled else 0.0
+            row[base + 8] = pid.i if axis.enabled else 0.0
+            row[base + 9] = pid.d if axis.enabled else 0.0
+            row[base + 10] = getattr(est, "resistance_ohm", math.nan)
+            row[base + 11] = 1.0 if axis.enabled else 0.0
+            base += width
+        if len(self.supervisor.faults) != faults_before:
+            # a trip anywhere this tick: what every axis recorded must be what was sent, zero
+            for k in range(len(self.axes)):
+                row[1 + k * width + 5] = 0.0
+                row[1 + k * width + 11] = 0.0
+        for dev in self._device_list:
+            dev.write(self._commands[id(dev)])
+        self.telemetry.push()
+        self.n += 1
+
+    def _has_fault(self, axis: str, cause: str) -> bool:
+        return any(f.axis == axis and f.cause == cause for f in self.supervisor.faults)
+
+
+def build_devices(config: Config) -> dict[str, Driver]:
+    """One driver per device, bound to the channels the axes use, in axis order."""
+    used: dict[str, list[str]] = {name: [] for name in config.devices}
+    for axis in config.axes.values():
+        for ref in (axis.sense, axis.drive):
+            if ref.channel not in used[ref.device]:
+                used[ref.device].append(ref.channel)
+    return {name: dev.driver_class(dev.options, used[name], dt=config.dt)
+            for name, dev in config.devices.items() if used[name]}

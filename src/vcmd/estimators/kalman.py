@@ -1,0 +1,250 @@
+"""``kalman``: the flexure-model observer, with coil-resistance tracking.
+
+Why it beats the paper's eq. 3: below resonance the back-EMF is tiny next to
+the R i drop, so a pure integrator drifts with every error in R and every
+converter offset. The spring rescues it: the model ``m x'' + c x' + k x =
+alpha i`` knows where the stage must be from the current alone at low
+frequency, and the back-EMF says how it moves at high frequency. The Kalman
+gain blends the two by their noise.
+
+State (filterpy names)::
+
+    s = [x, x', x_prev, e]     position, velocity, last position, velocity-equivalent offset
+
+Prediction, first-order hold of the measured current (no half-sample lag)::
+
+    [x, x'](n) = Phi [x, x'](n-1) + G0 u(n-1) + G1 (u(n) - u(n-1)),   u = alpha i
+    x_prev(n)  = x(n-1);   e(n) = e(n-1)
+
+Measurement, the paper's eq. 3 over one sample, with the L term integrated
+exactly (never differentiate the current)::
+
+    z(n) = [dt/2 (v(n) + v(n-1)) - R0 dt/2 (i(n) + i(n-1)) - L (i(n) - i(n-1))] / alpha
+         = x(n) - x_prev(n) + e dt + dR * c(n) + noise,    c(n) = dt/2 (i(n) + i(n-1)) / alpha
+
+``dR = R - R0`` (the coil heats) enters through a measurement coefficient
+that changes every tick with the current, so it is estimated by Friedland's
+two-stage filter: a bias-free filter at its steady-state gain (constant, so
+cheap), a sensitivity vector ``V`` of that filter to dR, and a scalar filter
+for dR itself. For a constant dR this equals the full five-state Kalman
+filter exactly (Ignagni 1981); ``reference_filter()`` builds that filter
+with filterpy and the tests hold the two together.
+
+What it assumes: no unmodelled constant force (gravity on a vertical axis, a
+cable preload) - that is indistinguishable from a current offset - and
+position zero at rest with zero current. Errors in alpha or k show as scale
+errors in x. See docs/estimator.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from ..config import CoilConfig, EstimatorConfig, StageConfig
+from ..model import discretise_foh, discretise_noise, stage_matrices
+
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    """Every matrix of the observer, in filterpy's names."""
+
+    dt: float
+    F: np.ndarray          # 4x4 transition
+    B: np.ndarray          # 4x2 input, for the control vector [u(n-1), u(n)]
+    H: np.ndarray          # 1x4 measurement of the bias-free filter
+    Q: np.ndarray          # 4x4 process noise
+    R: np.ndarray          # 1x1 measurement noise
+    P_prior: np.ndarray    # steady-state a-priori covariance
+    P_post: np.ndarray     # steady-state a-posteriori covariance
+    K: np.ndarray          # 4x1 steady-state gain
+    q_resistance: float    # random-walk variance of dR per tick [ohm^2]
+    p_resistance0: float   # initial variance of dR [ohm^2]
+    innovation_var: float  # H P_prior H' + R
+    resistance_innovation_var: float  # what the dR filter takes one innovation's variance to be
+
+
+def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
+           voltage_noise_v: float, current_noise_a: float) -> KalmanDesign:
+    """Tune the observer from the converter noise and the configured disturbance."""
+    alpha, L, R0 = coil.force_constant_n_per_a, coil.inductance_h, coil.resistance_ohm
+    a, b = stage_matrices(stage)
+    phi, g0, g1 = discretise_foh(a, b, dt)
+
+    F = np.zeros((4, 4))
+    F[:2, :2] = phi
+    F[2, 0] = 1.0                               # x_prev(n) = x(n-1)
+    F[3, 3] = 1.0                               # e is a random walk
+    B = np.zeros((4, 2))
+    B[:2, 0] = (g0 - g1)[:, 0]                  # G0 u(n-1) + G1 (u(n) - u(n-1))
+    B[:2, 1] = g1[:, 0]
+    H = np.array([[1.0, 0.0, -1.0, dt]])           # z = x - x_prev + e dt
+
+    # process noise: the unmodelled force as white noise of the same low-frequency PSD, plus
+    # the current-sensor noise, which enters through the input u = alpha i.
+    omega_b = 2.0 * math.pi * est.disturbance_bandwidth_hz
+    q_force = 2.0 * est.disturbance_force_n ** 2 / omega_b       # N^2 / Hz
+    Q = np.zeros((4, 4))
+    Q[:2, :2] = discretise_noise(a, b, q_force, dt)
+    sigma_u = alpha * current_noise_a
+    Q[:2, :2] += B[:2] @ B[:2].T * sigma_u ** 2
+    offset_rate = est.offset_drift_v_per_sqrt_s / alpha          # (m/s) / sqrt(s)
+    Q[3, 3] = offset_rate ** 2 * dt
+    # a floor keeps the Riccati equation well posed with ideal converters
+    Q[:2, :2] += np.diag([1e-30, 1e-24])
+
+    # measurement noise of z: the voltage enters with dt/2 on two samples, the current with
+    # (R0 dt/2 +- L) on two samples.
+    var_z = (0.5 * dt ** 2 * voltage_noise_v ** 2
+             + ((R0 * dt / 2 + L) ** 2 + (R0 * dt / 2 - L) ** 2) * current_noise_a ** 2) / alpha ** 2
+    Rm = np.array([[max(var_z, 1e-26)]])
+
+    P_prior = solve_discrete_are(F.T, H.T, Q, Rm)
+    S = (H @ P_prior @ H.T).item() + Rm.item()
+    K = P_prior @ H.T / S
+    P_post = (np.eye(4) - K @ H) @ P_prior
+
+    q_r = est.resistance_drift_ohm_per_sqrt_s ** 2 * dt if est.track_resistance else 0.0
+    p_r0 = (0.02 * R0) ** 2 if est.track_resistance else 0.0   # commissioned R: within 2 %
+    # The dR filter sees the bias-free innovations, whose errors are not white: what is left of
+    # the electrical model (the trapezoid on v during fast current changes, L's own error) is
+    # correlated over many ticks. Counting one averaging window as one independent measurement
+    # keeps dR from chasing those errors, which would feed straight back into x through V.
+    window = max(1.0, est.resistance_averaging_s / dt)
+    return KalmanDesign(dt=dt, F=F, B=B, H=H, Q=Q, R=Rm, P_prior=P_prior, P_post=P_post, K=K,
+                        q_resistance=q_r, p_resistance0=p_r0, innovation_var=S,
+                        resistance_innovation_var=S * window)
+
+
+class KalmanEstimator:
+    """The observer in plain floats for the per-tick path. Same results as ``reference_filter()``."""
+
+    kind = "kalman"
+
+    def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
+                 voltage_noise_v: float, current_noise_a: float):
+        self.coil, self.stage, self.config = coil, stage, est
+        self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
+        self.dt = dt
+        self.alpha = coil.force_constant_n_per_a
+        self.r0 = coil.resistance_ohm
+        self.inductance = coil.inductance_h
+        F, B, K = self.d.F, self.d.B, self.d.K
+        self._phi = (F[0, 0], F[0, 1], F[1, 0], F[1, 1])
+        self._b = (B[0, 0], B[0, 1], B[1, 0], B[1, 1])
+        self._k = tuple(float(k) for k in K[:, 0])
+        self.track = est.track_resistance
+        self.v_offset = 0.0
+        self.i_offset = 0.0
+        self.innovation = 0.0
+        self.started = False
+
+    # -- state ---------------------------------------------------------------------------------
+    def reset(self, v: float, i: float, x0: float | None = None) -> None:
+        """Start from a sample taken with the stage at rest (x from the static deflection)."""
+        i -= self.i_offset
+        v -= self.v_offset
+        x = self.alpha * i / self.stage.stiffness_n_per_m if x0 is None else x0
+        self.s = [x, 0.0, x, 0.0]               # x, x', x_prev, e  (bias-free)
+        self.V = [0.0, 0.0, 0.0, 0.0]           # d s / d dR
+        self.dr = 0.0
+        self.p_dr = self.d.p_resistance0
+        self.v_prev, self.i_prev = v, i
+        self.position = x
+        self.started = True
+
+    def set_offsets(self, voltage_v: float, current_a: float) -> None:
+        """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
+        self.v_offset, self.i_offset = voltage_v, current_a
+
+    @property
+    def resistance_ohm(self) -> float:
+        return self.r0 + self.dr
+
+    @property
+    def velocity(self) -> float:
+        return self.s[1] + self.V[1] * self.dr
+
+    # -- the per-tick update -------------------------------------------------------------------
+    def update(self, v: float, i: float) -> float:
+        """Fold in one sample; return the position estimate [m]."""
+        if not self.started:
+            self.reset(v, i)
+            return self.position
+        v -= self.v_offset
+        i -= self.i_offset
+        dt, alpha = self.dt, self.alpha
+        p00, p01, p10, p11 = self._phi
+        b00, b01, b10, b11 = self._b
+        k0, k1, k2, k3 = self._k
+        x, xd, xp, e = self.s
+        u_prev = alpha * self.i_prev
+        u = alpha * i
+        # predict: s- = F s + B [u(n-1), u(n)]
+        xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u
+        xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u
+        xpm = x
+        # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
+        c = 0.5 * dt * (i + self.i_prev) / alpha
+        z = (0.5 * dt * (v + self.v_prev) - self.inductance * (i - self.i_prev)) / alpha - self.r0 * c
+        r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
+        # update: s = s- + K y
+        self.s = [xm + k0 * r, xdm + k1 * r, xpm + k2 * r, e + k3 * r]
+        if self.track:
+            V0, V1, V2, V3 = self.V
+            # sensitivity to dR: U = F V;  S = H U + c;  V = U - K S
+            U0 = p00 * V0 + p01 * V1
+            U1 = p10 * V0 + p11 * V1
+            U2 = V0
+            S = U0 - U2 + V3 * dt + c
+            self.V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
+            # scalar filter for dR on the bias-free innovation
+            m = self.p_dr + self.d.q_resistance
+            gain = m * S / (S * S * m + self.d.resistance_innovation_var)
+            self.dr += gain * (r - S * self.dr)
+            self.p_dr = (1.0 - gain * S) * m
+            self.position = self.s[0] + self.V[0] * self.dr
+        else:
+            self.position = self.s[0]
+        self.innovation = r
+        self.v_prev, self.i_prev = v, i
+        return self.position
+
+
+def reference_filter(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
+                     voltage_noise_v: float, current_noise_a: float):
+    """The same observer as a plain filterpy ``KalmanFilter`` with dR as a fifth state.
+
+    Returns ``(kf, step)`` where ``step(kf, v, i, v_prev, i_prev)`` runs one
+    predict/update and returns the position. Slow and general; for tests and
+    as the definition of what :class:`KalmanEstimator` computes.
+    """
+    from filterpy.kalman import KalmanFilter
+
+    d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
+    alpha, L, R0 = coil.force_constant_n_per_a, coil.inductance_h, coil.resistance_ohm
+    kf = KalmanFilter(dim_x=5, dim_z=1, dim_u=2)
+    kf.F = np.eye(5)
+    kf.F[:4, :4] = d.F
+    kf.B = np.zeros((5, 2))
+    kf.B[:4] = d.B
+    kf.Q = np.zeros((5, 5))
+    kf.Q[:4, :4] = d.Q
+    kf.Q[4, 4] = d.q_resistance
+    kf.R = d.R.copy()
+    kf.P = np.zeros((5, 5))
+    kf.P[:4, :4] = d.P_post
+    kf.P[4, 4] = d.p_resistance0
+
+    def step(kf, v, i, v_prev, i_prev):
+        kf.predict(u=np.array([[alpha * i_prev], [alpha * i]]))           # x = F x + B u
+        c = 0.5 * dt * (i + i_prev) / alpha
+        z = (0.5 * dt * (v + v_prev) - L * (i - i_prev)) / alpha - R0 * c
+        H = np.array([[1.0, 0.0, -1.0, dt, c if est.track_resistance else 0.0]])
+        kf.update(np.array([[z]]), H=H)                                    # y = z - H x
+        return float(kf.x[0, 0])
+
+    return kf, step

@@ -1,0 +1,133 @@
+"""``vcmd run``: one job from start to finish, without a daemon.
+
+The sequence is the one a careful person follows at the bench:
+
+1. open the devices with every output at zero and disabled;
+2. hold disabled for ``loop.settle_s`` while the converters' offsets are
+   averaged (the amplifier is off, so the mean readings *are* the offsets);
+3. enable: the reference starts at the estimate, the integrator at zero;
+4. run the scan, which blends in smoothly from where the stage is;
+5. disable, flush the recording, close the devices - on every exit path.
+
+After a fault the job records a little longer (``AFTER_FAULT_S``) so the
+recording shows what the stage did, then stops.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .clock import SchedulingReport, apply_realtime, make_clock, release_realtime
+from .config import Config
+from .controller import Controller, build_devices
+from .telemetry import Telemetry
+from .trajectory import Scan, parse_scan
+
+AFTER_FAULT_S = 0.2
+DEFAULT_SCAN = "hold"
+
+
+@dataclass
+class JobResult:
+    summary: dict
+    faults: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.faults
+
+
+def resolve_scan(config: Config, spec: str | None, duration: float | None) -> Scan:
+    scan = parse_scan(spec or config.scan or DEFAULT_SCAN, list(config.axes))
+    if duration is not None:
+        scan.duration_s = duration
+    return scan
+
+
+def run_job(config: Config, scan: Scan, *, record: str | None = None,
+            progress: Callable[[float, float], None] | None = None,
+            virtual: bool | None = None) -> JobResult:
+    """Run ``scan`` on ``config``'s devices; return the summary (errors vs the true position)."""
+    virtual = config.virtual_time() if virtual is None else virtual
+    dt = config.dt
+    devices = build_devices(config)
+    telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / dt), lossless=virtual)
+    controller = Controller(config, devices, telemetry)
+    clock = make_clock(virtual, dt, config.loop.realtime)
+    sched = SchedulingReport(policy="virtual time")
+    settle = int(round(config.loop.settle_s / dt))
+    total = settle + int(round(scan.duration_s / dt))
+    stop_at = total
+    overruns = 0
+    worst_late = 0.0
+    opened = []
+    interrupted = False
+    wall0 = time.perf_counter()
+    try:
+        for dev in devices.values():
+            dev.open()
+            opened.append(dev)
+        telemetry.record_to(record)
+        telemetry.start()
+        if not virtual:
+            sched = apply_realtime(config.loop.realtime)
+        clock.start()
+        n = 0
+        while n < stop_at:
+            late = clock.wait(n)
+            if late > dt:
+                overruns += 1
+            if late > worst_late:
+                worst_late = late
+            if n == settle and not controller.faults:
+                controller.enable()
+                controller.start_scan(scan)
+            controller.tick()
+            n += 1
+            if controller.faults and stop_at == total:
+                stop_at = min(total, n + int(AFTER_FAULT_S / dt))
+            if progress is not None and not n & 1023:
+                progress(n * dt, total * dt)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        controller.disable()
+        for dev in opened:
+            dev.disable()
+        telemetry.stop()
+        for dev in opened:
+            dev.close()
+        if not virtual:
+            release_realtime(sched)
+    wall = time.perf_counter() - wall0
+    sim_time = controller.n * dt
+    summary = {
+        "config": config.source,
+        "scan": scan.spec,
+        "axes": {name: {**telemetry.stats[name].summary(),
+                        "resistance_estimate_ohm": _finite(getattr(a.est, "resistance_ohm", None)),
+                        "estimator": a.est.kind}
+                 for name, a in controller.by_name.items()},
+        "ticks": controller.n,
+        "rate_hz": config.loop.rate_hz,
+        "overruns": overruns,
+        "max_lateness_s": worst_late,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "realtime_factor": sim_time / wall if wall > 0 else None,
+        "virtual_time": virtual,
+        "scheduling": sched.as_dict(),
+        "telemetry_dropped_rows": telemetry.dropped,
+        "recording": record,
+        "recorded_rows": telemetry.rows_recorded,
+        "faults": [f.as_dict() for f in controller.faults],
+        "interrupted": interrupted,
+    }
+    return JobResult(summary=summary, faults=list(controller.faults))
+
+
+def _finite(value):
+    return value if isinstance(value, float) and math.isfinite(value) else None

@@ -1,0 +1,64 @@
+"""The estimator run on a recording, exactly as the live loop runs it.
+
+The live loop averages the converters' offsets while an axis is disabled and
+restarts the estimator from them at enable. When a recording carries the
+``enabled`` column (every ``vcmd`` recording does), the offline run does the
+same at the same row, so ``vcmd estimate`` on a ``vcmd run`` recording gives
+back the recorded ``xhat`` to the last bit. A foreign recording without that
+column is estimated from its first row with no offset correction.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from vcmd.hal.base import SenseSpec
+
+from .config import Config
+from .errors import RecordingError
+from .estimators import make_estimator
+from .recording import Recording, require_finite
+
+
+def sense_spec_for(config: Config, axis: str) -> SenseSpec:
+    """The converter figures of an axis's sense device, without opening it."""
+    cfg = config.axes[axis]
+    dev = config.devices[cfg.sense.device]
+    driver = dev.driver_class(dev.options, [cfg.sense.channel], dt=config.dt)
+    return driver.sense_spec(cfg.sense.channel)
+
+
+def estimate(config: Config, rec: Recording, axis: str, *,
+             progress: Callable[[float, float], None] | None = None) -> tuple[np.ndarray, np.ndarray, object]:
+    """Return ``(t, xhat, estimator)`` for ``axis`` of ``rec``."""
+    if axis not in config.axes:
+        raise RecordingError(f"the config has no axis {axis!r}; axes: {', '.join(config.axes)}")
+    col_axis = rec.select_axis(axis)
+    t, dt = rec.time_axis()
+    v = rec.find("v", col_axis)
+    i = rec.find("i", col_axis)
+    require_finite(rec, "v", v)
+    require_finite(rec, "i", i)
+    enabled = rec.find("enabled", col_axis, required=False)
+    spec = sense_spec_for(config, axis)
+    est = make_estimator(config.axes[axis], dt, spec.voltage_noise_v, spec.current_noise_a)
+    zero_at = -1
+    if enabled is not None and config.axes[axis].estimator.zero_offsets:
+        on = np.nonzero(enabled > 0.5)[0]
+        settle = max(1, int(round(config.loop.settle_s / dt)))
+        if len(on) and on[0] >= settle:
+            zero_at = int(on[0])
+    out = np.empty(len(t))
+    vl, il = v.tolist(), i.tolist()
+    update = est.update
+    n_total = len(vl)
+    for n in range(n_total):
+        if n == zero_at:
+            est.set_offsets(float(np.mean(v[:n])), float(np.mean(i[:n])))
+            est.reset(vl[n - 1], il[n - 1], x0=0.0)
+        out[n] = update(vl[n], il[n])
+        if progress is not None and not n & 0xFFFF:
+            progress(n, n_total)
+    return t, out, est

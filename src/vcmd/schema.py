@@ -1,0 +1,237 @@
+"""Turn parsed YAML into frozen dataclasses, checking every key and bound.
+
+The dataclasses in :mod:`vcmd.config` (and the option classes of drivers)
+*are* the schema: field types say what is accepted, ``bounds(...)`` metadata
+says the range, defaults say what is optional. One generic builder walks the
+YAML against them, so a new key costs one line and gets the same checks
+(unknown keys rejected with a suggestion, types, bounds, line numbers) as
+every other key. This is Klipper's "name the section and the option" rule
+applied mechanically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import collections.abc
+import types
+import typing
+from dataclasses import MISSING, field
+from typing import Any, Literal, Mapping
+
+import yaml
+
+from .errors import ConfigError
+
+
+def bounds(*, gt: float | None = None, ge: float | None = None, lt: float | None = None,
+           le: float | None = None, doc: str = "", default: Any = MISSING,
+           default_factory: Any = MISSING) -> Any:
+    """A dataclass field with numeric bounds (and a one-line doc for ``vcmd check``)."""
+    meta = {"gt": gt, "ge": ge, "lt": lt, "le": le, "doc": doc}
+    if default_factory is not MISSING:
+        return field(default_factory=default_factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+class LineMap:
+    """Where each key path sits in the YAML text, for error messages."""
+
+    def __init__(self, file: str | None, node: yaml.Node | None):
+        self.file = file
+        self.lines: dict[tuple, int] = {}
+        self.key_lines: dict[tuple, int] = {}
+        if node is not None:
+            self._walk(node, ())
+
+    def _walk(self, node: yaml.Node, path: tuple) -> None:
+        self.lines[path] = node.start_mark.line + 1
+        if isinstance(node, yaml.MappingNode):
+            for key_node, value_node in node.value:
+                key = key_node.value
+                self.key_lines[path + (key,)] = key_node.start_mark.line + 1
+                self._walk(value_node, path + (key,))
+        elif isinstance(node, yaml.SequenceNode):
+            for index, item in enumerate(node.value):
+                self._walk(item, path + (index,))
+
+    def line(self, path: tuple, *, key: bool = False) -> int | None:
+        while path:
+            found = (self.key_lines if key else self.lines).get(path)
+            if found:
+                return found
+            path = path[:-1]
+        return self.lines.get(())
+
+    def error(self, path: tuple, message: str, *, key: bool = False) -> ConfigError:
+        return ConfigError(message, path=dotted(path), file=self.file, line=self.line(path, key=key))
+
+
+def dotted(path: tuple) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (("." if out else "") + str(part))
+    return out
+
+
+def load_yaml(text: str, file: str | None = None) -> tuple[Any, LineMap]:
+    """Parse YAML with the safe loader only, keeping line numbers."""
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"not valid YAML: {problem}", file=file,
+                          line=(mark.line + 1) if mark else None) from err
+    return data, LineMap(file, node)
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "a whole number"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        return f"a list of {len(typing.get_args(tp))} numbers"
+    if dataclasses.is_dataclass(tp) or origin in (dict, Mapping, collections.abc.Mapping):
+        return "a mapping"
+    return str(tp)
+
+
+def build(cls: type, data: Any, lines: LineMap, path: tuple = ()) -> Any:
+    """Build dataclass ``cls`` from ``data``; every problem is a one-line ConfigError."""
+    return _convert(cls, data, lines, path)
+
+
+def _check_bounds(value: float, meta: Mapping, lines: LineMap, path: tuple) -> None:
+    if meta.get("gt") is not None and not value > meta["gt"]:
+        raise lines.error(path, f"must be > {meta['gt']:g} (got {value:g})")
+    if meta.get("ge") is not None and not value >= meta["ge"]:
+        raise lines.error(path, f"must be >= {meta['ge']:g} (got {value:g})")
+    if meta.get("lt") is not None and not value < meta["lt"]:
+        raise lines.error(path, f"must be < {meta['lt']:g} (got {value:g})")
+    if meta.get("le") is not None and not value <= meta["le"]:
+        raise lines.error(path, f"must be <= {meta['le']:g} (got {value:g})")
+
+
+def _convert(tp: Any, data: Any, lines: LineMap, path: tuple, meta: Mapping | None = None) -> Any:
+    meta = meta or {}
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if data is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], data, lines, path, meta)
+    if dataclasses.is_dataclass(tp):
+        return _build_dataclass(tp, data, lines, path)
+    if origin in (dict, Mapping, collections.abc.Mapping):
+        if not isinstance(data, dict):
+            raise lines.error(path, f"must be {_type_name(tp)}, got {_describe(data)}")
+        key_type, value_type = args
+        out = {}
+        for key, value in data.items():
+            if not isinstance(key, str) or not key:
+                raise lines.error(path + (key,), "keys here must be non-empty names", key=True)
+            out[key] = _convert(value_type, value, lines, path + (key,))
+        return types.MappingProxyType(out)
+    if origin is tuple:
+        if not isinstance(data, list) or len(data) != len(args):
+            raise lines.error(path, f"must be {_type_name(tp)}, got {_describe(data)}")
+        return tuple(_convert(a, v, lines, path + (i,), meta) for i, (a, v) in enumerate(zip(args, data)))
+    if origin is Literal:
+        if data not in args:
+            close = difflib.get_close_matches(str(data), [str(a) for a in args], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise lines.error(path, f"must be {_type_name(tp)}, got {data!r}{hint}")
+        return data
+    if tp is bool:
+        if not isinstance(data, bool):
+            raise lines.error(path, f"must be true or false, got {_describe(data)}")
+        return data
+    if tp is float:
+        if isinstance(data, bool) or not isinstance(data, (int, float)):
+            raise lines.error(path, f"must be a number in SI units, got {_describe(data)}")
+        value = float(data)
+        if not math.isfinite(value):
+            raise lines.error(path, f"must be finite, got {data!r}")
+        _check_bounds(value, meta, lines, path)
+        return value
+    if tp is int:
+        if isinstance(data, bool) or not isinstance(data, int):
+            raise lines.error(path, f"must be a whole number, got {_describe(data)}")
+        _check_bounds(data, meta, lines, path)
+        return data
+    if tp is str:
+        if not isinstance(data, str) or not data:
+            raise lines.error(path, f"must be a non-empty string, got {_describe(data)}")
+        return data
+    if tp is Any:
+        return data
+    raise TypeError(f"schema type {tp!r} at {dotted(path)} is not supported")  # a bug in vcmd
+
+
+def _describe(data: Any) -> str:
+    if data is None:
+        return "nothing"
+    if isinstance(data, bool):
+        return str(data).lower()
+    if isinstance(data, dict):
+        return "a mapping"
+    if isinstance(data, list):
+        return f"a list of {len(data)}"
+    return repr(data)
+
+
+def _build_dataclass(cls: type, data: Any, lines: LineMap, path: tuple) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise lines.error(path, f"must be a mapping of keys, got {_describe(data)}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")}
+    for key in data:
+        if key not in fields:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            known = ", ".join(fields)
+            raise lines.error(path + (key,), f"unknown key{hint}; known keys here: {known}", key=True)
+    values = {}
+    for name, f in fields.items():
+        if name in data:
+            values[name] = _convert(hints[name], data[name], lines, path + (name,), f.metadata)
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise lines.error(path + (name,), f"missing required key ({_type_name(hints[name])})")
+    obj = cls(**values)
+    check = getattr(obj, "validate", None)
+    if check is not None:
+        try:
+            check()
+        except ConfigError as err:
+            sub = tuple(err.path.split(".")) if err.path else ()
+            raise lines.error(path + sub, err.message) from None
+    return obj
+
+
+def describe_schema(cls: type) -> dict:
+    """The keys, types, bounds and docs of a schema class (for ``vcmd check --schema``)."""
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        entry = {"type": _type_name(hints[f.name])}
+        if f.default is not MISSING:
+            entry["default"] = f.default
+        for k in ("gt", "ge", "lt", "le", "doc"):
+            if f.metadata.get(k) not in (None, ""):
+                entry[k] = f.metadata[k]
+        out[f.name] = entry
+    return out

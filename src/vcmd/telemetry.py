@@ -1,0 +1,186 @@
+"""Telemetry: a preallocated ring the loop writes, drained by a writer thread.
+
+The loop must never wait on a disk, so each tick copies one row of floats
+into a ring of ``array('d')`` (no allocation, no numpy call per tick) and
+moves on. A writer thread drains the ring in chunks: it formats the CSV
+recording (when there is one), flushes it after every chunk so a crash loses
+at most one chunk, and folds each chunk into running accuracy statistics
+with numpy.
+
+Single producer, single consumer: the loop only advances ``head``, the
+writer only advances ``tail``; CPython makes each int store atomic, so no
+lock is taken per tick. When the ring is full the loop either waits (virtual
+time: nothing may be lost, time is free) or counts the row as dropped (real
+time: the deadline matters more, and the count is reported).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from array import array
+from typing import Sequence
+
+import numpy as np
+
+#: per-axis columns, ``{axis}.{name}_{unit}`` in the CSV header
+AXIS_COLUMNS = ("v_V", "i_A", "x_m", "xhat_m", "r_m", "u_A", "ff_A", "p_A", "iterm_A", "d_A",
+                "R_ohm", "enabled")
+V, I, X, XHAT, R, U, FF, P, ITERM, D, RES, ENABLED = range(len(AXIS_COLUMNS))
+
+
+def header(axes: Sequence[str]) -> list[str]:
+    return ["t_s"] + [f"{a}.{c}" for a in axes for c in AXIS_COLUMNS]
+
+
+class AxisStats:
+    """Running error statistics of one axis over the ticks it was enabled."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.n_est = 0
+        self.est_sq = 0.0
+        self.est_max = 0.0
+        self.trk_sq = 0.0
+        self.trk_max = 0.0
+        self.r_min = math.inf
+        self.r_max = -math.inf
+
+    def add(self, block: np.ndarray, base: int) -> None:
+        enabled = block[:, base + ENABLED] > 0.5
+        if not enabled.any():
+            return
+        rows = block[enabled]
+        x = rows[:, base + X]
+        r = rows[:, base + R]
+        self.r_min = min(self.r_min, float(r.min()))
+        self.r_max = max(self.r_max, float(r.max()))
+        self.n += len(rows)
+        known = np.isfinite(x)
+        if known.any():
+            est = rows[known, base + XHAT] - x[known]
+            trk = r[known] - x[known]
+            self.n_est += int(known.sum())
+            self.est_sq += float(est @ est)
+            self.est_max = max(self.est_max, float(np.abs(est).max()))
+            self.trk_sq += float(trk @ trk)
+            self.trk_max = max(self.trk_max, float(np.abs(trk).max()))
+
+    def summary(self) -> dict:
+        """Errors against the true (or encoder) position; None where there is none."""
+        if not self.n_est:
+            return {"estimate_error_rms_m": None, "estimate_error_max_m": None,
+                    "tracking_error_rms_m": None, "tracking_error_max_m": None,
+                    "accuracy_percent": None, "samples": self.n}
+        amplitude = 0.5 * (self.r_max - self.r_min)
+        accuracy = 100.0 * (1.0 - self.trk_max / amplitude) if amplitude > 0 else None
+        return {
+            "estimate_error_rms_m": math.sqrt(self.est_sq / self.n_est),
+            "estimate_error_max_m": self.est_max,
+            "tracking_error_rms_m": math.sqrt(self.trk_sq / self.n_est),
+            "tracking_error_max_m": self.trk_max,
+            "accuracy_percent": accuracy,
+            "reference_amplitude_m": amplitude,
+            "samples": self.n_est,
+        }
+
+
+class Telemetry:
+    """The ring, its writer thread, the optional CSV recording and the statistics."""
+
+    def __init__(self, axes: Sequence[str], capacity_rows: int, *, lossless: bool):
+        self.axes = list(axes)
+        self.width = 1 + len(AXIS_COLUMNS) * len(self.axes)
+        self.capacity = max(1024, int(capacity_rows))
+        self.buf = array("d", bytes(8 * self.width * self.capacity))
+        self._view = np.frombuffer(self.buf, dtype=np.float64).reshape(self.capacity, self.width)
+        self.head = 0          # rows written by the loop (monotonic)
+        self.tail = 0          # rows consumed by the writer (monotonic)
+        self.lossless = lossless
+        self.dropped = 0
+        self.stats = {a: AxisStats() for a in self.axes}
+        self.rows_recorded = 0
+        self._file = None
+        self.path: str | None = None
+        self._fmt_row = "%.10g" + ",%.9g" * (self.width - 1) + "\n"
+        self._stop = threading.Event()
+        self._lock = threading.Lock()      # serialises drains (writer thread vs final flush)
+        self._thread: threading.Thread | None = None
+        self.row = [0.0] * self.width      # scratch row the loop fills before push()
+
+    # -- recording -----------------------------------------------------------------------------
+    def record_to(self, path: str | None) -> None:
+        """Start (or, with None, stop) writing the CSV recording. Safe while running."""
+        with self._lock:
+            if self._file is not None:
+                self._file.flush()
+                self._file.close()
+                self._file = None
+            self.path = path
+            if path:
+                self._file = open(path, "w", encoding="ascii", newline="")
+                self._file.write(",".join(header(self.axes)) + "\n")
+                self._file.flush()
+
+    # -- producer side (the loop) --------------------------------------------------------------
+    def push(self) -> None:
+        """Copy ``self.row`` into the ring. Never blocks in real time."""
+        head = self.head
+        if head - self.tail >= self.capacity:
+            if not self.lossless:
+                self.dropped += 1
+                return
+            while head - self.tail >= self.capacity:
+                time.sleep(0.0005)
+        w = self.width
+        o = (head % self.capacity) * w
+        self.buf[o:o + w] = array("d", self.row)
+        self.head = head + 1
+
+    # -- consumer side (the writer thread) -----------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="vcmd-telemetry", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.drain():
+                self._stop.wait(0.01)
+        self.drain()
+
+    def drain(self, max_rows: int = 4096) -> int:
+        """Consume up to ``max_rows`` rows; return how many."""
+        with self._lock:
+            tail, head = self.tail, self.head
+            n = min(head - tail, max_rows)
+            if n <= 0:
+                return 0
+            start = tail % self.capacity
+            n = min(n, self.capacity - start)            # contiguous part only
+            block = self._view[start:start + n].copy()
+            self.tail = tail + n
+            for k, axis in enumerate(self.axes):
+                self.stats[axis].add(block, 1 + k * len(AXIS_COLUMNS))
+            if self._file is not None:
+                self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
+                self._file.flush()
+                self.rows_recorded += n
+            return n
+
+    def stop(self) -> None:
+        """Drain everything, stop the thread, close the recording."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        while self.drain():
+            pass
+        self.record_to(None)
+
+    def last_rows(self, count: int) -> np.ndarray:
+        """The newest ``count`` rows still in the ring (for status and tests)."""
+        head = self.head
+        count = min(count, head, self.capacity)
+        idx = [(head - count + j) % self.capacity for j in range(count)]
+        return self._view[idx].copy()

@@ -1,0 +1,67 @@
+"""Quantities with units, converted to SI at the edge.
+
+People type ``2mm``, ``0.15Hz`` or ``250us`` on a command line; inside vcmd
+every number is SI. This module is the only place that knows about prefixes,
+so a unit typo is caught once, with a message that says what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from .errors import SpecError
+
+#: dimension name -> {unit spelling: factor to SI}
+UNITS: dict[str, dict[str, float]] = {
+    "length": {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9, "cm": 1e-2},
+    "frequency": {"Hz": 1.0, "hz": 1.0, "kHz": 1e3, "khz": 1e3, "mHz": 1e-3},
+    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "min": 60.0},
+    "angle": {"rad": 1.0, "deg": math.pi / 180.0},
+    "velocity": {"m/s": 1.0, "mm/s": 1e-3, "um/s": 1e-6},
+    "current": {"A": 1.0, "mA": 1e-3, "uA": 1e-6},
+    "voltage": {"V": 1.0, "mV": 1e-3},
+    "mass": {"kg": 1.0, "g": 1e-3},
+    "number": {"": 1.0},
+}
+
+SI_NAME = {"length": "m", "frequency": "Hz", "time": "s", "angle": "rad",
+           "velocity": "m/s", "current": "A", "voltage": "V", "mass": "kg", "number": ""}
+
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\d\s].*?)?\s*$")
+
+
+def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
+    """Return ``text`` in SI units of ``dimension``.
+
+    A bare number is taken as already SI (``0.002`` for a length is 2 mm).
+    Raises :class:`SpecError` naming ``name`` for a malformed number, an
+    unknown unit, or a unit of the wrong dimension (``2Hz`` for a length).
+    """
+    match = _QUANTITY.match(text)
+    if not match:
+        raise SpecError(f"{name}={text!r} is not a number with an optional unit")
+    number = float(match.group(1))
+    unit = match.group(2) or ""
+    table = UNITS[dimension]
+    if unit in table:
+        value = number * table[unit]
+    else:
+        other = [dim for dim, units in UNITS.items() if unit in units]
+        expected = ", ".join(u for u in table if u) or "a plain number"
+        if other:
+            raise SpecError(f"{name}={text!r} is a {other[0]}, expected a {dimension} ({expected})")
+        raise SpecError(f"{name}={text!r}: unknown unit {unit!r}, expected {expected}")
+    if not math.isfinite(value):
+        raise SpecError(f"{name}={text!r} is not finite")
+    return value
+
+
+def format_quantity(value: float, dimension: str) -> str:
+    """A short human form, for summaries: ``format_quantity(2.3e-6, 'length') == '2.30 um'``."""
+    if dimension == "length":
+        mag = abs(value)
+        for unit, factor in (("mm", 1e-3), ("um", 1e-6), ("nm", 1e-9)):
+            if mag >= factor or unit == "nm":
+                return f"{value / factor:.3g} {unit}"
+    return f"{value:.4g} {SI_NAME.get(dimension, '')}".strip()
