@@ -58,6 +58,11 @@ def _discretise(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np
     return e[:n, :n], e[:n, n:]
 
 
+def _as_floats(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """Rows of plain floats: arithmetic on numpy scalars costs five times more per operation."""
+    return tuple(tuple(float(v) for v in row) for row in matrix)
+
+
 class AxisPlant:
     """State ``[x, x', i, z, w]`` of one axis; ``step()`` advances it by one tick."""
 
@@ -101,9 +106,9 @@ class AxisPlant:
     def _rediscretise(self) -> None:
         r = self.resistance
         phi, gam = _discretise(*self.matrices(r, False), self.dt)
-        self._lin = (tuple(map(tuple, phi)), tuple(map(tuple, gam)))
+        self._lin = (_as_floats(phi), _as_floats(gam))
         phi_c, gam_c = _discretise(*self.matrices(r, True), self.dt)
-        self._clip = (tuple(map(tuple, phi_c)), tuple(map(tuple, gam_c)))
+        self._clip = (_as_floats(phi_c), _as_floats(gam_c))
         self._disc_r = r
 
     # -- stepping ----------------------------------------------------------------------------
@@ -115,29 +120,30 @@ class AxisPlant:
         return vs if v > vs else (-vs if v < -vs else v)
 
     def step(self, i_cmd: float, force_n: float) -> None:
-        """Advance one tick with ``i_cmd`` and the external ``force_n`` held."""
+        """Advance one tick with ``i_cmd`` and the external ``force_n`` held: ``s = Phi s + Gamma u``."""
         s = self.s
         x, xd, i, z, w = s
         v = self.kp * (w - i) + self.ki * z
         vs = self.p.supply_v
         if -vs <= v <= vs:
-            phi, gam = self._lin
-            u = (i_cmd, force_n)
+            (p0, p1, p2, p3, p4), (g0, g1, g2, g3, g4) = self._lin
+            s[0] = p0[0] * x + p0[1] * xd + p0[2] * i + p0[3] * z + p0[4] * w + g0[0] * i_cmd + g0[1] * force_n
+            s[1] = p1[0] * x + p1[1] * xd + p1[2] * i + p1[3] * z + p1[4] * w + g1[0] * i_cmd + g1[1] * force_n
+            s[2] = p2[0] * x + p2[1] * xd + p2[2] * i + p2[3] * z + p2[4] * w + g2[0] * i_cmd + g2[1] * force_n
+            s[3] = p3[0] * x + p3[1] * xd + p3[2] * i + p3[3] * z + p3[4] * w + g3[0] * i_cmd + g3[1] * force_n
+            s[4] = p4[0] * x + p4[1] * xd + p4[2] * i + p4[3] * z + p4[4] * w + g4[0] * i_cmd + g4[1] * force_n
         else:
+            # the supply clips: v at the rail is the input, the current-loop integrator holds
+            rail = vs if v > 0 else -vs
             phi, gam = self._clip
-            u = (i_cmd, force_n, vs if v > 0 else -vs)
-        u0, u1 = u[0], u[1]
-        u2 = u[2] if len(u) == 3 else 0.0
-        for row in range(5):
-            pr = phi[row]
-            gr = gam[row]
-            acc = pr[0] * x + pr[1] * xd + pr[2] * i + pr[3] * z + pr[4] * w + gr[0] * u0 + gr[1] * u1
-            if u2:
-                acc += gr[2] * u2
-            s[row] = acc
+            for row in range(5):
+                pr, gr = phi[row], gam[row]
+                s[row] = (pr[0] * x + pr[1] * xd + pr[2] * i + pr[3] * z + pr[4] * w
+                          + gr[0] * i_cmd + gr[1] * force_n + gr[2] * rail)
         if self.p.thermal_resistance_k_per_w > 0.0:
             self._heat(0.5 * (i * i + s[2] * s[2]))
-        self.v = self.amplifier_voltage()
+        v = self.kp * (s[4] - s[2]) + self.ki * s[3]
+        self.v = vs if v > vs else (-vs if v < -vs else v)
 
     def _heat(self, i_sq: float) -> None:
         p = self.p

@@ -18,7 +18,7 @@ the bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal, Mapping, Sequence
 
 import numpy as np
@@ -162,6 +162,9 @@ class SimDriver(Driver):
         adc = options.adc
         self._lsb_v = 2.0 * adc.voltage_range_v / 2 ** adc.bits if adc.bits else 0.0
         self._lsb_i = 2.0 * adc.current_range_a / 2 ** adc.bits if adc.bits else 0.0
+        self._v_noise, self._i_noise = adc.voltage_noise_v, adc.current_noise_a
+        self._v_offset, self._i_offset = adc.voltage_offset_v, adc.current_offset_a
+        self._range_v, self._range_i = adc.voltage_range_v, adc.current_range_a
         self._rng = np.random.default_rng(options.seed)
         self._noise: list[float] = []
         self._noise_at = 0
@@ -200,17 +203,29 @@ class SimDriver(Driver):
         plants = self.plants
         if self.ticks:
             forces = self._forces()
+            cmds = self.commands
             for k, plant in enumerate(plants):
-                plant.step(self.commands[k], forces[k])
+                plant.step(cmds[k], forces[k])
         self.ticks += 1
-        adc = self.options.adc
         out = self.sample
+        noise = self._noise
+        at = self._noise_at
+        if at + 2 * len(plants) > len(noise):
+            noise = self._refill()
+            at = 0
+        sv, si, ov, oi = self._v_noise, self._i_noise, self._v_offset, self._i_offset
+        lv, li, rv, ri = self._lsb_v, self._lsb_i, self._range_v, self._range_i
         for k, plant in enumerate(plants):
-            v = plant.v + adc.voltage_offset_v + adc.voltage_noise_v * self._gauss()
-            i = plant.s[2] + adc.current_offset_a + adc.current_noise_a * self._gauss()
-            out[3 * k] = self._quantise(v, self._lsb_v, adc.voltage_range_v)
-            out[3 * k + 1] = self._quantise(i, self._lsb_i, adc.current_range_a)
+            v = plant.v + ov + sv * noise[at]
+            i = plant.s[2] + oi + si * noise[at + 1]
+            at += 2
+            if lv:                              # quantise, then clip at full scale
+                v = round(v / lv) * lv
+                i = round(i / li) * li
+            out[3 * k] = rv if v > rv else (-rv if v < -rv else v)
+            out[3 * k + 1] = ri if i > ri else (-ri if i < -ri else i)
             out[3 * k + 2] = plant.s[0]
+        self._noise_at = at
         return out
 
     def sense_spec(self, channel: str) -> SenseSpec:
@@ -223,26 +238,22 @@ class SimDriver(Driver):
         return {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
 
     # -- helpers -------------------------------------------------------------------------------
-    def _gauss(self) -> float:
-        at = self._noise_at
-        if at >= len(self._noise):
-            self._noise = self._rng.standard_normal(8192).tolist()
-            at = 0
-        self._noise_at = at + 1
-        return self._noise[at]
+    def _refill(self) -> list[float]:
+        """The next block of standard normals, drawn in bulk (one numpy call per 8192)."""
+        self._noise = self._rng.standard_normal(8192).tolist()
+        self._noise_at = 0
+        return self._noise
 
-    @staticmethod
-    def _quantise(value: float, lsb: float, full_scale: float) -> float:
-        if lsb:
-            value = round(value / lsb) * lsb
-        if value > full_scale:
-            return full_scale
-        if value < -full_scale:
-            return -full_scale
-        return value
+    def _gauss(self) -> float:
+        if self._noise_at >= len(self._noise):
+            self._refill()
+        self._noise_at += 1
+        return self._noise[self._noise_at - 1]
 
     def _forces(self) -> list[float]:
         forces = list(self.external_force)
+        if not (self._vib_b or self._pair):
+            return forces
         if self._vib_b:
             for k in range(len(forces)):
                 self._vib[k] = self._vib_a * self._vib[k] + self._vib_b * self._gauss()

@@ -20,7 +20,9 @@ import numpy as np
 
 from .errors import RecordingError
 
-SI_UNITS = {"t": "s", "v": "V", "i": "A", "x": "m"}
+#: base name -> SI unit; the recorder's own columns (vcmd.telemetry.AXIS_COLUMNS) included
+SI_UNITS = {"t": "s", "v": "V", "i": "A", "x": "m", "xhat": "m", "r": "m", "u": "A", "ff": "A",
+            "p": "A", "iterm": "A", "d": "A", "R": "ohm"}
 
 
 @dataclass

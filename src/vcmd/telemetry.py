@@ -17,6 +17,7 @@ time: the deadline matters more, and the count is reported).
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 from array import array
@@ -108,6 +109,7 @@ class Telemetry:
         self._lock = threading.Lock()      # serialises drains (writer thread vs final flush)
         self._thread: threading.Thread | None = None
         self.row = [0.0] * self.width      # scratch row the loop fills before push()
+        self._pack = struct.Struct(f"{self.width}d").pack_into
 
     # -- recording -----------------------------------------------------------------------------
     def record_to(self, path: str | None) -> None:
@@ -133,9 +135,7 @@ class Telemetry:
                 return
             while head - self.tail >= self.capacity:
                 time.sleep(0.0005)
-        w = self.width
-        o = (head % self.capacity) * w
-        self.buf[o:o + w] = array("d", self.row)
+        self._pack(self.buf, (head % self.capacity) * self.width * 8, *self.row)
         self.head = head + 1
 
     # -- consumer side (the writer thread) -----------------------------------------------------

@@ -133,10 +133,13 @@ class KalmanEstimator:
         self.r0 = coil.resistance_ohm
         self.inductance = coil.inductance_h
         F, B, K = self.d.F, self.d.B, self.d.K
-        self._phi = (F[0, 0], F[0, 1], F[1, 0], F[1, 1])
-        self._b = (B[0, 0], B[0, 1], B[1, 0], B[1, 1])
+        # plain floats: arithmetic on numpy scalars costs five times more per operation
+        self._phi = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1]))
+        self._b = tuple(float(v) for v in (B[0, 0], B[0, 1], B[1, 0], B[1, 1]))
         self._k = tuple(float(k) for k in K[:, 0])
         self.track = est.track_resistance
+        self._q_r = float(self.d.q_resistance)
+        self._sigma_r = float(self.d.resistance_innovation_var)
         self.v_offset = 0.0
         self.i_offset = 0.0
         self.innovation = 0.0
@@ -202,8 +205,8 @@ class KalmanEstimator:
             S = U0 - U2 + V3 * dt + c
             self.V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
             # scalar filter for dR on the bias-free innovation
-            m = self.p_dr + self.d.q_resistance
-            gain = m * S / (S * S * m + self.d.resistance_innovation_var)
+            m = self.p_dr + self._q_r
+            gain = m * S / (S * S * m + self._sigma_r)
             self.dr += gain * (r - S * self.dr)
             self.p_dr = (1.0 - gain * S) * m
             self.position = self.s[0] + self.V[0] * self.dr

@@ -1,0 +1,56 @@
+"""`vcmd estimate` refuses unusable recordings with one line that says why."""
+
+from __future__ import annotations
+
+import pytest
+
+from .conftest import CONFIG, run_cli
+
+GOOD = "t,v,i\n0,0,0\n0.0001,0.01,0.001\n0.0002,0.02,0.002\n"
+
+
+@pytest.mark.parametrize("text,words", [
+    ("", "empty"),
+    ("t,v\n0,0\n0.0001,0\n", "no column 'i'"),
+    ("t,v,i\n0,0,0\n0,0,0\n", "time does not increase"),
+    ("t,v,i\n0,0,0\n0.0001,nan,0\n0.0002,0,0\n", "non-number"),
+    ("t,v,i\n0,0,0\n0.0001,0,0\n0.0005,0,0\n0.0006,0,0\n", "gap in time"),
+    ("t,v,i\n", "no data rows"),
+    ("t,v_mV,i\n0,0,0\n0.0001,0,0\n", "not in SI units"),
+    ("t,v,i\n0,0\n0.0001,0,0\n", "not 3 numbers"),
+])
+def test_bad_recordings(tmp_path, text, words):
+    rec = tmp_path / "rec.csv"
+    rec.write_text(text)
+    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
+def test_plain_t_v_i_recording_works(tmp_path):
+    rec = tmp_path / "rec.csv"
+    rec.write_text(GOOD)
+    out = tmp_path / "o.csv"
+    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    lines = out.read_text().splitlines()
+    assert lines[0] == "t_s,x_m" and len(lines) == 4
+
+
+def test_partial_last_line_is_dropped(tmp_path):
+    rec = tmp_path / "rec.csv"
+    rec.write_text(GOOD + "0.0003,0.0")         # cut by a crash mid-line
+    out = tmp_path / "o.csv"
+    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "partial line" in proc.stderr
+    assert len(out.read_text().splitlines()) == 4
+
+
+def test_multi_axis_needs_axis(tmp_path):
+    rec = tmp_path / "rec.csv"
+    rec.write_text("t_s,x.v_V,x.i_A,y.v_V,y.i_A\n0,0,0,0,0\n0.0001,0,0,0,0\n")
+    proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
+    assert proc.returncode == 1 and "choose one with --axis" in proc.stderr

@@ -1,0 +1,132 @@
+"""The estimators against references that do not share their code."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vcmd.config import CoilConfig, EstimatorConfig, StageConfig
+from vcmd.estimators import BackEmfEstimator, KalmanEstimator
+from vcmd.estimators.kalman import reference_filter
+from vcmd.hal.plant import AxisPlant, PlantParams
+
+COIL = CoilConfig(resistance_ohm=9.1, inductance_h=0.0042, force_constant_n_per_a=8.81)
+BIFLEX = StageConfig(stiffness_n_per_m=3688.0, damping_n_s_per_m=3.91, mass_kg=6.335)
+DT = 1e-4
+
+
+def recorded_run(n: int, resistance_scale: float = 1.0, noise: tuple = (6e-4, 7.6e-5), seed: int = 3,
+                 amplitude_a: float = 0.3, frequency_hz: float = 1.0):
+    """(v, i, x_true) from the simulated plant driven by a sine current command."""
+    plant = AxisPlant(PlantParams(COIL.resistance_ohm * resistance_scale, COIL.inductance_h,
+                                  COIL.force_constant_n_per_a, BIFLEX.stiffness_n_per_m,
+                                  BIFLEX.damping_n_s_per_m, BIFLEX.mass_kg), DT)
+    rng = np.random.default_rng(seed)
+    out = np.zeros((n, 3))
+    for k in range(n):
+        t = k * DT
+        if k:
+            plant.step(amplitude_a * math.sin(2 * math.pi * frequency_hz * t) * min(1.0, t / 0.5), 0.0)
+        out[k] = (plant.v + noise[0] * rng.standard_normal(), plant.s[2] + noise[1] * rng.standard_normal(),
+                  plant.s[0])
+    return out
+
+
+@pytest.mark.parametrize("track", [True, False])
+def test_kalman_equals_filterpy_reference(track):
+    """The hand-written hot path is the filterpy KalmanFilter, to rounding (constant dR).
+
+    ``resistance_averaging_s = dt`` makes the dR filter take the innovations at their face
+    value, which is what the five-state filter does; the shipped default averages longer.
+    """
+    est_cfg = EstimatorConfig(track_resistance=track, resistance_drift_ohm_per_sqrt_s=0.0,
+                              resistance_averaging_s=DT)
+    data = recorded_run(6000, resistance_scale=1.02)
+    fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
+    kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
+    fast.update(*data[0, :2])
+    kf.x[:] = 0.0
+    kf.x[0, 0] = kf.x[2, 0] = fast.position
+    worst = 0.0
+    for k in range(1, len(data)):
+        v, i = data[k, :2]
+        x_fast = fast.update(v, i)
+        x_ref = step(kf, v, i, data[k - 1, 0], data[k - 1, 1])
+        worst = max(worst, abs(x_fast - x_ref))
+    assert worst < 1e-12                      # metres: equal to rounding
+    if track:
+        assert fast.resistance_ohm == pytest.approx(COIL.resistance_ohm + kf.x[4, 0], abs=1e-9)
+
+
+def test_kalman_with_random_walk_stays_close_to_reference():
+    est_cfg = EstimatorConfig(resistance_averaging_s=DT)
+    data = recorded_run(6000, resistance_scale=1.02)
+    fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
+    kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
+    fast.update(*data[0, :2])
+    kf.x[:] = 0.0
+    kf.x[0, 0] = kf.x[2, 0] = fast.position
+    diffs = [abs(fast.update(*data[k, :2]) - step(kf, *data[k, :2], *data[k - 1, :2])) for k in range(1, len(data))]
+    # Friedland's split is exact only for a constant dR; with dR a random walk it is an
+    # approximation that stays within a micrometre at worst and well under it on average
+    assert max(diffs) < 1e-6
+    assert np.sqrt(np.mean(np.square(diffs))) < 0.3e-6
+
+
+def test_kalman_beats_backemf_with_resistance_error():
+    data = recorded_run(30000, resistance_scale=1.02)
+    kal = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), DT, 6e-4, 7.6e-5)
+    bem = BackEmfEstimator(COIL, DT)
+    xk = np.array([kal.update(v, i) for v, i, _ in data])
+    xb = np.array([bem.update(v, i) for v, i, _ in data])
+    late = slice(5000, None)
+    err_k = np.sqrt(np.mean((xk[late] - data[late, 2]) ** 2))
+    err_b = np.sqrt(np.mean((xb[late] - data[late, 2]) ** 2))
+    assert err_k < 1e-6                       # under a micrometre with R 2 % off
+    assert err_b > 100e-6                     # the paper's eq. 3 drifts by hundreds of micrometres
+    assert kal.resistance_ohm == pytest.approx(9.1 * 1.02, rel=0.003)
+
+
+def test_backemf_is_exact_with_ideal_converters():
+    """Eq. 3, L term integrated exactly: on a smooth voltage drive (the paper's Simulink set-up,
+    integrated independently by solve_ivp) it has no drift when R is right."""
+    from vcmd.validation import voltage_driven_recording
+
+    rec = voltage_driven_recording(COIL, BIFLEX, rate_hz=1.0 / DT, duration_s=2.0, amplitude_v=2.0,
+                                   frequency_hz=1.0)
+    bem = BackEmfEstimator(COIL, DT)
+    x = np.array([bem.update(v, i) for v, i in zip(rec.v, rec.i)])
+    assert np.max(np.abs(x - rec.x)) < 0.01e-6
+
+
+def test_first_order_hold_removes_half_sample_lag():
+    """A ZOH of the current would lag by half a sample; the FOH prediction does not."""
+    from vcmd.model import discretise_foh, stage_matrices
+
+    a, b = stage_matrices(BIFLEX)
+    phi, g0, g1 = discretise_foh(a, b, DT)
+    # drive the model with a ramp in force: FOH must reproduce the exact continuous response
+    from scipy.linalg import expm
+    ramp = 1.0  # N/s
+    s = np.zeros(2)
+    for k in range(100):
+        s = phi @ s + g0[:, 0] * ramp * k * DT + g1[:, 0] * ramp * DT
+    n = 4
+    big = np.zeros((n, n))
+    big[:2, :2] = a
+    big[:2, 2] = b[:, 0]
+    big[2, 3] = 1.0
+    exact = expm(big * 100 * DT) @ np.array([0, 0, 0, ramp])
+    assert np.allclose(s, exact[:2], rtol=1e-9, atol=1e-18)
+
+
+def test_offsets_are_subtracted():
+    est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), DT, 6e-4, 7.6e-5)
+    est.set_offsets(0.002, 5e-5)
+    est.reset(0.002, 5e-5)
+    for _ in range(2000):
+        x = est.update(0.002, 5e-5)
+    assert abs(x) < 1e-9

@@ -1,0 +1,130 @@
+"""`vcmd run` end to end on the simulator, in virtual time."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vcmd import config, recording
+from vcmd.job import resolve_scan, run_job
+
+from .conftest import CONFIG, SMALL_XY, run_cli
+
+CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
+
+
+def test_circle_json_summary_and_accuracy(tmp_path):
+    proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", CIRCLE, "--duration", "10", "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)            # exactly one JSON object on stdout
+    for key in ("axes", "ticks", "overruns", "sim_time_s", "wall_time_s", "faults"):
+        assert key in summary
+    assert summary["faults"] == []
+    assert summary["ticks"] == int(round((10 + 0.05) * 10000))
+    for axis in ("x", "y"):
+        a = summary["axes"][axis]
+        for key in ("estimate_error_rms_m", "estimate_error_max_m", "tracking_error_rms_m",
+                    "tracking_error_max_m", "accuracy_percent"):
+            assert isinstance(a[key], float)
+        assert a["tracking_error_rms_m"] <= 5e-6     # the paper: 5-10 um on this path
+        assert a["accuracy_percent"] > 99.0
+
+
+def test_same_run_twice_gives_identical_recordings(tmp_path):
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    paths = [tmp_path / "a.csv", tmp_path / "b.csv"]
+    for p in paths:
+        run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 0.5), record=str(p))
+    a, b = (p.read_bytes() for p in paths)
+    assert len(a) > 100_000 and a == b
+
+
+def test_recording_is_complete_and_in_si(tmp_path):
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    out = tmp_path / "rec.csv"
+    result = run_job(cfg, resolve_scan(cfg, CIRCLE, 0.3), record=str(out))
+    rec = recording.read(out)
+    assert rec.columns[0] == "t_s"
+    assert "x.v_V" in rec.columns and "y.xhat_m" in rec.columns and "x.pterm_A" not in rec.columns
+    assert len(rec.data) == result.summary["ticks"] == result.summary["recorded_rows"]
+    t, dt = rec.time_axis()
+    assert dt == pytest.approx(1e-4)
+    enabled = rec.find("enabled", "x")
+    assert enabled[0] == 0.0 and enabled[-1] == 1.0     # starts disabled, enables after settle
+
+
+def test_start_is_smooth_and_bumpless(tmp_path):
+    """On enable the reference starts at the estimate: no jump in reference or command."""
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    out = tmp_path / "rec.csv"
+    run_job(cfg, resolve_scan(cfg, CIRCLE, 0.5), record=str(out))
+    rec = recording.read(out)
+    on = int(np.argmax(rec.find("enabled", "x") > 0.5))
+    r = rec.find("r", "x")
+    xhat = rec.find("xhat", "x")
+    u = rec.find("u", "x")
+    assert r[on] == pytest.approx(xhat[on], abs=1e-12)
+    assert np.max(np.abs(np.diff(r[on:on + 5]))) < 1e-12        # starts at rest: no velocity jump
+    assert np.max(np.abs(np.diff(r[on:on + 2000], 2))) < 5e-10  # nor an acceleration jump
+    assert np.max(np.abs(np.diff(u[on - 1:on + 50]))) < 5e-3    # no current kick
+
+
+def test_following_error_latches_and_zeroes_in_the_same_tick(write_config, tmp_path):
+    # a tiny following-error limit that the ramp-in will break
+    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.0000001", 1)
+    cfg = config.load(write_config(text))
+    out = tmp_path / "rec.csv"
+    result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 1.0), record=str(out))
+    assert not result.ok
+    fault = result.faults[0]
+    assert fault.axis == "x" and fault.cause == "following error"
+    rec = recording.read(out)
+    assert len(rec.data) == result.summary["ticks"]          # recording kept past the fault
+    tick = fault.tick
+    for axis in ("x", "y"):
+        u = rec.find("u", axis)
+        assert np.all(u[tick:] == 0.0)                        # zero from the fault tick on
+        assert np.all(rec.find("enabled", axis)[tick:] == 0.0)
+    assert np.any(rec.find("u", "x")[:tick] != 0.0)
+
+
+def test_fault_exit_code_and_message(write_config):
+    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.0000001", 1)
+    proc = run_cli("run", str(write_config(text)), "--scan", "sine:axis=x,amplitude=1mm,frequency=2Hz",
+                   "--duration", "1")
+    assert proc.returncode == 3
+    assert "FAULT axis x: following error" in proc.stdout
+
+
+@pytest.mark.parametrize("spec,words", [
+    ("circle:diameter=2mm", "missing parameter 'frequency'"),
+    ("circel:diameter=2mm,frequency=1Hz", "did you mean 'circle'"),
+    ("sine:axis=q,amplitude=1mm,frequency=1Hz", "not an axis"),
+    ("sine:amplitude=1Hz,frequency=1Hz", "expected a length"),
+    ("lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,fz=3Hz", "unknown parameter 'fz'"),
+])
+def test_bad_scan_spec_is_one_line(spec, words):
+    proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", spec)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
+def test_estimate_reproduces_the_live_estimate(tmp_path):
+    """`vcmd estimate` on a `vcmd run` recording gives back the loop's own xhat, bit for bit."""
+    rec_path = tmp_path / "rec.csv"
+    proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz",
+                   "--duration", "0.5", "--record", str(rec_path))
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "x.csv"
+    proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec_path), "--axis", "y", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    live = recording.read(rec_path)
+    offline = recording.read(out)
+    assert offline.columns == ["t_s", "x_m"]
+    assert len(offline.data) == len(live.data)
+    # v and i went through the CSV at 9 significant digits: agreement to 0.01 nm is that rounding
+    np.testing.assert_allclose(offline.data[:, 1], live.find("xhat", "y"), rtol=0, atol=1e-11)
