@@ -202,10 +202,15 @@ class SimDriver(Driver):
     def read(self) -> list[float]:
         plants = self.plants
         if self.ticks:
-            forces = self._forces()
             cmds = self.commands
-            for k, plant in enumerate(plants):
-                plant.step(cmds[k], forces[k])
+            if self._vib_b or self._pair:
+                forces = self._forces()
+                for k, plant in enumerate(plants):
+                    plant.step(cmds[k], forces[k])
+            else:
+                ext = self.external_force
+                for k, plant in enumerate(plants):
+                    plant.step(cmds[k], ext[k])
         self.ticks += 1
         out = self.sample
         noise = self._noise
@@ -251,13 +256,13 @@ class SimDriver(Driver):
         return self._noise[self._noise_at - 1]
 
     def _forces(self) -> list[float]:
+        """External force per channel: what tests inject, ground vibration, XY coupling."""
         forces = list(self.external_force)
-        if not (self._vib_b or self._pair):
-            return forces
         if self._vib_b:
+            a, b, vib = self._vib_a, self._vib_b, self._vib
             for k in range(len(forces)):
-                self._vib[k] = self._vib_a * self._vib[k] + self._vib_b * self._gauss()
-                forces[k] += self._vib[k]
+                vib[k] = a * vib[k] + b * self._gauss()
+                forces[k] += vib[k]
         if self._pair:
             kx, ky = self._pair
             kc = self.options.xy_coupling_n_per_m

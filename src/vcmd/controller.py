@@ -33,6 +33,7 @@ from .telemetry import AXIS_COLUMNS, Telemetry
 from .trajectory import AxisTrajectory, Scan
 
 _DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
+_WIDTH = len(AXIS_COLUMNS)
 
 
 class Axis:
@@ -62,8 +63,9 @@ class Axis:
         self.trajectory: AxisTrajectory | None = None
         self.r = 0.0
         self.u = 0.0
-        self.ff = 0.0
         self.xhat = 0.0
+        self.sense_index = 0                   # set by the Controller
+        self.drive_commands: list[float] = []  # the drive device's command buffer
         # offsets are averaged over the latest stretch spent disabled
         self.off_n = 0
         self.off_v = 0.0
@@ -86,7 +88,11 @@ class Controller:
         self.by_name = {a.name: a for a in self.axes}
         self._device_list = list(self.devices.values())
         self._commands = {id(d): [0.0] * len(d.bound) for d in self._device_list}
-        self._samples: dict[int, list[float]] = {}
+        self._device_commands = [(d, self._commands[id(d)]) for d in self._device_list]
+        self._samples: list[list[float]] = [[math.nan] * (3 * len(d.bound)) for d in self._device_list]
+        for axis in self.axes:
+            axis.sense_index = self._device_list.index(axis.sense)
+            axis.drive_commands = self._commands[id(axis.drive)]
         self._settle_ticks = int(round(config.loop.settle_s / self.dt))
         #: called with each new Fault (the daemon logs them; tests watch them)
         self.on_fault: Callable[[Fault], None] | None = None
@@ -150,9 +156,7 @@ class Controller:
         return [self.by_name[n] for n in names]
 
     def _last_reading(self, axis: Axis) -> tuple[float, float]:
-        s = self._samples.get(id(axis.sense))
-        if s is None:
-            return 0.0, 0.0
+        s = self._samples[axis.sense_index]
         k = 3 * axis.sense_slot
         return s[k], s[k + 1]
 
@@ -174,82 +178,90 @@ class Controller:
 
     # -- the tick ------------------------------------------------------------------------------
     def tick(self) -> None:
+        """One control period. Cheap by construction: plain floats, no allocation but the row."""
         t = self.n * self.dt
+        faults = self.supervisor.faults
+        faults_before = len(faults)
         samples = self._samples
-        faults_before = len(self.supervisor.faults)
-        for dev in self._device_list:
+        for k, dev in enumerate(self._device_list):
             try:
-                samples[id(dev)] = dev.read()
+                samples[k] = dev.read()
             except DriverError as err:
-                samples[id(dev)] = [math.nan] * (3 * len(dev.bound))
-                cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
-                for axis in self.axes:
-                    if axis.sense is dev and not any(f.axis == axis.name and f.cause == cause
-                                                     for f in self.supervisor.faults):
-                        self.trip(axis.name, cause, str(err))
+                samples[k] = [math.nan] * (3 * len(dev.bound))
+                self._driver_fault(dev, err)
         row = self.telemetry.row
         row[0] = t
-        width = len(AXIS_COLUMNS)
         base = 1
         for axis in self.axes:
-            s = samples[id(axis.sense)]
+            s = samples[axis.sense_index]
             k = 3 * axis.sense_slot
             v, i, x_true = s[k], s[k + 1], s[k + 2]
             est = axis.est
-            valid = math.isfinite(v) and math.isfinite(i) and abs(v) < axis.v_range and abs(i) < axis.i_range
-            if valid:
+            # a NaN fails every comparison, so this one test also catches NaN and inf
+            if -axis.v_range < v < axis.v_range and -axis.i_range < i < axis.i_range:
                 xhat = est.update(v, i)
+                valid = True
             else:
-                # never feed a bad sample to the estimator: hold the last estimate
-                xhat = est.position if est.started else 0.0
-                cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) \
-                    else "reading out of range"
-                if not self._has_fault(axis.name, cause):
-                    self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
+                xhat = est.position if est.started else 0.0   # never feed a bad sample
+                valid = False
+                self._bad_reading(axis, v, i)
             axis.xhat = xhat
             if axis.enabled:
                 r, rd, rdd = axis.trajectory.at(t)
                 i_max = axis.i_max
                 ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
-                u = ff + axis.pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
+                pid = axis.pid
+                u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
                 u = i_max if u > i_max else (-i_max if u < -i_max else u)
-                axis.r, axis.ff, axis.u = r, ff, u
-                if abs(r - xhat) > axis.follow_max:
+                if not -axis.follow_max <= r - xhat <= axis.follow_max:
                     self.trip(axis.name, "following error",
                               f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
+                row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, pid.p, pid.i, pid.d, est.resistance_ohm,
+                                       1.0)
             else:
-                axis.r, axis.ff, axis.u = xhat, 0.0, 0.0
+                r = xhat
+                u = 0.0
                 if valid:
                     axis.off_n += 1
                     axis.off_v += v
                     axis.off_i += i
-            if not (axis.x_low <= xhat <= axis.x_high) and not self._has_fault(axis.name, "position limit"):
-                self.trip(axis.name, "position limit",
-                          f"xhat = {xhat * 1e3:.4f} mm outside [{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm")
-            self._commands[id(axis.drive)][axis.drive_slot] = axis.u
-            pid = axis.pid
-            row[base] = v
-            row[base + 1] = i
-            row[base + 2] = x_true
-            row[base + 3] = xhat
-            row[base + 4] = axis.r
-            row[base + 5] = axis.u
-            row[base + 6] = axis.ff
-            row[base + 7] = pid.p if axis.enabled else 0.0
-            row[base + 8] = pid.i if axis.enabled else 0.0
-            row[base + 9] = pid.d if axis.enabled else 0.0
-            row[base + 10] = getattr(est, "resistance_ohm", math.nan)
-            row[base + 11] = 1.0 if axis.enabled else 0.0
-            base += width
-        if len(self.supervisor.faults) != faults_before:
-            # a trip anywhere this tick: what every axis recorded must be what was sent, zero
+                row[base:base + 12] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
+                                       0.0)
+            axis.r = r
+            axis.u = u
+            if not axis.x_low <= xhat <= axis.x_high:
+                self._position_fault(axis, xhat)
+            axis.drive_commands[axis.drive_slot] = u
+            base += _WIDTH
+        if len(faults) != faults_before:
+            # a trip anywhere this tick: every output is zero in this very tick, and the
+            # recording says so
             for k in range(len(self.axes)):
-                row[1 + k * width + 5] = 0.0
-                row[1 + k * width + 11] = 0.0
-        for dev in self._device_list:
-            dev.write(self._commands[id(dev)])
+                row[k * _WIDTH + 6] = 0.0
+                row[k * _WIDTH + 12] = 0.0
+            for _, commands in self._device_commands:
+                for k in range(len(commands)):
+                    commands[k] = 0.0
+        for dev, commands in self._device_commands:
+            dev.write(commands)
         self.telemetry.push()
         self.n += 1
+
+    def _driver_fault(self, dev: Driver, err: DriverError) -> None:
+        cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
+        for axis in self.axes:
+            if axis.sense is dev and not self._has_fault(axis.name, cause):
+                self.trip(axis.name, cause, str(err))
+
+    def _bad_reading(self, axis: Axis, v: float, i: float) -> None:
+        cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) else "reading out of range"
+        if not self._has_fault(axis.name, cause):
+            self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
+
+    def _position_fault(self, axis: Axis, xhat: float) -> None:
+        if not self._has_fault(axis.name, "position limit"):
+            self.trip(axis.name, "position limit",
+                      f"xhat = {xhat * 1e3:.4f} mm outside [{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm")
 
     def _has_fault(self, axis: str, cause: str) -> bool:
         return any(f.axis == axis and f.cause == cause for f in self.supervisor.faults)
