@@ -49,7 +49,7 @@ class RealClock:
 
     realtime = True
 
-    def __init__(self, dt: float, spin_s: float = 0.0002):
+    def __init__(self, dt: float, spin_s: float = 0.00005):
         self.dt = dt
         self.spin_s = spin_s
         self.t0 = time.monotonic()

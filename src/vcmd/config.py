@@ -124,7 +124,9 @@ class RealtimeConfig:
     priority: int = bounds(ge=0, le=99, default=80, doc="SCHED_FIFO priority; 0 = do not ask")
     lock_memory: bool = True
     timer_slack_ns: int = bounds(ge=1, le=10_000_000, default=1)
-    spin_s: float = bounds(ge=0, le=0.01, default=0.0002, doc="busy-wait the last stretch before a deadline")
+    spin_s: float = bounds(ge=0, le=0.01, default=0.00005,
+                           doc="busy-wait the last stretch before a deadline (keep it well under a period:
+                               a SCHED_FIFO thread that spins all the time is throttled by the kernel)")
 
 
 @dataclass(frozen=True)

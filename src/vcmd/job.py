@@ -16,18 +16,54 @@ recording shows what the stage did, then stops.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Callable
 
 from .clock import SchedulingReport, apply_realtime, make_clock, release_realtime
-from .config import Config
+from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
 from .telemetry import Telemetry
 from .trajectory import Scan, parse_scan
 
 AFTER_FAULT_S = 0.2
+#: how long another Python thread may hold the GIL before the loop can take it back
+REALTIME_SWITCH_INTERVAL_S = 0.0002
 DEFAULT_SCAN = "hold"
+
+
+class DevicePacedClock:
+    """Real time paced by a device's own sample clock (a board streaming one frame per tick).
+
+    Such a device's ``read()`` blocks until its next frame, so that read *is*
+    the wait. Sleeping to host deadlines as well would make two free-running
+    clocks fight: the board's crystal and CLOCK_MONOTONIC differ by tens of
+    ppm, so frames would either pile up (stale samples, a delay that grows
+    for the whole run) or arrive ever later than the host's deadlines
+    (overruns that are not the host's fault). A tick's lateness is how long
+    its frame had already waited when the loop came for it, which the device
+    measures. Once a device stops pacing (its link failed), the clock falls
+    back to host deadlines so the after-fault recording keeps its rate.
+    """
+
+    realtime = True
+
+    def __init__(self, dt: float, devices: list):
+        self.dt = dt
+        self.devices = devices
+        self._fallback = None
+
+    def start(self) -> None:
+        self._fallback = None
+
+    def wait(self, n: int) -> float:
+        if self._fallback is None:
+            if all(d.pacing for d in self.devices):
+                return max(d.frame_lateness_s() for d in self.devices)
+            self._fallback = make_clock(False, self.dt, RealtimeConfig())
+            self._fallback.t0 = time.monotonic() - n * self.dt
+        return self._fallback.wait(n)
 
 
 @dataclass
@@ -56,7 +92,8 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     devices = build_devices(config)
     telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / dt), lossless=virtual)
     controller = Controller(config, devices, telemetry)
-    clock = make_clock(virtual, dt, config.loop.realtime)
+    paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
+    clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
     sched = SchedulingReport(policy="virtual time")
     settle = int(round(config.loop.settle_s / dt))
     total = settle + int(round(scan.duration_s / dt))
@@ -71,9 +108,15 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             dev.open()
             opened.append(dev)
         telemetry.record_to(record)
-        telemetry.start()
         if not virtual:
+            # before the writer thread starts, so it inherits the policy: a writer left at
+            # SCHED_OTHER holding the GIL behind other processes would stall the loop
+            # (priority inversion through the GIL)
             sched = apply_realtime(config.loop.realtime)
+            switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+            telemetry.chunk_rows = 256
+        telemetry.start()
         clock.start()
         n = 0
         while n < stop_at:
@@ -102,6 +145,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             dev.close()
         if not virtual:
             release_realtime(sched)
+            sys.setswitchinterval(switch_interval)
     wall = time.perf_counter() - wall0
     sim_time = controller.n * dt
     summary = {
@@ -124,6 +168,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         "recording": record,
         "recorded_rows": telemetry.rows_recorded,
         "faults": [f.as_dict() for f in controller.faults],
+        "devices": {name: dev.status() for name, dev in devices.items()},
         "interrupted": interrupted,
     }
     return JobResult(summary=summary, faults=list(controller.faults))

@@ -109,6 +109,8 @@ class Telemetry:
         self._lock = threading.Lock()      # serialises drains (writer thread vs final flush)
         self._thread: threading.Thread | None = None
         self.row = [0.0] * self.width      # scratch row the loop fills before push()
+        #: rows per drain: small in real time, so the writer holds the GIL only briefly
+        self.chunk_rows = 4096
         self._pack = struct.Struct(f"{self.width}d").pack_into
 
     # -- recording -----------------------------------------------------------------------------
@@ -149,11 +151,11 @@ class Telemetry:
                 self._stop.wait(0.01)
         self.drain()
 
-    def drain(self, max_rows: int = 4096) -> int:
-        """Consume up to ``max_rows`` rows; return how many."""
+    def drain(self, max_rows: int | None = None) -> int:
+        """Consume up to ``max_rows`` rows (default ``chunk_rows``); return how many."""
         with self._lock:
             tail, head = self.tail, self.head
-            n = min(head - tail, max_rows)
+            n = min(head - tail, max_rows or self.chunk_rows)
             if n <= 0:
                 return 0
             start = tail % self.capacity
