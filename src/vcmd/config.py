@@ -125,8 +125,8 @@ class RealtimeConfig:
     lock_memory: bool = True
     timer_slack_ns: int = bounds(ge=1, le=10_000_000, default=1)
     spin_s: float = bounds(ge=0, le=0.01, default=0.00005,
-                           doc="busy-wait the last stretch before a deadline (keep it well under a period:
-                               a SCHED_FIFO thread that spins all the time is throttled by the kernel)")
+                           doc="busy-wait before a deadline; keep it well under a period (a SCHED_FIFO "
+                               "thread that always spins is throttled by the kernel)")
 
 
 @dataclass(frozen=True)
