@@ -10,6 +10,7 @@ a fault latched; 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
@@ -17,6 +18,10 @@ import sys
 from ..errors import VcmdError
 
 EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
+
+#: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
+#: ``add_parser(subparsers)`` that sets ``func`` through ``set_defaults``
+COMMAND_MODULES = ("identify", "plot")
 
 EPILOG = """\
 examples:
@@ -73,13 +78,24 @@ def _parser() -> argparse.ArgumentParser:
     est.add_argument("recording")
     est.add_argument("--axis", help="which axis (needed when the recording has several)")
     est.add_argument("-o", "--output", required=True, metavar="OUT.csv")
+    run.set_defaults(func=cmd_run)
+    check.set_defaults(func=cmd_check)
+    est.set_defaults(func=cmd_estimate)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"vcmd.cli.cmd_{name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"vcmd.cli.cmd_{name}":
+                raise
+            continue
+        module.add_parser(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "check": cmd_check, "estimate": cmd_estimate}[args.command](args)
+        return args.func(args)
     except VcmdError as err:
         print(f"vcmd: error: {err}", file=sys.stderr)
         return EXIT_INPUT
