@@ -128,3 +128,25 @@ def test_estimate_reproduces_the_live_estimate(tmp_path):
     assert len(offline.data) == len(live.data)
     # v and i went through the CSV at 9 significant digits: agreement to 0.01 nm is that rounding
     np.testing.assert_allclose(offline.data[:, 1], live.find("xhat", "y"), rtol=0, atol=1e-11)
+
+
+def test_open_loop_excitation_drives_the_current(tmp_path):
+    """Commissioning hook: an axis driven open loop gets exactly its excitation, clamped."""
+    from vcmd.controller import Controller, build_devices
+    from vcmd.telemetry import Telemetry
+
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    devices = build_devices(cfg)
+    tel = Telemetry(list(cfg.axes), 10000, lossless=False)
+    ctl = Controller(cfg, devices, tel)
+    for d in devices.values():
+        d.open()
+    for _ in range(600):
+        ctl.tick()
+    ctl.enable(["x"])
+    ctl.set_excitation("x", lambda t: 0.1 if t < 0.1 else 5.0)
+    for _ in range(1000):
+        ctl.tick()
+    assert ctl.by_name["x"].u == cfg.axes["x"].limits.current_a          # clamped
+    assert devices["plant"].plants[0].current_a == pytest.approx(2.0, rel=0.01)
+    assert not ctl.faults

@@ -64,6 +64,8 @@ class Axis:
         self.r = 0.0
         self.u = 0.0
         self.xhat = 0.0
+        #: open-loop current command ``f(t) -> A`` replacing PID + feedforward (commissioning)
+        self.excitation: Callable[[float], float] | None = None
         self.sense_index = 0                   # set by the Controller
         self.drive_commands: list[float] = []  # the drive device's command buffer
         # offsets are averaged over the latest stretch spent disabled
@@ -137,6 +139,17 @@ class Controller:
         for name, traj in scan.start(self.t, positions).items():
             self.by_name[name].trajectory = traj
 
+    def set_excitation(self, name: str, excitation: Callable[[float], float] | None) -> None:
+        """Drive axis ``name`` open loop with ``excitation(t)`` [A], or back to closed loop (None).
+
+        Going back to closed loop restarts the PID bumplessly from the present estimate.
+        """
+        axis = self._select([name])[0]
+        axis.excitation = excitation
+        if excitation is None and axis.enabled:
+            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            axis.pid.reset(axis.xhat)
+
     def clear_faults(self) -> list[Fault]:
         """Reset latched faults. Every axis stays disabled."""
         for axis in self.axes:
@@ -206,7 +219,15 @@ class Controller:
                 valid = False
                 self._bad_reading(axis, v, i)
             axis.xhat = xhat
-            if axis.enabled:
+            if axis.enabled and axis.excitation is not None:
+                # open loop: commissioning tests drive the current themselves (no PID, no
+                # following error; every other protection stays armed)
+                i_max = axis.i_max
+                u = axis.excitation(t)
+                u = i_max if u > i_max else (-i_max if u < -i_max else u)
+                r = xhat
+                row[base:base + 12] = (v, i, x_true, xhat, r, u, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm, 1.0)
+            elif axis.enabled:
                 r, rd, rdd = axis.trajectory.at(t)
                 i_max = axis.i_max
                 ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
