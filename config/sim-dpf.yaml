@@ -14,7 +14,7 @@ devices:
     stage: dpf
     seed: 1
     amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}
-    adc: {bits: 16, voltage_range_v: 20.0, current_range_a: 2.5,
+    adc: {bits: 16, voltage_range_v: 25.0, current_range_a: 2.5,
           voltage_noise_v: 0.0006, current_noise_a: 0.000076,
           voltage_offset_v: 0.002, current_offset_a: 0.00005}
 

@@ -16,7 +16,7 @@ devices:
     amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}
     adc:                    # 16-bit converters with about 1 LSB of noise
       bits: 16
-      voltage_range_v: 20.0
+      voltage_range_v: 25.0    # covers the amplifier supply: a clipped reading is a fault
       current_range_a: 2.5
       voltage_noise_v: 0.0006
       current_noise_a: 0.000076

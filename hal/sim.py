@@ -51,7 +51,7 @@ class AmplifierOptions:
 @dataclass(frozen=True)
 class AdcOptions:
     bits: int = bounds(ge=0, le=32, default=16, doc="0 = ideal, unquantised converters")
-    voltage_range_v: float = bounds(gt=0, le=1e4, default=20.0, doc="full scale is +-range")
+    voltage_range_v: float = bounds(gt=0, le=1e4, default=25.0, doc="full scale is +-range; keep it above the supply")
     current_range_a: float = bounds(gt=0, le=1e3, default=2.5)
     voltage_noise_v: float = bounds(ge=0, le=10, default=0.0006, doc="1-sigma, about 1 LSB at 16 bits")
     current_noise_a: float = bounds(ge=0, le=10, default=0.000076)

@@ -95,7 +95,7 @@ def test_sim_readings_are_quantised_and_offset(write_config):
     dev = SimDriver(cfg.devices["plant"].options, ["x", "y"], dt=1e-4)
     dev.open()
     v0 = [dev.read()[0] for _ in range(2000)]
-    lsb = 40.0 / 2 ** 16
+    lsb = 2 * cfg.devices["plant"].options.adc.voltage_range_v / 2 ** 16
     assert all(abs(v / lsb - round(v / lsb)) < 1e-9 for v in v0)
     assert np.mean(v0) == pytest.approx(0.002, abs=lsb)        # the configured offset
     dev.write([1.0, 1.0])

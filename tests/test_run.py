@@ -144,9 +144,16 @@ def test_open_loop_excitation_drives_the_current(tmp_path):
     for _ in range(600):
         ctl.tick()
     ctl.enable(["x"])
-    ctl.set_excitation("x", lambda t: 0.1 if t < 0.1 else 5.0)
+    ctl.set_excitation("x", lambda t: 0.2)
     for _ in range(1000):
         ctl.tick()
+    assert ctl.by_name["x"].u == 0.2
+    assert devices["plant"].plants[0].current_a == pytest.approx(0.2, rel=0.01)
+    ctl.set_excitation("x", lambda t: 5.0)
+    ctl.tick()
     assert ctl.by_name["x"].u == cfg.axes["x"].limits.current_a          # clamped
-    assert devices["plant"].plants[0].current_a == pytest.approx(2.0, rel=0.01)
+    ctl.set_excitation("x", None)                                         # back to closed loop
+    held = ctl.by_name["x"].xhat
+    ctl.tick()
+    assert ctl.by_name["x"].r == held                                     # bumpless: holds where it was
     assert not ctl.faults
