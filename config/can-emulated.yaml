@@ -1,0 +1,74 @@
+# The biflex XY stage of config/sim-xy.yaml behind two emulated CiA 402 current amplifiers
+# (nodes 5 and 6) on python-can's `virtual` bus. The can402 driver starts the emulated drives
+# itself (`emulate: true`), so this runs anywhere python-can and canopen are installed:
+#
+#   vcmd run config/can-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10
+#
+# Every key is in SI units and names its unit.
+
+loop:
+  # 1 kHz: what a 1 Mbit/s bus carries for two drives (SYNC + 2 RPDO + 2 TPDO ~ 490 bit per cycle,
+  # about half the bus) - the same rate as config/can-bench.yaml, so this config is what the
+  # bench will do, not what a Python loop on a virtual bus could do.
+  rate_hz: 1000
+  # Virtual time, in lockstep: each emulated drive advances its plant one period per SYNC, so the
+  # run is repeatable and faster than real time. The drives' watchdogs still run on the wall clock,
+  # which a loop running faster than real time always satisfies.
+  clock: virtual
+  settle_s: 0.05
+
+devices:
+  amps:
+    driver: can402
+    interface: virtual
+    channel: vcmd-can-emulated
+    bitrate: 1000000
+    nodes: {x: 5, y: 6}            # vcmd channel -> CANopen node id
+    host_node_id: 127              # the id of the heartbeat the drives consume
+    # the drives' objects (the defaults, written out): 16-bit converter codes and a uA target
+    current_actual: {index: 0x2100, subindex: 0, type: int16, scale_a_per_count: 7.62939453125e-05}
+    voltage_actual: {index: 0x2101, subindex: 0, type: int16, scale_v_per_count: 0.0006103515625}
+    target_current: {index: 0x2102, subindex: 0, type: int32, scale_a_per_count: 1.0e-06}
+    current_limit_a: 2.0
+    # In lockstep the host waits for the drive, not for a deadline: a generous TPDO wait keeps a
+    # busy machine from looking like a late drive. Watchdogs a little looser than on the bench
+    # for the same reason.
+    tpdo_timeout_s: 0.05
+    sync_timeout_s: 0.05
+    drive_heartbeat_consumer_s: 0.1
+    heartbeat_timeout_s: 0.1
+    emulate: true
+    emulation:                     # the true plant behind the drives, as in config/sim-xy.yaml
+      stage: biflex-xy
+      seed: 1
+      amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}
+      converters:
+        voltage_noise_v: 0.0006
+        current_noise_a: 0.000076
+        voltage_offset_v: 0.002
+        current_offset_a: 0.00005
+
+# The model vcmd controls with: what commissioning measured (here, the paper's figures).
+# The PID gains are config/sim-xy.yaml's (tuned at 10 kHz); at 1 kHz with the bus's one period of
+# transport delay they still track a 2 mm circle to about 1 um. Resistance tracking is off: at
+# <= 2 kHz the Kalman filter's R estimate runs away during the start-up move (reported; on the
+# simulator too, see the note in the can402 report), and the emulated coil does not heat.
+axes:
+  x:
+    coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
+    stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
+    sense: {device: amps, channel: x}
+    drive: {device: amps, channel: x}
+    estimator: {kind: kalman, track_resistance: false}
+    pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
+    limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
+  y:
+    coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
+    stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
+    sense: {device: amps, channel: y}
+    drive: {device: amps, channel: y}
+    estimator: {kind: kalman, track_resistance: false}
+    pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
+    limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
+
+scan: circle:diameter=2mm,frequency=0.15Hz
