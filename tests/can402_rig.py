@@ -1,0 +1,75 @@
+"""A test rig for ``can402``: config/can-emulated.yaml on a private virtual bus, ticked by hand.
+
+Every rig gets its own virtual channel, so tests cannot hear each other's
+frames. The control loop is the real :class:`~vcmd.controller.Controller`,
+so a fault is latched, zeroed and disabled exactly as ``vcmd run`` does it.
+"""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import yaml
+
+from vcmd.config import loads
+from vcmd.controller import Controller, build_devices
+from vcmd.telemetry import Telemetry
+from vcmd.trajectory import parse_scan
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "config" / "can-emulated.yaml"
+
+#: tighter wall-clock limits than the shipped config, so the tests of real-time faults are short
+FAST = {"tpdo_timeout_s": 0.02, "heartbeat_timeout_s": 0.03, "drive_heartbeat_period_s": 0.005,
+        "sync_timeout_s": 0.03, "drive_heartbeat_consumer_s": 0.05}
+
+
+def config_text(**amps) -> str:
+    data = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))
+    data["devices"]["amps"]["channel"] = f"vcmd-test-{uuid.uuid4().hex[:12]}"
+    data["devices"]["amps"].update(amps)
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+class Rig:
+    def __init__(self, **amps):
+        self.config = loads(config_text(**{**FAST, **amps}))
+        self.devices = build_devices(self.config)
+        self.drv = self.devices["amps"]
+        self.telemetry = Telemetry(list(self.config.axes), 1024, lossless=False)
+        self.ctl = Controller(self.config, self.devices, self.telemetry)
+        self.settle = int(round(self.config.loop.settle_s / self.config.dt))
+
+    def __enter__(self) -> "Rig":
+        self.drv.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.ctl.disable()
+        self.drv.close()
+
+    def drive(self, channel: str):
+        return self.drv.rack.by_node(self.drv.options.nodes[channel])
+
+    def node(self, channel: str):
+        return next(n for n in self.drv._nodes if n.channel == channel)
+
+    def run(self, ticks: int) -> None:
+        for _ in range(ticks):
+            self.ctl.tick()
+
+    def start(self, ticks: int = 200) -> None:
+        """Settle, enable, start the circle and run until both coils carry current."""
+        self.run(self.settle)
+        self.ctl.enable()
+        self.ctl.start_scan(parse_scan("circle:diameter=2mm,frequency=0.15Hz", list(self.config.axes)))
+        self.run(ticks)
+
+    def ticks_to_fault(self, limit: int = 1000) -> int:
+        """Tick until a fault latches; return how many reads it took (1 = the very next one)."""
+        for k in range(1, limit + 1):
+            self.ctl.tick()
+            if self.ctl.faults:
+                return k
+        raise AssertionError(f"no fault within {limit} ticks")
