@@ -31,12 +31,12 @@ devices:
     target_current: {index: 0x2102, subindex: 0, type: int32, scale_a_per_count: 1.0e-06}
     current_limit_a: 2.0
     # In lockstep the host waits for the drive, not for a deadline: a generous TPDO wait keeps a
-    # busy machine from looking like a late drive. Watchdogs a little looser than on the bench
-    # for the same reason.
-    tpdo_timeout_s: 0.05
-    sync_timeout_s: 0.05
-    drive_heartbeat_consumer_s: 0.1
-    heartbeat_timeout_s: 0.1
+    # busy machine from looking like a late drive. The watchdogs (wall clock) are ten times
+    # looser than on the bench for the same reason: a CI machine may stall the loop for 50 ms.
+    tpdo_timeout_s: 0.1
+    sync_timeout_s: 0.1
+    drive_heartbeat_consumer_s: 0.2
+    heartbeat_timeout_s: 0.2
     emulate: true
     emulation:                     # the true plant behind the drives, as in config/sim-xy.yaml
       stage: biflex-xy

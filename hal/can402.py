@@ -200,6 +200,9 @@ class Can402Driver(Driver):
     # -- the driver contract ---------------------------------------------------------------------
     def open(self) -> None:
         o = self.options
+        self._nodes = [_Node(ch, o.nodes[ch], o) for ch in self.bound]     # nothing kept from a last run
+        self._problems = []
+        self.tick = 0
         try:
             self._bus = can.Bus(interface=o.interface, channel=o.channel, bitrate=o.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as err:
@@ -472,8 +475,9 @@ class Can402Driver(Driver):
         for index, sub, fmt, value, what in settings:
             self._sdo_write(node, index, sub, fmt, value, what)
         for index in (0x1402, 0x1403, 0x1801, 0x1802, 0x1803):   # other PDOs off, where they exist
+            base = 0x200 if index < 0x1800 else 0x180                   # predefined COB-IDs
             try:
-                sdo.download(index, 1, struct.pack("<I", 0x80000000 | (0x100 * (index & 3) + 0x180 + nid)))
+                sdo.download(index, 1, struct.pack("<I", 0x80000000 | (base + 0x100 * (index & 0xFF) + nid)))
             except SdoAbortedError as err:
                 if err.code not in (0x06020000, 0x06090011):
                     raise DriverError(f"node {nid} ({node.channel}): cannot switch PDO 0x{index:04X} off: "
@@ -569,9 +573,13 @@ class _Node:
 
     # -- frames in -------------------------------------------------------------------------------
     def on_nmt_state(self, state: int, clock: float | None = None) -> None:
-        """Heartbeat or boot-up (canopen's thread at start-up, the loop's poll afterwards)."""
+        """Heartbeat or boot-up (canopen's thread at start-up, the loop's poll afterwards).
+
+        Only a heartbeat arms (and feeds) the loss check; a boot-up is not one.
+        """
         self.nmt_state = state
-        self.last_heartbeat = time.monotonic() if clock is None else clock
+        if state != 0:
+            self.last_heartbeat = time.monotonic() if clock is None else clock
         if state == 0:
             self.booted.set()
         elif state == 5:
@@ -654,7 +662,7 @@ class _Node:
         if self.last_heartbeat is not None:
             age = now - self.last_heartbeat
             if age > self.hb_timeout_s:
-                drv._problem(LinkLost, f"{label}: heartbeat lost (none for {age * 1e3:.0f} ms, "
+                drv._problem(LinkLost, f"{label}: heartbeat lost (none for {age * 1e3:.1f} ms, "
                                        f"limit {self.hb_timeout_s * 1e3:g} ms)")
                 self.last_heartbeat = None         # re-armed by the next heartbeat
             elif self.nmt_state not in (5, None):

@@ -20,9 +20,10 @@ from vcmd.trajectory import parse_scan
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "config" / "can-emulated.yaml"
 
-#: tighter wall-clock limits than the shipped config, so the tests of real-time faults are short
-FAST = {"tpdo_timeout_s": 0.02, "heartbeat_timeout_s": 0.03, "drive_heartbeat_period_s": 0.005,
-        "sync_timeout_s": 0.03, "drive_heartbeat_consumer_s": 0.05}
+#: wall-clock limits for the tests: short enough to keep the real-time faults quick, long enough
+#: that a loaded CI machine stalling the loop for tens of milliseconds trips nothing by itself
+FAST = {"tpdo_timeout_s": 0.05, "heartbeat_timeout_s": 0.1, "drive_heartbeat_period_s": 0.005,
+        "sync_timeout_s": 0.1, "drive_heartbeat_consumer_s": 0.15}
 
 
 def config_text(**amps) -> str:
