@@ -103,6 +103,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     opened = []
     interrupted = False
     wall0 = time.perf_counter()
+    switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
     try:
         for dev in devices.values():
             dev.open()
