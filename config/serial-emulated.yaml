@@ -1,0 +1,87 @@
+# The paper's biflex XY stage (section 4) behind an ADC/DAC board on a serial link - here the board
+# emulator on a pty, with the same simulated plant as config/sim-xy.yaml behind its converters:
+#
+#   python -m vcmd.hal.serial_board &          # makes /tmp/vcmd-board0 (the url below)
+#   vcmd run config/serial-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10 --json
+#
+# This runs in real time: the board's sample clock paces the loop (one frame per period).
+# The protocol is in docs/serial-protocol.md; config/serial-bench.yaml is the real-hardware version.
+
+loop:
+  rate_hz: 2000             # the board streams at this rate; measured to hold with no overruns here
+  settle_s: 0.05            # held disabled at start while the converters' offsets are averaged
+
+devices:
+  board:
+    driver: serial_adc
+    url: /tmp/vcmd-board0   # the emulator's default --link; on a bench: /dev/serial/by-id/...
+    write_timeout_s: 0.1          # a write blocked this long is a lost link
+    command_timeout_s: 0.1        # the board zeroes its DACs if the host is quiet this long
+    frame_deadline_periods: 100   # no byte for 100 sample periods (50 ms): DAQ timeout (a fault).
+                                  # A pty, unlike a USB or UART link, passes every write through a kernel
+                                  # worker thread; on a busy machine that stalls for 10-50 ms at times
+                                  # (measured on the 2-CPU dev VM), so 2 periods would trip on them.
+                                  # On a bench with a real board use 2-3 (config/serial-bench.yaml).
+    max_bad_frames: 8             # this many bad frames in a row: frame error (a fault)
+    max_sequence_gap: 4           # up to 4 lost frames in a row are interpolated and counted
+    channels:
+      x:
+        voltage_adc: 0
+        current_adc: 1
+        dac: 0
+        encoder: 0                # the emulated validation encoder, 1 nm per count
+        encoder_m_per_count: 1.0e-9
+        voltage_range_v: 25.0     # the board's full scale: a reading there trips
+        current_range_a: 2.5
+        voltage_noise_v: 0.00064  # 1-sigma incl. quantisation: 0.6 mV noise + 16-bit LSB / sqrt(12)
+        current_noise_a: 0.000079
+        amplifier: {gain_a_per_v: 0.5, offset_a: 0.0, limit_a: 2.0}
+      y:
+        voltage_adc: 2
+        current_adc: 3
+        dac: 1
+        encoder: 1
+        encoder_m_per_count: 1.0e-9
+        voltage_range_v: 25.0
+        current_range_a: 2.5
+        voltage_noise_v: 0.00064
+        current_noise_a: 0.000079
+        amplifier: {gain_a_per_v: 0.5, offset_a: 0.0, limit_a: 2.0}
+
+  # Not used by vcmd: the plant the emulator puts behind the board's converters when started with
+  # --config config/serial-emulated.yaml (without --config it uses these same values built in).
+  emulated-plant:
+    driver: sim
+    stage: biflex-xy
+    seed: 1
+    amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}
+    adc:
+      bits: 16
+      voltage_range_v: 25.0   # covers the amplifier supply: a clipped reading is a fault
+      current_range_a: 2.5
+      voltage_noise_v: 0.0006
+      current_noise_a: 0.000076
+      voltage_offset_v: 0.002
+      current_offset_a: 0.00005
+    vibration: {force_rms_n: 0.0005, bandwidth_hz: 20.0}
+
+# The model vcmd controls with (as in config/sim-xy.yaml).
+axes:
+  x:
+    coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
+    stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
+    sense: {device: board, channel: x}
+    drive: {device: board, channel: x}
+    estimator: {kind: kalman, voltage_noise_v: 0.01}   # see the note at the top
+    pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
+    limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
+  y:
+    coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
+    stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
+    sense: {device: board, channel: y}
+    drive: {device: board, channel: y}
+    estimator: {kind: kalman, voltage_noise_v: 0.01}   # see the note at the top
+    pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
+    limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
+
+scan: circle:diameter=2mm,frequency=0.15Hz

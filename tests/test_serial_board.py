@@ -1,0 +1,247 @@
+"""serial_adc against its board emulator over a real pty: no mock of pyserial anywhere.
+
+Each test starts ``python -m vcmd.hal.serial_board`` on a link of its own,
+runs ``vcmd run`` as a separate process (as a user would, and so that it can
+be SIGKILLed), and reads the emulator's JSON-line events to see what reached
+the board's DACs and when. Times are CLOCK_MONOTONIC, shared by both processes.
+
+These run in real time, so their bounds are wide and honest: what is asserted
+is what the design promises (trip latency in sample periods, the board's own
+watchdog), not how fast this machine happens to be today.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("serial")
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The stall test checks the promise "a stall trips within 3 sample periods" with the deadline at
+#: 2 periods. It runs at a rate whose period is longer than the pty's own delivery stalls on a busy
+#: CI machine (10-50 ms, a kernel worker thread), so that only the injected stall can trip it.
+STALL_RATE_HZ = 40.0
+CONFIG = ROOT / "config" / "serial-emulated.yaml"
+RUN = [sys.executable, "-m", "vcmd.cli.main", "run"]
+
+
+class Emulator:
+    """The board emulator as a subprocess, with its events collected by a reader thread."""
+
+    def __init__(self, link: Path, *args: str):
+        self.link = link
+        self.events: list[dict] = []
+        self._new: queue.Queue = queue.Queue()
+        self.proc = subprocess.Popen([sys.executable, "-m", "vcmd.hal.serial_board", "--link", str(link), *args],
+                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        threading.Thread(target=self._read, daemon=True).start()
+        self.wait_for("ready", timeout=20)
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            ev = json.loads(line)
+            self.events.append(ev)
+            self._new.put(ev)
+
+    def wait_for(self, name: str, timeout: float, where=lambda ev: True) -> dict:
+        for ev in self.events:
+            if ev["event"] == name and where(ev):
+                return ev
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"no {name!r} event from the emulator within {timeout} s; "
+                                     f"events: {[e['event'] for e in self.events]}; "
+                                     f"stderr: {self.proc.stderr.read() if self.proc.poll() is not None else ''}")
+            try:
+                ev = self._new.get(timeout=left)
+            except queue.Empty:
+                continue
+            if ev["event"] == name and where(ev):
+                return ev
+
+    def find(self, name: str) -> list[dict]:
+        return [e for e in self.events if e["event"] == name]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture
+def board(tmp_path):
+    started = []
+
+    def start(*args: str) -> Emulator:
+        emu = Emulator(tmp_path / "board0", *args)
+        started.append(emu)
+        return emu
+
+    yield start
+    for emu in started:
+        emu.stop()
+
+
+def make_config(tmp_path: Path, link: Path, rate_hz: float | None = None, axes: dict | None = None,
+                **board_options) -> Path:
+    """config/serial-emulated.yaml pointed at ``link``, with some keys changed."""
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["devices"]["board"]["url"] = str(link)
+    cfg["devices"]["board"].update(board_options)
+    if rate_hz is not None:
+        cfg["loop"]["rate_hz"] = rate_hz
+    for axis in cfg["axes"].values():
+        for section, keys in (axes or {}).items():
+            axis[section].update(keys)
+    path = tmp_path / "serial.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def run_host(config: Path, scan: str, duration: float, timeout: float = 60) -> tuple[int, dict | None, str]:
+    out = subprocess.run(RUN + [str(config), "--scan", scan, "--duration", str(duration), "--json"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    summary = json.loads(out.stdout) if out.stdout.strip() else None
+    return out.returncode, summary, out.stderr
+
+
+def report(name: str, **figures) -> None:
+    """Print the measured figures (pytest -s shows them; -rA keeps them in the summary)."""
+    print(f"\n[{name}] " + ", ".join(f"{k}={v}" for k, v in figures.items()))
+
+
+# -- the tests -----------------------------------------------------------------------------------
+def test_emulated_config_is_what_the_emulator_assumes_by_default():
+    from vcmd.config import load
+    from vcmd.hal import serial_board
+
+    cfg = load(CONFIG)
+    board = cfg.devices["board"].options
+    assert board.url == serial_board.DEFAULT_LINK
+    assert cfg.devices["emulated-plant"].options == serial_board.DEFAULT_PLANT
+    for name, wire in serial_board.DEFAULT_WIRING.items():
+        c = board.channels[name]
+        assert (c.voltage_adc, c.current_adc, c.dac, c.encoder, c.encoder_m_per_count, c.amplifier) == \
+            (wire.voltage_adc, wire.current_adc, wire.dac, wire.encoder, wire.encoder_m_per_count, wire.amplifier)
+
+
+def test_byte_corruption_is_survived_counted_and_accurate(board, tmp_path):
+    emu = board("--corrupt-rate", "1e-3", "--seed", "7")
+    rc, s, err = run_host(make_config(tmp_path, emu.link), "circle:diameter=2mm,frequency=0.15Hz", 4.0)
+    assert rc == 0 and s is not None, err
+    assert s["faults"] == []
+    dev = s["devices"]["board"]
+    report("corruption 1e-3/byte", rate_hz=s["rate_hz"], ticks=s["ticks"], frames_good=dev["frames_good"],
+           frames_bad=dev["frames_bad"], frames_lost=dev["frames_lost"],
+           track_rms_um={k: round(a["tracking_error_rms_m"] * 1e6, 3) for k, a in s["axes"].items()},
+           overruns=s["overruns"])
+    # 35-byte frames at 1e-3 per byte: about 3.5 % of frames hit; all must be seen and counted
+    sent = dev["frames_good"] + dev["frames_lost"]
+    assert 0.01 * sent < dev["frames_bad"] < 0.08 * sent
+    assert dev["frames_lost"] > 0 and dev["frames_interpolated"] == dev["frames_lost"]
+    for name, a in s["axes"].items():
+        assert a["tracking_error_rms_m"] <= 5e-6, name
+        assert a["estimate_error_rms_m"] <= 5e-6, name
+
+
+def test_dropped_bytes_are_survived_and_counted(board, tmp_path):
+    emu = board("--drop-rate", "1e-3", "--seed", "3")
+    rc, s, err = run_host(make_config(tmp_path, emu.link), "circle:diameter=2mm,frequency=0.15Hz", 1.5)
+    assert rc == 0 and s is not None, err
+    dev = s["devices"]["board"]
+    report("drops 1e-3/byte", frames_bad=dev["frames_bad"], frames_lost=dev["frames_lost"])
+    assert s["faults"] == [] and dev["frames_bad"] > 0
+    for a in s["axes"].values():
+        assert a["tracking_error_rms_m"] <= 5e-6
+
+
+def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_path):
+    rate = STALL_RATE_HZ
+    emu = board("--stall-after", "0.6")
+    # the 10 kHz PID gains are not for 40 Hz: feedforward alone moves the stage (the trip is the point)
+    config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=2.0,
+                         axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
+                               "limits": {"following_error_m": 0.005}})
+    rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+    assert rc == 3, err                                     # ran, then a fault latched
+    stall = emu.wait_for("stall", timeout=1)
+    zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["t"] >= stall["t"])
+    causes = {f["cause"] for f in s["faults"]}
+    assert "daq timeout" in causes, s["faults"]
+    latency = zero["since_stall_periods"]
+    report("stall", rate_hz=rate, trip_to_dacs_zero_periods=round(latency, 2),
+           host_detect_periods=round(s["devices"]["board"]["fault_latency_periods"], 2))
+    assert any(zero["codes_before"].values())               # the DACs were driving, then went to zero
+    assert zero["reason"] == "host OUTPUTS(0)"
+    assert latency < 3.0
+
+
+def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(board, tmp_path):
+    emu = board("--disconnect-after", "0.6")
+    config = make_config(tmp_path, emu.link)
+    rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
+    rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+    assert rc == 3, err
+    gone = emu.wait_for("disconnect", timeout=1)
+    zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["reason"] == "disconnect")
+    assert any(zero["codes_before"].values())
+    assert {f["cause"] for f in s["faults"]} >= {"link lost"}
+    host_trip = s["devices"]["board"]["fault_time_monotonic_s"]
+    latency = (host_trip - gone["t"]) * rate
+    report("disconnect", rate_hz=rate, host_trip_after_close_periods=round(latency, 2))
+    assert 0 <= latency < 3.0
+
+
+def test_wrong_protocol_version_is_refused_at_connect(board, tmp_path):
+    emu = board("--protocol-version", "2")
+    t0 = time.monotonic()
+    rc, s, err = run_host(make_config(tmp_path, emu.link), "hold", 1.0)
+    assert rc == 1
+    assert "speaks serial protocol version 2, this vcmd speaks version 1" in err
+    assert time.monotonic() - t0 < 10
+    assert emu.find("hello")[0]["accepted"] is False
+    assert not emu.find("streaming") and not emu.find("outputs")   # nothing was started or enabled
+
+
+def test_board_command_timeout_zeroes_the_dacs_when_the_host_is_sigkilled(board, tmp_path):
+    emu = board()
+    config = make_config(tmp_path, emu.link)
+    host = subprocess.Popen(RUN + [str(config), "--scan", "circle:diameter=2mm,frequency=0.15Hz",
+                                   "--duration", "30", "--json"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        emu.wait_for("outputs", timeout=20, where=lambda e: e["enabled"])
+        time.sleep(0.7)                                       # well into the circle: currents flowing
+        assert host.poll() is None, host.stderr.read()
+        host.send_signal(signal.SIGKILL)                      # no finally, no disable(): only the board is left
+        killed = time.monotonic()
+        host.wait(timeout=5)
+        trip = emu.wait_for("command_timeout", timeout=3)
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+    zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["reason"] == "command timeout")
+    limit = yaml.safe_load(config.read_text())["devices"]["board"]["command_timeout_s"]
+    report("SIGKILL", command_timeout_s=limit, quiet_s=round(trip["quiet_s"], 4),
+           kill_to_zero_s=round(zero["t"] - killed, 4), codes_before=zero["codes_before"])
+    assert any(zero["codes_before"].values())
+    assert limit <= trip["quiet_s"] < limit + 0.5
+    assert zero["t"] - killed < limit + 0.5
