@@ -146,7 +146,7 @@ class SerialAdcDriver(Driver):
         self._replies: dict[int, tuple[int, int]] = {}
         self.counters = {"frames_good": 0, "frames_bad": 0, "frames_lost": 0, "frames_interpolated": 0,
                          "frames_unexpected": 0, "late_reads": 0,
-                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "writes": 0}
+                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "writes": 0, "writes_superseded": 0}
         self.fault_time_s: float | None = None  # CLOCK_MONOTONIC when the link failure was found
         self.fault_latency_periods: float | None = None
 
@@ -491,8 +491,16 @@ class SerialAdcDriver(Driver):
 
     # -- outputs ---------------------------------------------------------------------------------
     def write(self, amps: Sequence[float]) -> None:
-        """Send one SET_DAC (this also feeds the board's command timeout)."""
+        """Send one SET_DAC (this also feeds the board's command timeout).
+
+        Skipped while newer samples are already queued (catching up after the link delivered a
+        burst): the board latches only the newest code at its next sample edge, so a command
+        computed from a stale sample would be overwritten before it acted.
+        """
         if self._ser is None or self._failed is not None:
+            return
+        if self._pending:
+            self.counters["writes_superseded"] += 1
             return
         entries = []
         for a, (dac, vpc, cmin, cmax, amp) in zip(amps, self._dac):

@@ -454,31 +454,41 @@ def _emitter(stream):
     return emit
 
 
+#: further behind its sample grid than this, the emulator gives up catching up and resynchronises
+GIVE_UP_S = 0.1
+
+
 def run(board: Board, link: PtyLink, emit, *, stop: Callable[[], bool] = lambda: False) -> None:
-    """The firmware's main loop: absolute sample deadlines, host bytes handled as they come."""
+    """The firmware's main loop: absolute sample deadlines, host bytes handled as they come.
+
+    Like a hardware timer, the sample grid never slips: if the process was not scheduled in time
+    it catches up by sampling the missed periods back to back (flagging SAMPLE_OVERRUN), so the
+    board's clock keeps the configured rate on average and the plant's time stays exact.
+    """
     next_t = time.monotonic()
     period = board.period
     while not stop():
         now = time.monotonic()
         wait = next_t - now
+        ready, _, _ = select.select([link.master], [], [], wait if wait > 0 else 0)
+        if ready:
+            data = link.read()
+            if data:
+                for frame in board.receive(data, time.monotonic()):
+                    link.send(frame)
         if wait > 0:
-            ready, _, _ = select.select([link.master], [], [], wait)
-            if ready:
-                data = link.read()
-                if data:
-                    for frame in board.receive(data, time.monotonic()):
-                        link.send(frame)
             continue
         if board.period != period:           # CONFIGURE changed the rate: restart the clock
             period = board.period
             next_t = now
+        if now - next_t > period:
+            board.overrun = True
+            board.counts["overruns"] += 1
         frame = board.tick(now)
         if frame is not None:
             link.send(frame)
         next_t += period
-        if now - next_t > 2 * period:        # hopelessly behind: resynchronise and say so
-            board.overrun = True
-            board.counts["overruns"] += 1
+        if now - next_t > GIVE_UP_S:
             next_t = now + period
         f = board.faults
         if board.started_at is not None and f.disconnect_after_s is not None \
