@@ -70,7 +70,7 @@ class EstimatorConfig:
                                         doc="RMS of unmodelled force (ground vibration, cable drag)")
     disturbance_bandwidth_hz: float = bounds(gt=0, le=1e5, default=50.0,
                                              doc="bandwidth of that unmodelled force")
-    resistance_drift_ohm_per_sqrt_s: float = bounds(ge=0, le=100, default=0.02,
+    resistance_drift_ohm_per_sqrt_s: float = bounds(ge=0, le=100, default=0.05,
                                                     doc="random-walk rate of R (coil heating)")
     resistance_averaging_s: float = bounds(gt=0, le=1000, default=1.0,
                                            doc="time over which the R estimate averages innovations")

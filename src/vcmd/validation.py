@@ -30,10 +30,13 @@ class Reference:
 
 def voltage_driven_recording(coil: CoilConfig, stage: StageConfig, *, rate_hz: float, duration_s: float,
                              amplitude_v: float, frequency_hz: float, ramp_s: float = 0.0,
+                             delay_s: float = 0.0,
                              resistance: Callable[[float], float] | None = None,
                              force: Callable[[float], float] | None = None,
                              rtol: float = 1e-11, atol: float = 1e-15) -> Reference:
-    """Sample ``v, i, x`` of a coil driven by ``v(t) = A sin(2 pi f t)`` (smoothly ramped in).
+    """Sample ``v, i, x`` of a coil driven by ``v(t) = A sin(2 pi f (t - delay))`` from ``delay_s`` on.
+
+    Before ``delay_s`` the coil is undriven (v = 0) and the stage at rest: a quiet lead-in.
 
     ``resistance(t)`` lets R drift during the run (coil heating); ``force(t)``
     adds an external force (ground vibration).
@@ -43,6 +46,9 @@ def voltage_driven_recording(coil: CoilConfig, stage: StageConfig, *, rate_hz: f
     w = 2.0 * math.pi * frequency_hz
 
     def volts(t):
+        t -= delay_s
+        if t <= 0.0:
+            return 0.0
         env = 1.0
         if ramp_s > 0 and t < ramp_s:
             s = t / ramp_s
@@ -57,8 +63,10 @@ def voltage_driven_recording(coil: CoilConfig, stage: StageConfig, *, rate_hz: f
 
     n = int(round(duration_s * rate_hz)) + 1
     t = np.arange(n) / rate_hz
+    # DOP853's dense output (7th order) samples between its own steps; the step may not
+    # straddle the start of the drive, where the voltage has a kink
     sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, 0.0, 0.0], method="DOP853", t_eval=t, rtol=rtol, atol=atol,
-                    max_step=1.0 / rate_hz)
+                    max_step=max(delay_s, 1.0 / rate_hz) if delay_s else 0.05 / max(frequency_hz, 1e-3))
     if not sol.success:
         raise RuntimeError(f"solve_ivp failed: {sol.message}")
     v = np.array([volts(tt) for tt in t])
