@@ -152,13 +152,18 @@ class SerialAdcDriver(Driver):
 
     # -- connect ---------------------------------------------------------------------------------
     def open(self) -> None:
-        """Open the port, handshake, read identity and scaling, configure, start streaming."""
+        """Open the port, handshake, read identity and scaling, configure. Outputs stay off.
+
+        Streaming starts at the first read(), so no stale frames queue while the job gets ready.
+        Calling open() again after a failure is the (manual) reconnection.
+        """
         try:
             import serial
         except ModuleNotFoundError as err:
             raise DriverError("the serial_adc driver needs pyserial; install it with: "
                               "pip install 'vcmd[serial]'") from err
         opt = self.options
+        self._close_port()
         self._reset_stream()
         try:
             self._ser = serial.serial_for_url(opt.url, baudrate=opt.baudrate, exclusive=True,
@@ -237,13 +242,10 @@ class SerialAdcDriver(Driver):
                     raise DriverError(f"channel {name}: {key} {index} does not exist on {where} "
                                       f"(it has {have})")
             va, ia = adc[c.voltage_adc], adc[c.current_adc]
-            v_fs = c.voltage_scale_v_per_v * max(abs(va.offset_v + va.volts_per_count * va.min_count),
-                                                 abs(va.offset_v + va.volts_per_count * va.max_count))
-            i_fs = c.current_scale_a_per_v * max(abs(ia.offset_v + ia.volts_per_count * ia.min_count),
-                                                 abs(ia.offset_v + ia.volts_per_count * ia.max_count))
-            # a saturated converter reads as the configured range, so the supervisor trips on it
-            v_sat = c.voltage_range_v if math.isfinite(c.voltage_range_v) else v_fs
-            i_sat = c.current_range_a if math.isfinite(c.current_range_a) else i_fs
+            # a saturated converter reads as the configured range (or as infinity without one),
+            # so the supervisor trips on it instead of trusting a clipped value
+            v_sat = c.voltage_range_v
+            i_sat = c.current_range_a
             enc = None
             if c.encoder is not None:
                 enc = enc_slot
