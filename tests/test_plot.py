@@ -335,3 +335,21 @@ def test_without_matplotlib_the_error_says_what_to_install(xy_run, tmp_path):
     done = python(code)
     one_line_error(done, "install vcmd[plot]")
     assert not (tmp_path / "f.png").exists()
+
+
+def test_disabled_spans_are_what_is_greyed():
+    t = np.arange(10) * 0.1
+    on = np.array([0, 0, 1, 1, 1, 0, 0, 1, 1, 0], dtype=bool)
+    assert plot.disabled_spans(on, t) == [pytest.approx((0.0, 0.2)), pytest.approx((0.5, 0.7)),
+                                          pytest.approx((0.9, 0.9))]
+    assert plot.disabled_spans(np.ones(5, dtype=bool), t[:5]) == []
+
+
+def test_from_zero_shows_the_settle_time_greyed(xy_run):
+    rec = recording.read(xy_run[0])
+    fig = plot.figure(rec, t_from=0.0)
+    top = fig.axes[0]
+    assert top.get_xlim()[0] == pytest.approx(0.0)
+    assert len(top.patches) == 1                     # the disabled settle span before enabling
+    assert "(enabled part)" not in fig._suptitle.get_text()
+    assert fig.stats["x"].samples == 5000            # statistics still only on enabled rows

@@ -112,12 +112,11 @@ class AxisData:
     i: np.ndarray | None = None      # coil current [A]
     enabled: np.ndarray | None = None
     columns: list[str] = field(default_factory=list)    # the recording's names for them
+    present: frozenset = frozenset()     # which of x, xhat, r, v, i hold at least one number
 
     @property
     def label(self) -> str:
         return self.name or "position"
-
-    present: frozenset = frozenset()     # the columns above that hold at least one number
 
     def has(self, name: str) -> bool:
         return name in self.present
@@ -201,7 +200,10 @@ def statistics(a: AxisData, rows: slice | np.ndarray = slice(None)) -> Stats:
 
 
 def faults(enabled: np.ndarray | None, t: np.ndarray) -> Faults:
-    """Rows where ``enabled`` drops from 1 to 0: a trip (a normal end stops recording while enabled)."""
+    """Rows where ``enabled`` (the 0/1 column, or booleans) drops to 0 while the recording goes on.
+
+    That is a trip: a normal end stops recording while still enabled.
+    """
     out = Faults()
     if enabled is None:
         return out
@@ -291,7 +293,9 @@ def _title(a: AxisData, s: Stats) -> str:
         return name
     line = " · ".join(parts) + " (rms / max)"
     if s.accuracy_percent is not None:
-        name += f"     accuracy {s.accuracy_percent:.2f} %"
+        # below 0 the error exceeds the amplitude: a percentage would only mislead
+        name += (f"     accuracy {s.accuracy_percent:.2f} %" if s.accuracy_percent >= 0 else
+                 "     accuracy: none (error larger than the amplitude)")
     return f"{name}\n{line}"
 
 
@@ -320,11 +324,21 @@ def _stats_box(ax, rms: float | None, peak: float | None) -> None:
             bbox=dict(boxstyle="round,pad=0.25", fc="white", ec="0.7", alpha=0.85))
 
 
-def _mark_faults(ax, fl: Faults, t_end: float, *, label: bool) -> None:
-    for k, tf in enumerate(fl.times_s):
+def disabled_spans(on: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
+    """The time spans where ``on`` is False, as (start, end) pairs: the grey in the time panels."""
+    if on.all():
+        return []
+    edges = np.flatnonzero(np.diff(on.astype(np.int8))) + 1
+    bounds = np.concatenate(([0], edges, [len(on)]))
+    return [(float(t[b0]), float(t[min(b1, len(t) - 1)])) for b0, b1 in zip(bounds[:-1], bounds[1:])
+            if not on[b0]]
+
+
+def _mark(ax, fl: Faults, spans: list[tuple[float, float]], *, label: bool) -> None:
+    for t0, t1 in spans:
+        ax.axvspan(t0, t1, color="0.5", alpha=0.12, lw=0, zorder=0)
+    for tf in fl.times_s:
         ax.axvline(tf, color=C_FAULT, lw=1.2, zorder=5)
-        nxt = fl.times_s[k + 1] if k + 1 < len(fl.times_s) else t_end
-        ax.axvspan(tf, nxt, color="0.5", alpha=0.12, lw=0, zorder=0)
         if label:
             ax.annotate(f" fault: disabled at {tf:.4f} s", (tf, 1.0), xycoords=("data", "axes fraction"),
                         va="top", ha="left", fontsize=8, color=C_FAULT, zorder=6)
@@ -346,6 +360,7 @@ def _time_column(fig, spec, col: int, a: AxisData, t: np.ndarray, rows: slice, s
         return np.where(on, c, np.nan) if enabled_only else c
 
     x, xhat, r = cut(a.x), cut(a.xhat), cut(a.r, enabled_only=True)
+    spans = disabled_spans(on, tw)
     axes = []
     for k, panel in enumerate(panels):
         ax = fig.add_subplot(sub[k, 0], sharex=axes[0] if axes else None)
@@ -386,7 +401,7 @@ def _time_column(fig, spec, col: int, a: AxisData, t: np.ndarray, rows: slice, s
         if panel.endswith("error"):
             ax.axhline(0.0, color="0.3", lw=0.6, zorder=1)
             ax.set_ymargin(0.3)      # headroom, so the rms/max box never hides a peak
-        _mark_faults(ax, fl, float(tw[-1]), label=(k == 0))
+        _mark(ax, fl, spans, label=(k == 0))
         if k < len(panels) - 1:
             ax.tick_params(labelbottom=False)
         axes.append(ax)
@@ -436,20 +451,20 @@ def _xy_column(fig, spec, col: int, ax_a: AxisData, ax_b: AxisData, rows: slice,
     if est is not None:
         path.plot(est[0][pick] * MM, est[1][pick] * MM, color=C_EST, lw=1.0, ls=(0, (2, 1.5)),
                   label="estimate", zorder=4)
+    where = pair("x") or pair("xhat")
     for k in fl.rows:
-        if rows.start <= k < rows.stop:
-            src = pair("x") or pair("xhat")
-            if src is not None:
-                j = k - rows.start
-                path.plot(src[0][j] * MM, src[1][j] * MM, marker="X", ms=9, color=C_FAULT,
-                          ls="none", zorder=6, label="fault")
+        if where is not None and rows.start <= k < rows.stop:
+            j = k - rows.start
+            path.plot(where[0][j] * MM, where[1][j] * MM, marker="X", ms=9, color=C_FAULT,
+                      ls="none", zorder=6, label="fault")
     path.set_aspect("equal", adjustable="datalim")
     path.set_xlabel(f"{names[0]} [mm]")
     path.set_ylabel(f"{names[1]} [mm]")
     path.grid(True, lw=0.4, alpha=0.5)
     acc = [s.accuracy_percent for s in stats if s.accuracy_percent is not None]
     path.set_title(f"XY path\n{names[0]} against {names[1]}"
-                   + (f", accuracy {min(acc):.2f} % (worse axis)" if len(acc) == 2 else ""),
+                   + (f", accuracy {min(acc):.2f} % (worse axis)" if len(acc) == 2 and min(acc) >= 0
+                      else ""),
                    fontsize=9.5, loc="left")
 
     cloud = fig.add_subplot(sub[1, 0])
@@ -483,7 +498,7 @@ def _xy_column(fig, spec, col: int, ax_a: AxisData, ax_b: AxisData, rows: slice,
     return [path, cloud]
 
 
-def _legend(fig, data: list[AxisData], fl: Faults) -> None:
+def _legend(fig, data: list[AxisData], fl: Faults, any_disabled: bool) -> None:
     """One legend for the figure: the colours mean the same in every panel."""
     from matplotlib.lines import Line2D
 
@@ -498,7 +513,10 @@ def _legend(fig, data: list[AxisData], fl: Faults) -> None:
     if fl.times_s:
         handles.append(Line2D([], [], color=C_FAULT, lw=1.2, marker="X", ms=7,
                               label="fault: outputs disabled"))
-        handles.append(Line2D([], [], color="0.6", lw=0.8, label="disabled, stage free"))
+    if any_disabled:
+        from matplotlib.patches import Patch
+
+        handles.append(Patch(color="0.5", alpha=0.25, label="disabled (stage free)"))
     if len(handles) > 1 or fl.times_s:
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9,
                    frameon=False)
@@ -516,6 +534,8 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
     ``axis`` picks one axis (default: all). ``xy`` adds the XY path; by
     default it is drawn when exactly two axes are plotted. ``t_from``/``t_to``
     [s] choose the window; by default it is the enabled part of the run.
+    The statistics behind the titles are left on the figure as ``fig.stats``
+    (axis name -> :class:`Stats`), for scripts that want the numbers too.
     """
     Figure = require_matplotlib()
     check_dpi(dpi)
@@ -532,7 +552,7 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
         names = [None]
     data = [axis_data(rec, n) for n in names]
     if xy is None:
-        xy = len(data) == 2
+        xy = len(data) == 2 and any(data[0].has(c) and data[1].has(c) for c in ("x", "xhat", "r"))
     elif xy and len(data) != 2:
         if axis is not None:
             raise VcmdError(f"--xy needs two axes, and --axis {axis} picks one: leave out --axis")
@@ -541,13 +561,13 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
     if xy and not any(data[0].has(c) and data[1].has(c) for c in ("x", "xhat", "r")):
         raise VcmdError(f"{rec.path}: no position columns on both axes for an XY path")
 
-    enabled = None
+    enabled = None          # any plotted axis enabled (they are enabled and tripped together)
     for a in data:
         if a.enabled is not None:
             e = a.enabled > 0.5
             enabled = e if enabled is None else (enabled | e)
-    rows = window(t, None if enabled is None else enabled.astype(float), t_from, t_to, rec.path)
-    fl = faults(None if enabled is None else enabled.astype(float), t)
+    rows = window(t, enabled, t_from, t_to, rec.path)
+    fl = faults(enabled, t)
     stats = [statistics(a, rows) for a in data]
 
     ncols = len(data) + (1 if xy else 0)
@@ -562,7 +582,7 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
         _time_column(fig, spec, k, a, t, rows, stats[k], fl, bins)
     if xy:
         _xy_column(fig, spec, len(data), data[0], data[1], rows, fl, stats)
-    _legend(fig, data, fl)
+    _legend(fig, data, fl, any_disabled=enabled is not None and not enabled[rows].all())
 
     dt = _sample_period(t)
     rate = f", {1.0 / dt:,.0f} Hz" if dt > 0 and math.isfinite(dt) else ""
