@@ -15,13 +15,15 @@ devices:
   board:
     driver: serial_adc
     url: /tmp/vcmd-board0   # the emulator's default --link; on a bench: /dev/serial/by-id/...
-    write_timeout_s: 0.1          # a write blocked this long is a lost link
-    command_timeout_s: 0.1        # the board zeroes its DACs if the host is quiet this long
-    frame_deadline_periods: 100   # no byte for 100 sample periods (50 ms): DAQ timeout (a fault).
-                                  # A pty, unlike a USB or UART link, passes every write through a kernel
-                                  # worker thread; on a busy machine that stalls for 10-50 ms at times
-                                  # (measured on the 2-CPU dev VM), so 2 periods would trip on them.
-                                  # On a bench with a real board use 2-3 (config/serial-bench.yaml).
+    # The three timeouts below are set for a pty on a shared machine, not for a bench. A pty passes
+    # every write through a kernel worker thread, and on a busy machine that thread is not
+    # scheduled for a while: on the 2-CPU dev VM, under a load average of 3-8 from other jobs, the
+    # link went silent for 10-50 ms several times a minute and once for 207 ms (in both directions),
+    # measured with `vcmd run --json` -> devices.board.max_silence_periods. At 2 periods (the
+    # bench value, config/serial-bench.yaml) those stalls would trip every run here.
+    write_timeout_s: 0.5          # a write blocked this long is a lost link
+    command_timeout_s: 0.5        # the board zeroes its DACs if the host is quiet this long
+    frame_deadline_periods: 1000  # no byte for 1000 sample periods (0.5 s): DAQ timeout (a fault)
     max_bad_frames: 8             # this many bad frames in a row: frame error (a fault)
     max_sequence_gap: 4           # up to 4 lost frames in a row are interpolated and counted
     channels:

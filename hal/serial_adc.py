@@ -138,6 +138,9 @@ class SerialAdcDriver(Driver):
         self._ref = (0.0, 0)                    # (arrival time, sample index) of a frame seen arrive
         self._drained_at = 0.0                  # when the port was last seen empty
         self._max_silence_s = 0.0               # longest time without a byte, to choose the deadline by
+        self._returned_at = 0.0                 # when read() last returned
+        self._busy_sum = self._busy_max = 0.0
+        self._busy_n = 0
         self._index = 0                         # unwrapped index of the latest sample
         self._last_byte_t = 0.0
         self._first_read = True
@@ -146,7 +149,8 @@ class SerialAdcDriver(Driver):
         self._replies: dict[int, tuple[int, int]] = {}
         self.counters = {"frames_good": 0, "frames_bad": 0, "frames_lost": 0, "frames_interpolated": 0,
                          "frames_unexpected": 0, "late_reads": 0,
-                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "writes": 0, "writes_superseded": 0}
+                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "writes": 0, "writes_superseded": 0,
+                         "host_ticks_over_period": 0}
         self.fault_time_s: float | None = None  # CLOCK_MONOTONIC when the link failure was found
         self.fault_latency_periods: float | None = None
 
@@ -328,9 +332,20 @@ class SerialAdcDriver(Driver):
             raise self._failed
         if self._ser is None:
             raise LinkLost("serial_adc: read() before open()")
+        entered = time.monotonic()
         if self._first_read:
             self._first_read = False
             self._start()
+        else:
+            # the host's own time per tick (control, write, telemetry), to tell its overruns
+            # apart from frames the link delivered late in a burst
+            busy = entered - self._returned_at
+            self._busy_sum += busy
+            self._busy_n += 1
+            if busy > self._busy_max:
+                self._busy_max = busy
+            if busy > self.dt:
+                self.counters["host_ticks_over_period"] += 1
         while not self._pending:
             self._poll(block=True)
             if self._failed is not None:
@@ -338,6 +353,7 @@ class SerialAdcDriver(Driver):
         values, _arrival = self._pending.popleft()
         out = self.sample
         out[:] = values
+        self._returned_at = time.monotonic()
         return out
 
     def _poll(self, *, block: bool) -> None:
@@ -575,6 +591,8 @@ class SerialAdcDriver(Driver):
                             "firmware_version": self.identity.firmware_version,
                             "protocol_version": self.identity.protocol_version}
         out["max_silence_periods"] = self._max_silence_s / self.dt
+        out["host_tick_mean_s"] = self._busy_sum / self._busy_n if self._busy_n else None
+        out["host_tick_max_s"] = self._busy_max
         out["fault"] = str(self._failed) if self._failed is not None else None
         out["fault_time_monotonic_s"] = self.fault_time_s
         out["fault_latency_periods"] = self.fault_latency_periods

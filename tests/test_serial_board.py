@@ -174,19 +174,30 @@ def test_dropped_bytes_are_survived_and_counted(board, tmp_path):
 
 def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_path):
     rate = STALL_RATE_HZ
-    emu = board("--stall-after", "0.6")
-    # the 10 kHz PID gains are not for 40 Hz: feedforward alone moves the stage (the trip is the point)
-    config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=2.0,
-                         axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
-                               "limits": {"following_error_m": 0.005}})
-    rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
-    assert rc == 3, err                                     # ran, then a fault latched
-    stall = emu.wait_for("stall", timeout=1)
+    for attempt in range(1, 4):
+        emu = board("--stall-after", "0.6")
+        # the 10 kHz PID gains are not for 40 Hz: feedforward alone moves the stage (the trip is the point)
+        config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=2.0,
+                             axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
+                                   "limits": {"following_error_m": 0.005}})
+        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+        assert rc == 3, err                                 # ran, then a fault latched
+        stalls = emu.find("stall")
+        tripped_at = s["devices"]["board"]["fault_time_monotonic_s"]
+        if stalls and tripped_at is not None and tripped_at > stalls[0]["t"]:
+            break
+        # the link itself went silent for 2 periods before the stall was injected (a loaded machine):
+        # that trip was right, but it is not the one under test; try again
+        print(f"attempt {attempt}: tripped before the injected stall ({s['faults'][:1]})")
+        emu.stop()
+    else:
+        pytest.fail("the pty link stalled on its own before the injected stall, three times")
+    stall = stalls[0]
     zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["t"] >= stall["t"])
     causes = {f["cause"] for f in s["faults"]}
     assert "daq timeout" in causes, s["faults"]
     latency = zero["since_stall_periods"]
-    report("stall", rate_hz=rate, trip_to_dacs_zero_periods=round(latency, 2),
+    report("stall", rate_hz=rate, attempts=attempt, trip_to_dacs_zero_periods=round(latency, 2),
            host_detect_periods=round(s["devices"]["board"]["fault_latency_periods"], 2))
     assert any(zero["codes_before"].values())               # the DACs were driving, then went to zero
     assert zero["reason"] == "host OUTPUTS(0)"
@@ -222,7 +233,7 @@ def test_wrong_protocol_version_is_refused_at_connect(board, tmp_path):
 
 def test_board_command_timeout_zeroes_the_dacs_when_the_host_is_sigkilled(board, tmp_path):
     emu = board()
-    config = make_config(tmp_path, emu.link)
+    config = make_config(tmp_path, emu.link, command_timeout_s=0.3)
     host = subprocess.Popen(RUN + [str(config), "--scan", "circle:diameter=2mm,frequency=0.15Hz",
                                    "--duration", "30", "--json"],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
