@@ -353,3 +353,16 @@ def test_from_zero_shows_the_settle_time_greyed(xy_run):
     assert len(top.patches) == 1                     # the disabled settle span before enabling
     assert "(enabled part)" not in fig._suptitle.get_text()
     assert fig.stats["x"].samples == 5000            # statistics still only on enabled rows
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("t_s,x_mm\n0,1\n0.1,2\n", "not in SI units"),
+    ("t_s,u_A\n0,1\n0.1,2\n", "nothing to plot"),
+    ("t_s,x_m\n0,1\n0.2,2\n0.1,3\n", "time does not increase"),
+    ("t_s,x_m\n0,1\n", "at least two rows"),
+])
+def test_cli_unusable_recordings_are_one_line_errors(tmp_path, text, needle):
+    rec = tmp_path / "odd.csv"
+    rec.write_text(text, encoding="ascii")
+    one_line_error(run_cli("plot", str(rec), "-o", str(tmp_path / "odd.png")), needle)
+    assert not (tmp_path / "odd.png").exists()
