@@ -125,8 +125,8 @@ def test_fuzz_random_bytes(data):
 
 
 @st.composite
-def mutated_stream(draw):
-    frames = draw(st.lists(st.sampled_from(VALID), min_size=1, max_size=6))
+def mutated_stream(draw, pool=tuple(VALID)):
+    frames = draw(st.lists(st.sampled_from(pool), min_size=1, max_size=6))
     buf = bytearray(b"".join(frames))
     for _ in range(draw(st.integers(0, 8))):
         op = draw(st.sampled_from(["flip", "insert", "delete", "zero", "truncate"]))
@@ -200,3 +200,81 @@ def test_check_works_without_pyserial_and_open_says_what_to_install():
     assert out.returncode == 0, out.stderr
     assert "ERR DriverError the serial_adc driver needs pyserial; install it with: pip install 'vcmd[serial]'" \
         in out.stdout
+
+
+# -- the driver's stream rules, fed bytes directly (no port, no time) ---------------------------
+def _streaming_driver(**over):
+    """A driver set up as after a handshake with the emulator's scaling, without a port."""
+    from vcmd.hal.serial_adc import SerialAdcDriver, SerialChannelOptions
+
+    opts = SerialAdcDriver.Options(url="test://", channels={
+        "x": SerialChannelOptions(0, 1, 0, encoder=0, voltage_range_v=25.0, current_range_a=2.5)}, **over)
+    drv = SerialAdcDriver(opts, ["x"], dt=1 / 2000)
+    ident = sp.Identity(1, 1, 8, 4, 4, 50000, "t", "t")
+    drv._map_channels(ident, [sp.AdcScale(25 / 32768, 0.0, -32768, 32767)] * 8,
+                      [sp.DacScale(10 / 32768, -32768, 32767)] * 4)
+    drv._layout = sp.SampleLayout(2, 1)
+    drv._streaming = True
+    return drv
+
+
+def _sample(seq: int, v_count: int, status: int = sp.ST_STREAMING) -> bytes:
+    return sp.encode_frame(sp.SAMPLE, seq, sp.SampleLayout(2, 1).pack(status, 0, [v_count, 100], [1000]))
+
+
+def test_driver_scales_counts_to_si_and_saturation_trips():
+    drv = _streaming_driver()
+    drv._feed(_sample(0, 3277) + _sample(1, 32767), 1.0, fresh=True)
+    (v0, i0, x0), _ = drv._pending.popleft()
+    assert v0 == pytest.approx(3277 * 25 / 32768) and i0 == pytest.approx(100 * 25 / 32768)
+    assert x0 == pytest.approx(1000 * 1e-9)
+    (v1, _, _), _ = drv._pending.popleft()
+    assert v1 == 25.0                                  # saturated: reads as the range, so it trips
+
+
+def test_driver_interpolates_a_short_gap_and_counts_it():
+    drv = _streaming_driver(max_sequence_gap=4)
+    drv._feed(_sample(10, 0) + _sample(13, 300), 1.0, fresh=True)   # 11 and 12 lost
+    volts = [values[0] for values, _ in drv._pending]
+    lsb = 25 / 32768
+    assert volts == pytest.approx([0.0, 100 * lsb, 200 * lsb, 300 * lsb])
+    assert drv.counters["frames_lost"] == drv.counters["frames_interpolated"] == 2
+    assert drv._failed is None
+
+
+def test_driver_faults_on_a_long_gap_on_k_bad_frames_and_on_the_boards_watchdog():
+    drv = _streaming_driver(max_sequence_gap=4)
+    drv._feed(_sample(0, 0) + _sample(6, 0), 1.0, fresh=True)
+    assert isinstance(drv._failed, FrameError) and "5 frames lost in a row" in str(drv._failed)
+
+    drv = _streaming_driver(max_bad_frames=3)
+    bad = bytearray(_sample(0, 0))
+    bad[5] ^= 0xFF
+    drv._feed(bytes(bad) * 2 + _sample(1, 0) + bytes(bad) * 2, 1.0, fresh=True)
+    assert drv._failed is None                         # a good frame in between resets the count
+    drv._feed(bytes(bad), 1.0, fresh=True)
+    assert isinstance(drv._failed, FrameError) and "3 bad frames in a row" in str(drv._failed)
+    with pytest.raises(FrameError):
+        drv.read()                                     # latched: every later read raises
+    drv.write([0.5])                                   # and nothing is sent on a failed link
+
+    drv = _streaming_driver()
+    drv._feed(_sample(0, 0, sp.ST_STREAMING | sp.ST_COMMAND_TIMEOUT), 1.0, fresh=True)
+    assert "tripped its command timeout" in str(drv._failed)
+
+
+def _driver_pool():
+    layout = sp.SampleLayout(2, 1)
+    return tuple(sp.encode_frame(sp.SAMPLE, seq, layout.pack(sp.ST_STREAMING, 0, [seq * 7, -seq], [seq]))
+                 for seq in range(6)) + tuple(VALID)
+
+
+@settings(max_examples=300, deadline=200, suppress_health_check=[HealthCheck.too_slow])
+@given(mutated_stream(pool=_driver_pool()))
+def test_fuzz_the_drivers_stream_handling(data):
+    drv = _streaming_driver()
+    for k in range(0, len(data), 17):                  # arbitrary read boundaries
+        drv._feed(data[k:k + 17], 1.0, fresh=True)     # never raises: failures latch
+    assert drv._failed is None or isinstance(drv._failed, DriverError)
+    for values, _ in drv._pending:
+        assert len(values) == 3
