@@ -52,6 +52,8 @@ from .base import NAN, Driver, SenseSpec
 _INF = math.inf
 #: everything pyserial raises (SerialException, SerialTimeoutException, PortNotOpenError) is an OSError
 _PORT_ERRORS = (OSError,)
+#: a handshake request with no valid answer after this long is sent again
+RESEND_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -268,14 +270,24 @@ class SerialAdcDriver(Driver):
         return seq
 
     def _request(self, msg_type: int, body: bytes, *, reply: int, quiet: bool = False) -> bytes:
-        """Send and wait for the answer of type ``reply`` (other frames are skipped)."""
+        """Send and wait for the answer of type ``reply`` (other frames are skipped).
+
+        A request without a valid answer within :data:`RESEND_S` is sent again (every request is
+        idempotent), so one corrupted reply does not fail a connect; the whole wait is bounded by
+        ``connect_timeout_s``.
+        """
         opt = self.options
-        try:
-            seq = self._send(msg_type, body)
-        except _PORT_ERRORS as err:
-            raise LinkLost(f"cannot write to {opt.url}: {err}") from err
-        deadline = time.monotonic() + (min(0.2, opt.connect_timeout_s) if quiet else opt.connect_timeout_s)
-        while time.monotonic() < deadline:
+        now = time.monotonic()
+        deadline = now + (min(0.2, opt.connect_timeout_s) if quiet else opt.connect_timeout_s)
+        sent: set[int] = set()
+        resend_at = now
+        while now < deadline:
+            if now >= resend_at:
+                try:
+                    sent.add(self._send(msg_type, body))
+                except _PORT_ERRORS as err:
+                    raise LinkLost(f"cannot write to {opt.url}: {err}") from err
+                resend_at = now + RESEND_S
             try:
                 data = self._ser.read(self._ser.in_waiting or 1)
             except _PORT_ERRORS as err:
@@ -284,19 +296,20 @@ class SerialAdcDriver(Driver):
             for k, chunk in enumerate(chunks):
                 try:
                     mtype, rseq, rbody = sp.decode_frame(chunk)
+                    if mtype != reply:
+                        continue
+                    if mtype == sp.REPLY:
+                        acked, atype, result = sp.parse_reply(rbody)
+                        if acked not in sent:
+                            continue
+                        if result != sp.OK and not quiet:
+                            raise DriverError(f"board at {opt.url} refused {sp.TYPE_NAMES.get(msg_type, msg_type)}: "
+                                              f"{sp.RESULT_NAMES.get(result, f'error {result}')}")
                 except FrameError:
                     continue
-                if mtype != reply:
-                    continue
-                if mtype == sp.REPLY:
-                    acked, atype, result = sp.parse_reply(rbody)
-                    if acked != seq:
-                        continue
-                    if result != sp.OK and not quiet:
-                        raise DriverError(f"board at {opt.url} refused {sp.TYPE_NAMES.get(msg_type, msg_type)}: "
-                                          f"{sp.RESULT_NAMES.get(result, f'error {result}')}")
                 self._leftover = chunks[k + 1:]      # frames that came right after (the first SAMPLEs)
                 return rbody
+            now = time.monotonic()
         if quiet:
             return b""
         raise DaqTimeout(f"no {sp.TYPE_NAMES[reply]} from {opt.url} within {opt.connect_timeout_s:g} s "
