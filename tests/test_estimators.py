@@ -130,3 +130,26 @@ def test_offsets_are_subtracted():
     for _ in range(2000):
         x = est.update(0.002, 5e-5)
     assert abs(x) < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["kalman", "backemf"])
+def test_batch_form_equals_the_per_sample_form(kind):
+    """`vcmd estimate`'s vectorised path gives the live loop's numbers, across chunk borders."""
+    from vcmd.estimators import batch
+
+    data = recorded_run(9000, resistance_scale=1.02)
+    make = (lambda: KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), DT, 6e-4, 7.6e-5)) if kind == "kalman" \
+        else (lambda: BackEmfEstimator(COIL, DT))
+    seq, vec = make(), make()
+    for e in (seq, vec):
+        e.set_offsets(1e-3, 2e-5)
+        e.reset(*data[0, :2])
+    x_seq = np.array([seq.update(v, i) for v, i, _ in data[1:]])
+    old = batch.CHUNK
+    batch.CHUNK = 1000                        # force several chunks
+    try:
+        x_vec = batch.run(vec, data[1:, 0], data[1:, 1])
+    finally:
+        batch.CHUNK = old
+    np.testing.assert_allclose(x_vec, x_seq, rtol=0, atol=1e-12)
+    assert vec.update(*data[-1, :2]) == pytest.approx(seq.update(*data[-1, :2]), abs=1e-12)

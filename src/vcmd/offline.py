@@ -18,7 +18,7 @@ from vcmd.hal.base import SenseSpec
 
 from .config import Config
 from .errors import RecordingError
-from .estimators import make_estimator
+from .estimators import batch, make_estimator
 from .recording import Recording, require_finite
 
 
@@ -51,14 +51,21 @@ def estimate(config: Config, rec: Recording, axis: str, *,
         if len(on) and on[0] >= settle:
             zero_at = int(on[0])
     out = np.empty(len(t))
-    vl, il = v.tolist(), i.tolist()
-    update = est.update
-    n_total = len(vl)
-    for n in range(n_total):
-        if n == zero_at:
-            est.set_offsets(float(np.mean(v[:n])), float(np.mean(i[:n])))
-            est.reset(vl[n - 1], il[n - 1], x0=0.0)
-        out[n] = update(vl[n], il[n])
-        if progress is not None and not n & 0xFFFF:
-            progress(n, n_total)
+    est.reset(float(v[0]), float(i[0]))
+    out[0] = est.position
+    segments = [(1, zero_at if zero_at > 0 else len(t))]
+    if zero_at > 0:
+        segments.append((zero_at, len(t)))
+    done = 1
+    for start, stop in segments:
+        if start == zero_at:
+            # the live loop zeroes offsets and restarts the estimator at the enable tick
+            est.set_offsets(float(np.mean(v[:start])), float(np.mean(i[:start])))
+            est.reset(float(v[start - 1]), float(i[start - 1]), x0=0.0)
+        for a in range(start, stop, batch.CHUNK):
+            b = min(stop, a + batch.CHUNK)
+            out[a:b] = batch.run(est, v[a:b], i[a:b])
+            done += b - a
+            if progress is not None:
+                progress(done, len(t))
     return t, out, est

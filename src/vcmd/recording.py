@@ -87,45 +87,76 @@ class Recording:
 
 
 def read(path: str | Path) -> Recording:
-    """Read a recording; RecordingError for anything that cannot be used as it is."""
+    """Read a recording; RecordingError for anything that cannot be used as it is.
+
+    The numbers are parsed by pandas' C reader (a one-hour 10 kHz recording is
+    36 million rows; numpy.loadtxt takes six times longer).
+    """
     path = str(path)
     try:
-        with open(path, "r", encoding="ascii", errors="strict") as f:
-            text = f.read()
+        with open(path, "rb") as f:
+            raw = f.read()
     except FileNotFoundError:
         raise RecordingError(f"{path}: no such file") from None
-    except UnicodeDecodeError as err:
-        raise RecordingError(f"{path}: not a text CSV file") from err
+    except IsADirectoryError:
+        raise RecordingError(f"{path}: is a directory, not a CSV file") from None
     except OSError as err:
         raise RecordingError(f"{path}: cannot read ({err.strerror})") from err
-    if not text.strip():
+    if not raw.strip():
         raise RecordingError(f"{path}: the file is empty")
-    lines = text.split("\n")
+    if b"\0" in raw[:65536]:
+        raise RecordingError(f"{path}: not a text CSV file")
     dropped = False
-    if not text.endswith("\n"):
-        lines = lines[:-1]          # a partial last line from a crash
-        dropped = True
-    lines = [ln for ln in lines if ln.strip()]
-    if not lines:
+    if not raw.endswith(b"\n"):
+        cut = raw.rfind(b"\n")
+        raw = raw[:cut + 1] if cut >= 0 else b""
+        dropped = True                          # a partial last line, from a crash
+    head_end = raw.find(b"\n")
+    if head_end < 0:
         raise RecordingError(f"{path}: the file has no complete line")
-    columns = [c.strip() for c in lines[0].split(",")]
+    try:
+        header = raw[:head_end].decode("ascii").strip()
+    except UnicodeDecodeError:
+        raise RecordingError(f"{path}: the header row is not plain text") from None
+    columns = [c.strip() for c in header.split(",")]
     if any(not c for c in columns) or len(set(columns)) != len(columns):
         raise RecordingError(f"{path}: the header row has empty or repeated column names")
-    try:
-        float(columns[0])
+    if _is_number(columns[0]):
         raise RecordingError(f"{path}: the first row must be a header naming the columns (t, v, i, ...)")
-    except ValueError:
-        pass
-    body = lines[1:]
-    if not body:
+    if not raw[head_end + 1:].strip():
         raise RecordingError(f"{path}: header only, no data rows")
-    try:
-        data = np.loadtxt(body, delimiter=",", ndmin=2, dtype=np.float64)
-    except ValueError as err:
-        raise RecordingError(f"{path}: a data row is not {len(columns)} numbers ({err})") from err
-    if data.shape[1] != len(columns):
-        raise RecordingError(f"{path}: rows have {data.shape[1]} values, the header names {len(columns)}")
+    data = _parse_numbers(raw, len(columns), path)
     return Recording(path=path, columns=columns, data=data, dropped_partial_line=dropped)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _parse_numbers(raw: bytes, width: int, path: str) -> np.ndarray:
+    import io
+
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(io.BytesIO(raw), engine="c", dtype=np.float64, skip_blank_lines=True)
+    except (ValueError, pd.errors.ParserError) as err:
+        detail = str(err).strip().splitlines()[-1]
+        raise RecordingError(f"{path}: a data row is not {width} numbers ({detail})") from None
+    data = frame.to_numpy(dtype=np.float64)
+    # pandas fills a short row with NaN; a count of separators finds one cheaply
+    if raw.count(b",") != (width - 1) * (len(data) + 1):
+        for n, line in enumerate(raw.split(b"\n")[1:], start=1):
+            if line.strip() and line.count(b",") != width - 1:
+                raise RecordingError(f"{path}: data row {n} is not {width} numbers: "
+                                     f"{line.decode('ascii', 'replace')[:60]!r}")
+    if data.ndim != 2 or data.shape[1] != width:
+        raise RecordingError(f"{path}: rows have {data.shape[1]} values, the header names {width}")
+    return data
 
 
 def require_finite(rec: Recording, name: str, values: np.ndarray) -> None:

@@ -44,7 +44,9 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     number = float(match.group(1))
     unit = match.group(2) or ""
     table = UNITS[dimension]
-    if unit in table:
+    if not unit:
+        value = number                      # a bare number is already SI
+    elif unit in table:
         value = number * table[unit]
     else:
         other = [dim for dim, units in UNITS.items() if unit in units]

@@ -1,0 +1,125 @@
+"""The estimators over whole arrays, for recordings: the same numbers, vectorised.
+
+The live loop folds in one sample per tick. Offline, a one-hour 10 kHz
+recording is 36 million samples; the per-sample Python path would take
+minutes. Everything linear in the Kalman observer is a linear
+time-invariant filter of the samples:
+
+* the bias-free filter ``s(n) = A s(n-1) + d(n)`` with ``A = (I - K H) F`` and
+  ``d(n) = (I - K H) B w(n) + K z(n)``;
+* the sensitivity ``V(n) = A V(n-1) - K c(n)``.
+
+``A`` is diagonalised once (``A = W diag(lam) W^-1``), so each becomes four
+independent first-order recursions that ``scipy.signal.lfilter`` runs in C.
+Only the scalar resistance filter (nonlinear in its gain) stays a Python
+loop, of six operations per sample. ``backemf`` is a cumulative sum.
+
+Each function starts from the estimator's present state and leaves the
+estimator in the state the sequential path would have reached, so live and
+offline agree (tests/test_estimators.py holds them together).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .backemf import BackEmfEstimator
+from .kalman import KalmanEstimator
+
+CHUNK = 1 << 20
+
+
+def run(est, v: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Positions for samples ``v, i`` (offsets not yet removed), continuing from ``est``'s state."""
+    if not est.started:
+        raise ValueError("reset() the estimator with the sample before the first one")
+    out = np.empty(len(v))
+    for start in range(0, len(v), CHUNK):
+        sl = slice(start, start + CHUNK)
+        if isinstance(est, KalmanEstimator):
+            out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
+        elif isinstance(est, BackEmfEstimator):
+            out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
+        else:
+            raise TypeError(f"no batch form for {type(est).__name__}")
+    return out
+
+
+def _backemf_chunk(est: BackEmfEstimator, v: np.ndarray, i: np.ndarray) -> np.ndarray:
+    vp = np.concatenate(([est.v_prev], v[:-1]))
+    ip = np.concatenate(([est.i_prev], i[:-1]))
+    dpsi = 0.5 * est.dt * (v + vp - est.resistance_ohm * (i + ip)) - est.inductance * (i - ip)
+    x = est.position + np.cumsum(dpsi / est.alpha)
+    est.position = float(x[-1])
+    est.velocity = float(dpsi[-1] / est.alpha / est.dt)
+    est.v_prev, est.i_prev = float(v[-1]), float(i[-1])
+    return x
+
+
+def _modal(est: KalmanEstimator):
+    cache = getattr(est, "_batch_modal", None)
+    if cache is None:
+        d = est.d
+        A = (np.eye(4) - d.K @ d.H) @ d.F
+        lam, W = np.linalg.eig(A)
+        cache = est._batch_modal = (A, lam, W, np.linalg.inv(W))
+    return cache
+
+
+def _lti(lam: np.ndarray, W: np.ndarray, Winv: np.ndarray, s0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """States of ``s(n) = A s(n-1) + d(n)`` from ``s(-1) = s0``; rows are samples."""
+    q_in = d @ Winv.T                                   # inputs in modal coordinates
+    q0 = Winv @ s0
+    q = np.empty_like(q_in)
+    for j, l in enumerate(lam):                         # q(n) = l q(n-1) + q_in(n)
+        q[:, j], _ = lfilter([1.0], [1.0, -l], q_in[:, j], zi=[l * q0[j]])
+    return (q @ W.T).real
+
+
+def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndarray:
+    d = est.d
+    A, lam, W, Winv = _modal(est)
+    dt, alpha, L, r0 = est.dt, est.alpha, est.inductance, est.r0
+    vp = np.concatenate(([est.v_prev], v[:-1]))
+    ip = np.concatenate(([est.i_prev], i[:-1]))
+    c = 0.5 * dt * (i + ip) / alpha
+    z = (0.5 * dt * (v + vp) - L * (i - ip)) / alpha - r0 * c
+    w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
+    IKH = np.eye(4) - d.K @ d.H
+    drive = w @ (IKH @ d.B).T + z[:, None] * d.K[:, 0]
+    s_prev0 = np.array(est.s)
+    s = _lti(lam, W, Winv, s_prev0, drive)
+    s_before = np.vstack((s_prev0, s[:-1]))            # s(n-1)
+    HF = (d.H @ d.F)[0]
+    HB = (d.H @ d.B)[0]
+    r = z - s_before @ HF - w @ HB                     # bias-free innovations
+    x = s[:, 0].copy()
+    if est.track:
+        V_prev0 = np.array(est.V)
+        V = _lti(lam, W, Winv, V_prev0, -c[:, None] * d.K[:, 0])
+        V_before = np.vstack((V_prev0, V[:-1]))
+        S = V_before @ HF + c
+        dr_path = _resistance_filter(est, S, r)
+        x += V[:, 0] * dr_path
+        est.V = V[-1].tolist()
+    est.s = s[-1].tolist()
+    est.innovation = float(r[-1])
+    est.v_prev, est.i_prev = float(v[-1]), float(i[-1])
+    est.position = float(x[-1])
+    return x
+
+
+def _resistance_filter(est: KalmanEstimator, S: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The scalar dR filter, sample by sample (its gain depends on its own covariance)."""
+    q, sigma = est._q_r, est._sigma_r
+    dr, p = est.dr, est.p_dr
+    out = np.empty(len(S))
+    for n, (sn, rn) in enumerate(zip(S.tolist(), r.tolist())):
+        m = p + q
+        gain = m * sn / (sn * sn * m + sigma)
+        dr += gain * (rn - sn * dr)
+        p = (1.0 - gain * sn) * m
+        out[n] = dr
+    est.dr, est.p_dr = dr, p
+    return out
