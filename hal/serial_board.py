@@ -127,7 +127,7 @@ class Board:
         self.started_at: float | None = None
         self.last_sample_t: float | None = None
         self.stalled_at: float | None = None
-        self.counts = {"samples_sent": 0, "host_frames": 0, "host_bad_frames": 0, "overruns": 0}
+        self.counts = {"samples_sent": 0, "host_frames": 0, "host_bad_frames": 0, "overruns": 0, "max_late_s": 0.0}
         self.adc_scales, self.v_conv, self.i_conv = self._scales()
         self.dac_scale = sp.DacScale(DAC_RANGE_V / 2 ** (DAC_BITS - 1), -2 ** (DAC_BITS - 1), 2 ** (DAC_BITS - 1) - 1)
         self._build_plant(IDLE_RATE_HZ)
@@ -481,7 +481,10 @@ def run(board: Board, link: PtyLink, emit, *, stop: Callable[[], bool] = lambda:
         if board.period != period:           # CONFIGURE changed the rate: restart the clock
             period = board.period
             next_t = now
-        if now - next_t > period:
+        late = now - next_t
+        if late > board.counts["max_late_s"]:
+            board.counts["max_late_s"] = late
+        if late > period:
             board.overrun = True
             board.counts["overruns"] += 1
         frame = board.tick(now)
@@ -532,7 +535,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--corrupt-rate", type=float, default=0.0, metavar="P", help="flip each byte sent with probability P")
     p.add_argument("--drop-rate", type=float, default=0.0, metavar="P", help="drop each byte sent with probability P")
     p.add_argument("--stall-after", type=float, metavar="S", help="stop sending samples S seconds after START")
-    p.add_argument("--disconnect-after", type=float, metavar="S", help="close the pty S seconds after START")
+    p.add_argument("--disconnect-after", type=float, metavar="S", help="close the pty S seconds after START, and exit")
     p.add_argument("--protocol-version", type=int, default=sp.PROTOCOL_VERSION, metavar="N",
                    help="protocol version to claim in IDENTITY (to test refusal)")
     p.add_argument("--noise-v", type=float, default=0.0, metavar="V", help="extra 1-sigma voltage noise")
@@ -587,6 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         emit("exit", samples_sent=board.counts["samples_sent"], host_frames=board.counts["host_frames"],
              host_bad_frames=board.counts["host_bad_frames"], overruns=board.counts["overruns"],
+             max_late_s=board.counts["max_late_s"],
              bytes_corrupted=link.corrupted, bytes_dropped=link.dropped, tx_dropped_frames=link.tx_dropped_frames)
     return 0
 
