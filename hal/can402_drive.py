@@ -4,10 +4,11 @@ Each :class:`EmulatedDrive` is a canopen ``LocalNode`` serving the object
 dictionary of ``can402_drive.eds`` (its datasheet) over SDO, with the
 ``sim`` plant (:class:`~vcmd.hal.plant.AxisPlant`: stage, coil and the
 drive's own current loop) behind it and 16-bit converters with noise and
-offsets like :mod:`vcmd.hal.sim`. canopen gives us the SDO server, the NMT
-slave and the heartbeat producer; what a drive does on top - its PDO
-engine, the CiA 402 state machine, its watchdogs - is here, because
-canopen's ``LocalNode`` does not transmit PDOs on SYNC.
+offsets like :mod:`vcmd.hal.sim`. canopen gives us the SDO server and the
+NMT slave; what a drive does on top - its PDO engine, the CiA 402 state
+machine, its watchdogs and heartbeat - is here, because canopen's
+``LocalNode`` does not transmit PDOs on SYNC, and its heartbeat thread can
+outlive the bus it sends on.
 
 Time. The plant advances exactly one control period per SYNC, so on the
 ``virtual`` bus drive and host run in lockstep: ``vcmd run`` can go as fast
@@ -88,6 +89,7 @@ EMCY_COMMUNICATION = 0x8100
 EMCY_HEARTBEAT = 0x8130
 EMCY_PDO_LENGTH = 0x8210
 
+_NMT_CODE = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
 _STRUCT = {canopen.objectdictionary.UNSIGNED8: "B", canopen.objectdictionary.UNSIGNED16: "H",
            canopen.objectdictionary.UNSIGNED32: "I", canopen.objectdictionary.INTEGER8: "b",
            canopen.objectdictionary.INTEGER16: "h", canopen.objectdictionary.INTEGER32: "i"}
@@ -160,6 +162,14 @@ class EmulatedDrive:
         self._host_hb_cob: int | None = None
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
+        # The heartbeat producer is the drive's own timer (service(), joined on stop), not
+        # canopen's send_periodic thread, which outlives a closed bus: canopen's NMT slave only
+        # tells us the period it was given.
+        self.heartbeat_period_s = 0.0
+        self.heartbeat_on = True
+        self._next_heartbeat = 0.0
+        self.node.nmt.start_heartbeat = self._heartbeat_period
+        self.node.nmt.stop_heartbeat = lambda: self._heartbeat_period(0)
 
     # -- wiring ------------------------------------------------------------------------------
     def attach(self, network: canopen.Network) -> None:
@@ -252,6 +262,10 @@ class EmulatedDrive:
         self.last_host_heartbeat = None
         if cob is not None and self.network is not None:
             self.network.subscribe(cob, self._on_host_heartbeat)
+
+    def _heartbeat_period(self, period_ms: int) -> None:
+        self.heartbeat_period_s = period_ms * 1e-3
+        self._next_heartbeat = 0.0
 
     def _on_host_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
         self.last_host_heartbeat = self.clock()
@@ -383,6 +397,9 @@ class EmulatedDrive:
             due = [d for d in self.delayed if d[0] <= now]
             if due:
                 self.delayed = [d for d in self.delayed if d[0] > now]
+            if self.heartbeat_period_s > 0 and self.heartbeat_on and now >= self._next_heartbeat:
+                self._next_heartbeat = now + self.heartbeat_period_s
+                due.append((now, 0x700 + self.node_id, bytes((_NMT_CODE[self.node.nmt.state],))))
         for _, cob, payload in due:
             if not self.silent:
                 self.network.send_message(cob, payload)
@@ -416,13 +433,13 @@ class EmulatedDrive:
         """The drive goes deaf and dumb on the bus; its watchdog still works."""
         with self.lock:
             self.silent = True
-            self.node.nmt.stop_heartbeat()
+            self.heartbeat_on = False
             if self.network is not None:
                 self.network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
 
     def stop_heartbeat(self) -> None:
         with self.lock:
-            self.node.nmt.stop_heartbeat()
+            self.heartbeat_on = False
 
     def delay_tpdo(self, seconds: float) -> None:
         """Send every TPDO ``seconds`` late (wall clock), as an overloaded drive would."""
@@ -504,8 +521,6 @@ class DriveRack:
         if self._thread is not None:
             self._thread.join(timeout=1.0)
             self._thread = None
-        for drive in self.drives:
-            drive.node.nmt.stop_heartbeat()
         if self.network is not None:
             self.network.disconnect()
             self.network = None

@@ -34,6 +34,15 @@ def first(rig: Rig):
     return rig.ctl.faults[0]
 
 
+def wait_for_own_watchdog(drive, limit_s: float = 2.0) -> None:
+    """A drive the host cannot reach any more must stop its coil itself (wall clock: real time)."""
+    deadline = time.monotonic() + limit_s
+    while drive.state != sm.FAULT and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert drive.state == sm.FAULT and drive.coil_command_a == 0.0
+    assert "SYNC timeout" in drive.faults[0]            # first: the host heartbeat consumer may follow
+
+
 def test_emcy_is_latched_with_node_and_code():
     with Rig() as rig:
         rig.start()
@@ -70,6 +79,7 @@ def test_drive_that_stops_answering():
         fault = first(rig)
         assert fault.cause == "daq timeout" and "node 5 (x): no TPDO for 2 SYNCs" in fault.detail
         rig.run(3)
+        wait_for_own_watchdog(rig.drive("x"))           # deaf to the disable: its watchdog stops it
         assert_safe(rig)
 
 
@@ -117,8 +127,8 @@ def test_bus_off():
         fault = first(rig)
         assert fault.cause == "link lost" and "bus-off" in fault.detail
         rig.run(3)
-        for ch in ("x", "y"):
-            assert rig.drive(ch).coil_command_a == 0.0 or rig.drive(ch).silent
+        wait_for_own_watchdog(rig.drive("y"))           # silent after its bus-off
+        assert_safe(rig)
 
 
 def test_error_frame():
@@ -153,7 +163,7 @@ def test_failed_send_and_the_drives_own_watchdog(monkeypatch):
             time.sleep(0.005)
         for ch in ("x", "y"):
             assert rig.drive(ch).state == sm.FAULT and rig.drive(ch).coil_command_a == 0.0
-            assert "SYNC timeout" in rig.drive(ch).faults[-1]
+            assert "SYNC timeout" in rig.drive(ch).faults[0]
         monkeypatch.undo()
 
 
