@@ -400,6 +400,14 @@ class SerialAdcDriver(Driver):
                 if self._failed is not None or self._pending or not block:
                     return
             elif now - self._last_byte_t > deadline_s:
+                # Silence is declared only if nothing is waiting now: if this thread itself was
+                # not running (GIL, scheduler), bytes may have come after the read timed out.
+                try:
+                    if ser.in_waiting:
+                        continue
+                except _PORT_ERRORS as err:
+                    self._fail(LinkLost, f"{self.options.url}: {err}")
+                    return
                 self._fail(DaqTimeout, f"no data from {self.options.url} for "
                            f"{(now - self._last_byte_t) / self.dt:.2f} sample periods "
                            f"(limit {self.options.frame_deadline_periods:g})")
