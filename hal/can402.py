@@ -137,7 +137,8 @@ class Can402Driver(Driver):
         drive_heartbeat_period_s: float = bounds(ge=0.001, le=10, default=0.01, doc="written to 0x1017")
         heartbeat_timeout_s: float = bounds(gt=0, le=60, default=0.05,
                                             doc="the host faults without drive heartbeat this long")
-        tpdo_timeout_s: float = bounds(gt=0, le=1, default=0.0006, doc="longest wait for a TPDO after SYNC")
+        tpdo_timeout_s: float = bounds(gt=0, le=1, default=0.0006,
+                                       doc="longest wait for a TPDO after SYNC; in real time keep it under the period")
         max_missed_tpdo: int = bounds(ge=0, le=100, default=1, doc="cycles a reading may be held")
         enable_timeout_s: float = bounds(gt=0, le=10, default=0.05)
         boot_timeout_s: float = bounds(gt=0, le=60, default=2.0)
