@@ -69,7 +69,10 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: board, channel: x}
     drive: {device: board, channel: x}
-    estimator: {kind: kalman}
+    # Below 10 kHz the sampled voltage integral misses part of the amplifier's response to each DAC
+    # step; telling the observer the voltage is noisier makes it lean on the spring model (on the
+    # simulator at 5 kHz: 0.26 um RMS with 0.01 V, 520 um with the converter's own 0.64 mV).
+    estimator: {kind: kalman, voltage_noise_v: 0.01}
     # Tuned on the simulator at 10 kHz; with the board's extra sample of delay check the margin at
     # your rate before raising them (start at half and step up).
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
@@ -79,6 +82,6 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: board, channel: y}
     drive: {device: board, channel: y}
-    estimator: {kind: kalman}
+    estimator: {kind: kalman, voltage_noise_v: 0.01}
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}

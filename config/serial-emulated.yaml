@@ -5,10 +5,20 @@
 #   vcmd run config/serial-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10 --json
 #
 # This runs in real time: the board's sample clock paces the loop (one frame per period).
+# Start each run on a stage at rest: the biflex stage rings for ~10 s (zeta = 0.0128) after a job
+# releases it, and the estimator assumes rest at enable (restart the emulator, or wait 20 s).
+#
+# At 2 kHz the sampled coil-voltage integral misses part of the amplifier's response to each DAC
+# step, so the estimator is told the voltage is noisier than the converter alone (voltage_noise_v:
+# 0.01 below): it then leans on the spring model, 0.3 um RMS instead of 140 um (checked on sim).
 # The protocol is in docs/serial-protocol.md; config/serial-bench.yaml is the real-hardware version.
 
 loop:
-  rate_hz: 2000             # the board streams at this rate; measured to hold with no overruns here
+  rate_hz: 2000             # the board streams at this rate. The host needs ~60 us of each 500 us tick.
+                            # Measured on the 2-CPU dev VM (load 3-4 from other jobs): 2, 3, 4, 5 and
+                            # 10 kHz all ran to the end within 1.3 um RMS, none without overruns - those
+                            # come from 5-40 ms machine stalls that the emulator itself suffers too;
+                            # 2 kHz has the fewest and the most headroom.
   settle_s: 0.05            # held disabled at start while the converters' offsets are averaged
 
 devices:
