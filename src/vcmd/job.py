@@ -19,7 +19,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Mapping
 
 from .clock import SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
@@ -85,8 +85,13 @@ def resolve_scan(config: Config, spec: str | None, duration: float | None) -> Sc
 
 def run_job(config: Config, scan: Scan, *, record: str | None = None,
             progress: Callable[[float, float], None] | None = None,
-            virtual: bool | None = None) -> JobResult:
-    """Run ``scan`` on ``config``'s devices; return the summary (errors vs the true position)."""
+            virtual: bool | None = None,
+            excitations: Mapping[str, Callable[[float], float]] | None = None) -> JobResult:
+    """Run ``scan`` on ``config``'s devices; return the summary (errors vs the true position).
+
+    ``excitations`` drives the named axes open loop (commissioning, ``vcmd identify``) with a
+    current ``f(t)`` [A], ``t`` counted from the moment the job enables.
+    """
     virtual = config.virtual_time() if virtual is None else virtual
     dt = config.dt
     devices = build_devices(config)
@@ -129,6 +134,8 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             if n == settle and not controller.faults:
                 controller.enable()
                 controller.start_scan(scan)
+                for name, f in (excitations or {}).items():
+                    controller.set_excitation(name, lambda t, f=f, t0=controller.t: f(t - t0))
             controller.tick()
             n += 1
             if controller.faults and stop_at == total:

@@ -63,6 +63,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     run.add_argument("--realtime", action="store_true",
                      help="run in real time even on the simulator (default: virtual time on sim)")
+    run.add_argument("--identify", metavar="TEST", choices=("electrical", "step", "sweep"),
+                     help="commissioning: drive --axis open loop with TEST's excitation (electrical, step, "
+                          "sweep), record it and write the identified parameters (see vcmd identify)")
+    run.add_argument("--axis", help="the axis --identify drives")
+    run.add_argument("-o", "--output", metavar="OUT.yaml", help="where --identify writes its result")
+    run.add_argument("--mass-kg", type=float, metavar="M", help="weighed moving mass, for --identify sweep")
 
     check = sub.add_parser("check", help="validate a config and print it resolved, with every default",
                            description="Load CONFIG with every check the loop would make; print the "
@@ -128,6 +134,10 @@ def cmd_run(args) -> int:
     from .progress import Progress
 
     cfg = cfgmod.load(args.config)
+    if args.identify:
+        from .cmd_identify import run_live
+
+        return run_live(args, cfg)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise VcmdError(f"--duration must be a positive number of seconds, got {args.duration}")
     scan = resolve_scan(cfg, args.scan, args.duration)

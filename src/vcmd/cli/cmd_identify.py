@@ -1,0 +1,187 @@
+"""``vcmd identify``: commissioning tests on a recording, and their live form in ``vcmd run``.
+
+The result file starts with the ``coil`` and/or ``stage`` sections under exactly the config's
+keys, so they can be pasted under ``axes.NAME`` as they are. How far to trust them lives in
+separate top-level keys (``uncertainty``, ``fit``, ``details``, ``notes``) that a config never
+has, plus comments; keys a test does not measure are copied from the config and marked so.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+
+from ..errors import VcmdError
+
+EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 3, 130
+TESTS = ("electrical", "step", "sweep")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "identify", help="measure coil and stage parameters from a recording (commissioning)",
+        description="Identify an axis's coil (R, L) and stage (k, c, m) from a CSV recording, for pasting "
+                    "into the config. electrical: a current square wave with the stage at rest -> R, L. "
+                    "step: a current step with a validation encoder column x [m] -> k, c, m (alpha from "
+                    "the config). sweep: a current chirp, only v and i, the weighed mass given -> R, L, "
+                    "alpha, k, c. The same tests run live with: vcmd run CONFIG --identify TEST --axis NAME. "
+                    "See docs/commissioning.md.")
+    p.add_argument("config", help="YAML config (its axis gives alpha for step and the starting values)")
+    p.add_argument("recording", help="CSV with t and the axis's v, i (and x for step; u if recorded by vcmd)")
+    p.add_argument("--axis", help="which axis (needed when the config or recording has several)")
+    p.add_argument("--test", required=True, choices=TESTS)
+    p.add_argument("--mass-kg", type=float, metavar="M", help="weighed moving mass [kg], needed by sweep")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.yaml")
+    p.set_defaults(func=cmd_identify)
+
+
+def _axis_name(cfg, rec_axes: list[str], wanted: str | None) -> str:
+    if wanted is not None:
+        if wanted not in cfg.axes:
+            raise VcmdError(f"the config has no axis {wanted!r}; axes: {', '.join(cfg.axes)}")
+        return wanted
+    if len(cfg.axes) == 1:
+        return next(iter(cfg.axes))
+    if len(rec_axes) == 1 and rec_axes[0] in cfg.axes:
+        return rec_axes[0]
+    raise VcmdError(f"the config has axes {', '.join(cfg.axes)}: choose one with --axis")
+
+
+def _check_mass(test: str, mass_kg: float | None) -> None:
+    if test == "sweep" and mass_kg is None:
+        raise VcmdError("the sweep test needs the weighed moving mass: give --mass-kg (the impedance fixes "
+                        "only alpha^2/m, k/m and c/m)")
+    if mass_kg is not None and not (mass_kg > 0 and math.isfinite(mass_kg)):
+        raise VcmdError(f"--mass-kg must be a positive number of kilograms, got {mass_kg}")
+
+
+def _check_writable(path: str, what: str) -> None:
+    try:
+        with open(path, "a", encoding="utf-8"):
+            pass
+    except OSError as err:
+        raise VcmdError(f"cannot write {what} {path}: {err.strerror}") from None
+
+
+def cmd_identify(args) -> int:
+    from .. import config as cfgmod
+    from .. import identify, recording
+
+    cfg = cfgmod.load(args.config)
+    _check_mass(args.test, args.mass_kg)
+    rec = recording.read(args.recording)
+    axis = _axis_name(cfg, rec.axes(), args.axis)
+    _check_writable(args.output, "the result")
+    result = identify.from_recording(rec, axis if rec.axes() else None, args.test, cfg.axes[axis],
+                                     mass_kg=args.mass_kg)
+    write_result(args.output, result, axis=axis, source=args.recording)
+    print(format_result(result, axis))
+    print(f"result: {args.output}")
+    return EXIT_OK
+
+
+def run_live(args, cfg) -> int:
+    """``vcmd run CONFIG --identify TEST --axis NAME``: excite, record, identify, write."""
+    from .. import identify, recording
+    from ..job import resolve_scan, run_job
+    from .main import format_summary
+    from .progress import Progress
+
+    test = args.identify
+    if args.scan:
+        raise VcmdError("--identify drives the axis itself: it cannot be combined with --scan")
+    if args.axis is None and len(cfg.axes) > 1:
+        raise VcmdError(f"--identify needs --axis (the config has axes {', '.join(cfg.axes)})")
+    axis = _axis_name(cfg, [], args.axis)
+    _check_mass(test, args.mass_kg)
+    plan = identify.plan_excitation(test, cfg.axes[axis], cfg.loop.rate_hz)
+    duration = plan.duration_s if args.duration is None else args.duration
+    if not (duration > 0 and math.isfinite(duration)):
+        raise VcmdError(f"--duration must be a positive number of seconds, got {duration}")
+    record = args.record or f"identify-{axis}-{test}.csv"
+    output = args.output or f"identify-{axis}-{test}.yaml"
+    _check_writable(record, "the recording")
+    _check_writable(output, "the result")
+    print(f"vcmd run --identify {test}: axis {axis} open loop, {plan.description}, {duration:.3g} s")
+    bar = Progress("vcmd run", unit="s")
+    try:
+        job = run_job(cfg, resolve_scan(cfg, "hold", duration), record=record, progress=bar,
+                      virtual=False if args.realtime else None, excitations={axis: plan.current})
+    finally:
+        bar.close()
+    if job.summary["interrupted"]:
+        print(format_summary(job.summary))
+        return EXIT_INTERRUPTED
+    if job.faults:
+        print(format_summary(job.summary))
+        print("identify: not run, the excitation tripped a fault (recording kept)")
+        return EXIT_FAULT
+    result = identify.from_recording(recording.read(record), axis, test, cfg.axes[axis], mass_kg=args.mass_kg)
+    result.details["excitation"] = plan.description
+    write_result(output, result, axis=axis, source=record)
+    print(format_result(result, axis))
+    print(f"recording: {record}\nresult: {output}")
+    return EXIT_OK
+
+
+# -- output -------------------------------------------------------------------------------------
+
+def _plain(obj):
+    """Numbers as plain floats (numpy scalars and NaN do not belong in a YAML for humans)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return obj
+    try:
+        value = float(obj)
+    except (TypeError, ValueError):
+        return str(obj)
+    if not math.isfinite(value):
+        return None
+    return int(value) if isinstance(obj, int) else float(f"{value:.7g}")
+
+
+def write_result(path: str, result, *, axis: str, source: str) -> None:
+    import yaml
+
+    copied = {key.split(" ")[0] for key in result.from_config}
+    lines = [f"# vcmd identify --test {result.test}, axis {axis}, from {source}",
+             f"# {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
+             f"# Paste the section(s) below under axes.{axis} in the config. The keys under 'uncertainty'",
+             "# are 1-sigma in the same units; 'fit', 'details' and 'notes' say how good the fit was."]
+    for section in ("coil", "stage"):
+        values = getattr(result, section)
+        if not values:
+            continue
+        lines.append(f"{section}:")
+        for key, value in values.items():
+            note = "   # from the config, not measured by this test" if f"{section}.{key}" in copied else ""
+            if f"{section}.{key}" in copied and result.test == "sweep":
+                note = "   # weighed (--mass-kg), not measured by this test"
+            lines.append(f"  {key}: {_plain(value)!r}{note}")
+    extra = {"uncertainty": result.uncertainty, "fit": result.quality, "details": result.details,
+             "notes": result.notes}
+    text = "\n".join(lines) + "\n" + yaml.safe_dump(_plain(extra), sort_keys=False, default_flow_style=None,
+                                                   width=100)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def format_result(result, axis: str) -> str:
+    out = [f"identify {result.test}, axis {axis}:"]
+    for section in ("coil", "stage"):
+        values = getattr(result, section) or {}
+        sig = result.uncertainty.get(section, {})
+        for key, value in values.items():
+            if key in sig:
+                rel = 100 * sig[key] / abs(value) if value else float("nan")
+                out.append(f"  {section}.{key:24s} {value:12.6g} +- {sig[key]:.2g} ({rel:.2g} %)")
+            else:
+                out.append(f"  {section}.{key:24s} {value:12.6g}    (not measured: copied)")
+    q = result.quality
+    out.append(f"  fit: R^2 = {q.get('r_squared', float('nan')):.7f}, normalised RMS residual "
+               f"{q.get('nrmse', float('nan')):.3g}")
+    out += [f"  note: {n}" for n in result.notes]
+    return "\n".join(out)
