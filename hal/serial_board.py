@@ -360,8 +360,13 @@ class PtyLink:
     """The board's end of the link: a pty master; ``path`` links to the slave the host opens."""
 
     def __init__(self, path: str, faults: Faults):
-        if os.path.lexists(path) and not os.path.islink(path):
-            raise SystemExit(f"serial_board: {path} exists and is not a symlink; not replacing it")
+        if os.path.lexists(path):
+            if not os.path.islink(path):
+                raise SystemExit(f"serial_board: {path} exists and is not a symlink; not replacing it")
+            if os.path.exists(os.readlink(path)):
+                # a live pty behind it: most likely another emulator, which would be cut off unseen
+                raise SystemExit(f"serial_board: {path} already links to {os.readlink(path)} (another "
+                                 "emulator running?); stop it, remove the link, or pass another --link")
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)               # no echo, no line discipline: bytes pass as they are
         os.set_blocking(self.master, False)
@@ -561,7 +566,10 @@ def main(argv: list[str] | None = None) -> int:
                     args.protocol_version, args.noise_v, args.noise_i, args.seed)
     emit = _emitter(sys.stdout)
     board = Board(plant, wiring, faults, emit)
-    link = PtyLink(args.link or link_default, faults)
+    try:
+        link = PtyLink(args.link or link_default, faults)
+    except OSError as err:
+        raise SystemExit(f"serial_board: cannot make the link {args.link or link_default}: {err.strerror}") from None
     stopping = []
 
     def on_signal(signum, frame):
