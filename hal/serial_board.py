@@ -246,7 +246,7 @@ class Board:
                         self.outputs = True
                         self.emit("outputs", enabled=True)
                 else:
-                    self._outputs_off(now, "host OUTPUTS(0)")
+                    self.outputs_off(now, "host OUTPUTS(0)")
                 return self._reply(seq, mtype, sp.OK)
             return self._reply(seq, mtype, sp.UNKNOWN_TYPE)
         except sp.FrameError:
@@ -270,7 +270,7 @@ class Board:
                   adc=list(cfg.adc_channels), encoders=list(cfg.encoder_channels))
         return sp.OK
 
-    def _outputs_off(self, now: float, reason: str) -> None:
+    def outputs_off(self, now: float, reason: str) -> None:
         """The safe state, applied at once (not at the next sample edge)."""
         was = self.outputs or any(self.applied.values())
         before = dict(self.applied)
@@ -307,7 +307,7 @@ class Board:
             if self.outputs or any(self.applied.values()) or any(self.pending.values()):
                 self.timeout_latched = True
                 quiet = now - self.last_host_rx
-                self._outputs_off(now, "command timeout")
+                self.outputs_off(now, "command timeout")
                 self.emit("command_timeout", quiet_s=quiet, limit_s=self.command_timeout_s)
         values = self.sim.read()           # the plant ran the last period with the codes applied then
         if self.outputs:
@@ -501,7 +501,7 @@ def run(board: Board, link: PtyLink, emit, *, stop: Callable[[], bool] = lambda:
         f = board.faults
         if board.started_at is not None and f.disconnect_after_s is not None \
                 and now - board.started_at >= f.disconnect_after_s:
-            board._outputs_off(now, "disconnect")
+            board.outputs_off(now, "disconnect")
             emit("disconnect", last_sample_t=board.last_sample_t, period_s=board.period)
             link.close()
             return
@@ -594,7 +594,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run(board, link, emit, stop=lambda: bool(stopping))
     finally:
-        board._outputs_off(time.monotonic(), "board shutting down")
+        board.outputs_off(time.monotonic(), "board shutting down")
         link.close()
         emit("exit", samples_sent=board.counts["samples_sent"], host_frames=board.counts["host_frames"],
              host_bad_frames=board.counts["host_bad_frames"], overruns=board.counts["overruns"],

@@ -13,7 +13,6 @@ watchdog), not how fast this machine happens to be today.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import signal
 import subprocess
