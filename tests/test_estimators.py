@@ -40,10 +40,11 @@ def test_kalman_equals_filterpy_reference(track):
     """The hand-written hot path is the filterpy KalmanFilter, to rounding (constant dR).
 
     ``resistance_averaging_s = dt`` makes the dR filter take the innovations at their face
-    value, which is what the five-state filter does; the shipped default averages longer.
+    value and ``resistance_update_s = dt`` updates it every tick, which is what the five-state
+    filter does; the shipped defaults average longer and update every 10 ms.
     """
     est_cfg = EstimatorConfig(track_resistance=track, resistance_drift_ohm_per_sqrt_s=0.0,
-                              resistance_averaging_s=DT)
+                              resistance_averaging_s=DT, resistance_update_s=DT)
     data = recorded_run(6000, resistance_scale=1.02)
     fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
     kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
@@ -62,7 +63,7 @@ def test_kalman_equals_filterpy_reference(track):
 
 
 def test_kalman_with_random_walk_stays_close_to_reference():
-    est_cfg = EstimatorConfig(resistance_averaging_s=DT)
+    est_cfg = EstimatorConfig(resistance_averaging_s=DT, resistance_update_s=DT)
     data = recorded_run(6000, resistance_scale=1.02)
     fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
     kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)

@@ -74,6 +74,8 @@ class EstimatorConfig:
                                                     doc="random-walk rate of R (coil heating)")
     resistance_averaging_s: float = bounds(gt=0, le=1000, default=1.0,
                                            doc="time over which the R estimate averages innovations")
+    resistance_update_s: float = bounds(gt=0, le=10, default=0.01,
+                                        doc="the R estimate is updated once per this interval")
     offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
                                               doc="random-walk rate of the voltage-equivalent offset")
 

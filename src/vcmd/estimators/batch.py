@@ -11,8 +11,8 @@ time-invariant filter of the samples:
 
 ``A`` is diagonalised once (``A = W diag(lam) W^-1``), so each becomes four
 independent first-order recursions that ``scipy.signal.lfilter`` runs in C.
-Only the scalar resistance filter (nonlinear in its gain) stays a Python
-loop, of six operations per sample. ``backemf`` is a cumulative sum.
+Only the scalar resistance filter stays a Python loop, one iteration per
+block of ``resistance_update_s`` (its per-block sums are cumulative sums). ``backemf`` is a cumulative sum.
 
 Each function starts from the estimator's present state and leaves the
 estimator in the state the sequential path would have reached, so live and
@@ -111,15 +111,28 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
 
 
 def _resistance_filter(est: KalmanEstimator, S: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """The scalar dR filter, sample by sample (its gain depends on its own covariance)."""
-    q, sigma = est._q_r, est._sigma_r
-    dr, p = est.dr, est.p_dr
-    out = np.empty(len(S))
-    for n, (sn, rn) in enumerate(zip(S.tolist(), r.tolist())):
-        m = p + q
-        gain = m * sn / (sn * sn * m + sigma)
-        dr += gain * (rn - sn * dr)
-        p = (1.0 - gain * sn) * m
-        out[n] = dr
-    est.dr, est.p_dr = dr, p
+    """dR at every sample: the estimator's block updates, with the block sums vectorised."""
+    block = est._block
+    n = len(S)
+    ss, sr = S * S, S * r
+    first = block - est._acc_n - 1                     # index of the first block's last tick
+    ends = np.arange(first, n, block)
+    cs_ss = np.concatenate(([0.0], np.cumsum(ss)))
+    cs_sr = np.concatenate(([0.0], np.cumsum(sr)))
+    out = np.empty(n)
+    start = 0
+    for e in ends.tolist():
+        # the block ending at tick e: carried-over sums plus ticks start..e
+        est._acc_ss += cs_ss[e + 1] - cs_ss[start]
+        est._acc_sr += cs_sr[e + 1] - cs_sr[start]
+        est._acc_n += e + 1 - start
+        out[start:e] = est.dr                          # held over the block ...
+        est._update_resistance()
+        out[e] = est.dr                                # ... updated at its last tick
+        start = e + 1
+    if start < n:
+        out[start:] = est.dr
+        est._acc_ss += cs_ss[n] - cs_ss[start]
+        est._acc_sr += cs_sr[n] - cs_sr[start]
+        est._acc_n += n - start
     return out

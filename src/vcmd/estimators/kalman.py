@@ -140,6 +140,7 @@ class KalmanEstimator:
         self.track = est.track_resistance
         self._q_r = float(self.d.q_resistance)
         self._sigma_r = float(self.d.resistance_innovation_var)
+        self._block = max(1, int(round(est.resistance_update_s / dt)))
         self.v_offset = 0.0
         self.i_offset = 0.0
         self.innovation = 0.0
@@ -155,6 +156,8 @@ class KalmanEstimator:
         self.V = [0.0, 0.0, 0.0, 0.0]           # d s / d dR
         self.dr = 0.0
         self.p_dr = self.d.p_resistance0
+        self._acc_n = 0
+        self._acc_ss = self._acc_sr = 0.0
         self.v_prev, self.i_prev = v, i
         self.position = x
         self.started = True
@@ -170,6 +173,21 @@ class KalmanEstimator:
     @property
     def velocity(self) -> float:
         return self.s[1] + self.V[1] * self.dr
+
+    def _update_resistance(self) -> None:
+        """Fold a block's innovations into dR (information form; exact for a one-tick block).
+
+        ``dR`` is held over the block and the random walk is added once per block: dR
+        changes over seconds, and a block of ``resistance_update_s`` costs the hot path two
+        multiply-adds per tick instead of a gain computation.
+        """
+        m = self.p_dr + self._q_r * self._acc_n
+        if m > 0.0:
+            p = 1.0 / (1.0 / m + self._acc_ss / self._sigma_r)            # P = (M^-1 + S'S/R)^-1
+            self.dr += p * (self._acc_sr - self.dr * self._acc_ss) / self._sigma_r
+            self.p_dr = p
+        self._acc_n = 0
+        self._acc_ss = self._acc_sr = 0.0
 
     # -- the per-tick update -------------------------------------------------------------------
     def update(self, v: float, i: float) -> float:
@@ -204,11 +222,12 @@ class KalmanEstimator:
             U2 = V0
             S = U0 - U2 + V3 * dt + c
             self.V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
-            # scalar filter for dR on the bias-free innovation
-            m = self.p_dr + self._q_r
-            gain = m * S / (S * S * m + self._sigma_r)
-            self.dr += gain * (r - S * self.dr)
-            self.p_dr = (1.0 - gain * S) * m
+            # the scalar filter for dR, in information form over a block of ticks
+            self._acc_ss += S * S
+            self._acc_sr += S * r
+            self._acc_n += 1
+            if self._acc_n >= self._block:
+                self._update_resistance()
             self.position = self.s[0] + self.V[0] * self.dr
         else:
             self.position = self.s[0]
