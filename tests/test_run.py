@@ -73,7 +73,7 @@ def test_start_is_smooth_and_bumpless(tmp_path):
 
 def test_following_error_latches_and_zeroes_in_the_same_tick(write_config, tmp_path):
     # a tiny following-error limit that the ramp-in will break
-    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.0000001", 1)
+    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.000000001", 1)
     cfg = config.load(write_config(text))
     out = tmp_path / "rec.csv"
     result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 1.0), record=str(out))
@@ -91,7 +91,7 @@ def test_following_error_latches_and_zeroes_in_the_same_tick(write_config, tmp_p
 
 
 def test_fault_exit_code_and_message(write_config):
-    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.0000001", 1)
+    text = SMALL_XY.replace("following_error_m: 0.0005", "following_error_m: 0.000000001", 1)
     proc = run_cli("run", str(write_config(text)), "--scan", "sine:axis=x,amplitude=1mm,frequency=2Hz",
                    "--duration", "1")
     assert proc.returncode == 3
