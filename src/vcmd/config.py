@@ -66,6 +66,9 @@ class EstimatorConfig:
                                            doc="1-sigma voltage noise; default: from the sense device")
     current_noise_a: float | None = bounds(ge=0, le=10, default=None,
                                            doc="1-sigma current noise; default: from the sense device")
+    voltage_model_error_v: float = bounds(ge=0, le=10, default=0.01,
+                                          doc="what the sampled coil model misses between samples, "
+                                              "as an equivalent voltage noise")
     disturbance_force_n: float = bounds(ge=0, le=1e4, default=1e-3,
                                         doc="RMS of unmodelled force (ground vibration, cable drag)")
     disturbance_bandwidth_hz: float = bounds(gt=0, le=1e5, default=50.0,

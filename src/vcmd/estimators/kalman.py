@@ -97,7 +97,9 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     Q[:2, :2] += np.diag([1e-30, 1e-24])
 
     # measurement noise of z: the voltage enters with dt/2 on two samples, the current with
-    # (R0 dt/2 +- L) on two samples.
+    # (R0 dt/2 +- L) on two samples. The voltage noise includes what the sampled model misses
+    # (the trapezoid across the amplifier's transients between samples), as an equivalent noise.
+    voltage_noise_v = math.hypot(voltage_noise_v, est.voltage_model_error_v)
     var_z = (0.5 * dt ** 2 * voltage_noise_v ** 2
              + ((R0 * dt / 2 + L) ** 2 + (R0 * dt / 2 - L) ** 2) * current_noise_a ** 2) / alpha ** 2
     Rm = np.array([[max(var_z, 1e-26)]])
