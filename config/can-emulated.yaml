@@ -49,10 +49,12 @@ devices:
         current_offset_a: 0.00005
 
 # The model vcmd controls with: what commissioning measured (here, the paper's figures).
-# The PID gains are config/sim-xy.yaml's (tuned at 10 kHz); at 1 kHz with the bus's one period of
-# transport delay they still track a 2 mm circle to about 1 um. Resistance tracking is off: at
-# <= 2 kHz the Kalman filter's R estimate runs away during the start-up move (reported; on the
-# simulator too, see the note in the can402 report), and the emulated coil does not heat.
+# The PID gains are config/sim-xy.yaml's (tuned at 10 kHz). At 1 kHz with the bus's one period of
+# transport delay the loop keeps 41 deg of phase margin and 11.5 dB of gain margin
+# (tests/test_can402_margins.py) and tracks the 2 mm circle to about 1 um RMS.
+# Resistance tracking is off: at 1-2 kHz the Kalman filter's R estimate runs away during the
+# start-up move and trips the following-error limit (the sim driver at those rates does the same),
+# and the emulated coils do not heat.
 axes:
   x:
     coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
