@@ -9,8 +9,8 @@
 # releases it, and the estimator assumes rest at enable (restart the emulator, or wait 20 s).
 #
 # At 2 kHz the sampled coil-voltage integral misses part of the amplifier's response to each DAC
-# step, so the estimator is told the voltage is noisier than the converter alone (voltage_noise_v:
-# 0.01 below): it then leans on the spring model, 0.3 um RMS instead of 140 um (checked on sim).
+# step; the estimator's default voltage_model_error_v (10 mV) accounts for it, so it leans on the
+# spring model (0.3 um RMS instead of 140 um without that term, checked on sim).
 # The protocol is in docs/serial-protocol.md; config/serial-bench.yaml is the real-hardware version.
 
 loop:
@@ -84,7 +84,7 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: board, channel: x}
     drive: {device: board, channel: x}
-    estimator: {kind: kalman, voltage_noise_v: 0.01}   # see the note at the top
+    estimator: {kind: kalman}          # see the note at the top
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
   y:
@@ -92,7 +92,7 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: board, channel: y}
     drive: {device: board, channel: y}
-    estimator: {kind: kalman, voltage_noise_v: 0.01}   # see the note at the top
+    estimator: {kind: kalman}          # see the note at the top
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
 
