@@ -157,3 +157,21 @@ def test_open_loop_excitation_drives_the_current(tmp_path):
     ctl.tick()
     assert ctl.by_name["x"].r == held                                     # bumpless: holds where it was
     assert not ctl.faults
+
+
+def test_enable_refused_without_a_valid_reading():
+    """Enabling on a NaN sample (a driver error last tick) would seed the estimator with NaN."""
+    from vcmd.controller import Controller, build_devices
+    from vcmd.errors import SafetyTrip
+    from vcmd.telemetry import Telemetry
+
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    devices = build_devices(cfg)
+    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    with pytest.raises(SafetyTrip, match="no valid reading"):
+        ctl.enable()                              # before the first tick: nothing read yet
+    for d in devices.values():
+        d.open()
+    ctl.tick()
+    ctl.enable()
+    assert all(a.enabled for a in ctl.axes)

@@ -109,7 +109,12 @@ class Controller:
         if self.supervisor.tripped:
             first = self.supervisor.faults[0]
             raise SafetyTrip(first.axis, "fault latched; clear it first", first.cause)
-        for axis in self._select(names):
+        selected = self._select(names)
+        for axis in selected:
+            v_last, i_last = self._last_reading(axis)
+            if not axis.enabled and not (math.isfinite(v_last) and math.isfinite(i_last)):
+                raise SafetyTrip(axis.name, "no valid reading yet", "enable after a good tick")
+        for axis in selected:
             if axis.enabled:
                 continue
             est = axis.est
