@@ -62,6 +62,7 @@ def test_electrical_gives_r_within_1_percent_and_l_within_2(recordings, name, cf
     for key in ("resistance_ohm", "inductance_h"):
         assert 0 < res.uncertainty["coil"][key] < 0.01 * res.coil[key]
     assert res.quality["r_squared"] > 0.999
+    assert res.quality["residual_over_noise"] < 1.5
 
 
 @pytest.mark.parametrize("name,cfg_path", [("xy-step", XY), ("dpf-step", DPF)])
@@ -106,6 +107,14 @@ def test_sweep_with_the_weighed_mass_gives_alpha_k_within_2_percent_and_c_within
     assert res.stage["mass_kg"] == 6.335
     lo, hi = res.details["band_hz"]
     assert lo < 3.84 < hi
+
+
+def test_sweep_on_the_table1_stage_refuses_rather_than_answer_wrong(tmp_path):
+    """Its large back-EMF disturbs the current loop: the fit looks good (R^2 > 0.9999) but k is
+    ~10 % off. The residual against the converters' noise gives it away (docs/commissioning.md)."""
+    rec = _record(DPF, tmp_path / "sweep.csv", test="sweep")
+    with pytest.raises(identify.RecordingError, match="use the step test"):
+        identify.from_recording(rec, "x", "sweep", _truth(DPF), mass_kg=0.0117)
 
 
 def test_sweep_result_does_not_depend_on_the_configs_stage_guess(recordings):

@@ -81,9 +81,16 @@ class Result:
 # -- input checks -------------------------------------------------------------------------------
 
 def noise_sigma(values: np.ndarray) -> float:
-    """Robust white-noise estimate: MAD of the first difference (signal slopes barely matter)."""
-    d = np.diff(values)
-    return float(np.median(np.abs(d - np.median(d))) / 0.6745 / math.sqrt(2.0))
+    """Robust white-noise estimate: MAD of the third difference.
+
+    The third difference passes white noise with variance 20 sigma^2 but a signal only as
+    (w dt)^3, so a sweep to a tenth of the sample rate hardly shows; the median ignores the
+    few samples of a step.
+    """
+    if len(values) < 8:
+        return 0.0
+    d = np.diff(values, 3)
+    return float(np.median(np.abs(d - np.median(d))) / 0.6745 / math.sqrt(20.0))
 
 
 def check_not_clipped(name: str, values: np.ndarray, where: str = "") -> None:
@@ -299,6 +306,15 @@ def _loop_derivative(loop: CurrentLoop | None, i: np.ndarray, dt: float) -> np.n
     return loop.di + _derivative(i - loop.model_i, dt)
 
 
+def _expected_residual_v(v: np.ndarray, i: np.ndarray, dt: float, r_ohm: float, l_h: float) -> float:
+    """The residual the coil model should leave: the converters' noise through v = R i + L i'.
+
+    (i' takes the current noise through a central difference: sigma_i / (sqrt(2) dt).)
+    """
+    sig_v, sig_i = noise_sigma(v), noise_sigma(i)
+    return math.sqrt(sig_v ** 2 + (r_ohm * sig_i) ** 2 + (l_h * sig_i / (math.sqrt(2) * dt)) ** 2)
+
+
 def _segment_sigma(fit_segment: Callable[[slice], np.ndarray], n: int, parts: int = 8) -> np.ndarray | None:
     """Spread of a linear fit between ``parts`` contiguous segments, as a 1-sigma of the whole."""
     edges = np.linspace(0, n, parts + 1).astype(int)
@@ -382,6 +398,11 @@ def electrical(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage:
     result.details.update({"current_amplitude_a": float(amplitude), "polarity_changes": transitions,
                            "voltage_offset_v": float(coef[2]),
                            "back_emf_share_of_voltage": emf_share})
+    ratio = result.quality["residual_rms_v"] / max(_expected_residual_v(v, i, dt, r_ohm, l_h), 1e-12)
+    result.quality["residual_over_noise"] = ratio
+    if ratio > 2:
+        result.notes.append(f"the residual is {ratio:.2g} times what the converters' noise explains: something "
+                            "the coil model lacks is in this recording; trust the values less than their sigma")
     if "g" in names:
         g = float(coef[names.index("g")])
         result.details["back_emf_scale_vs_config"] = g
@@ -654,6 +675,13 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
         raise RecordingError(f"too little excitation for the sweep test ({f_lo:.3g}-{f_hi:.3g} Hz): the impedance "
                              "does not determine alpha, k and c (1-sigma "
                              f"{', '.join(f'{100 * r:.2g} %' for r in rel)}); sweep wider across the resonance")
+    ratio = float(np.sqrt(np.mean(res ** 2))) / max(_expected_residual_v(v, i, dt, r_ohm, l_h), 1e-12)
+    if ratio > 2:
+        # a good-looking fit (R^2 near 1) can still be wrong when the model misses something;
+        # on the Table 1 stage, the back-EMF's push on the current loop (docs/commissioning.md)
+        raise RecordingError(f"the sweep's coil model leaves {ratio:.2g} times the residual the converters' noise "
+                             "explains, so its alpha, k, c cannot be trusted (a current loop disturbed by a large "
+                             "back-EMF, see docs/commissioning.md); use the step test with an encoder")
     fitted = v - res
     result.coil = {"resistance_ohm": r_ohm, "inductance_h": l_h, "force_constant_n_per_a": alpha}
     result.stage = {"stiffness_n_per_m": k, "damping_n_s_per_m": c, "mass_kg": m}
@@ -662,7 +690,7 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
                                    "force_constant_n_per_a": float(sigma[2])},
                           "stage": {"stiffness_n_per_m": float(sigma[3]), "damping_n_s_per_m": float(sigma[4])}}
     result.quality = {"nrmse": _nrmse(v, fitted), "r_squared": _r_squared(v, fitted),
-                      "residual_rms_v": float(np.sqrt(np.mean(res ** 2)))}
+                      "residual_rms_v": float(np.sqrt(np.mean(res ** 2))), "residual_over_noise": ratio}
     result.details.update({"band_hz": [f_lo, f_hi], "natural_frequency_hz": fn,
                            "damping_ratio": c / (2 * math.sqrt(k * m)),
                            "alpha2_over_m": float(p[3]), "k_over_m": math.exp(p[4]), "c_over_m": math.exp(p[5]),
