@@ -69,12 +69,14 @@ def _modal(est: KalmanEstimator):
 
 def _lti(lam: np.ndarray, W: np.ndarray, Winv: np.ndarray, s0: np.ndarray, d: np.ndarray) -> np.ndarray:
     """States of ``s(n) = A s(n-1) + d(n)`` from ``s(-1) = s0``; rows are samples."""
-    q_in = d @ Winv.T                                   # inputs in modal coordinates
+    # einsum, not @: numpy's matmul of a real (N, 4) by a complex (4, 4) is several times slower
     q0 = Winv @ s0
-    q = np.empty_like(q_in)
-    for j, l in enumerate(lam):                         # q(n) = l q(n-1) + q_in(n)
-        q[:, j], _ = lfilter([1.0], [1.0, -l], q_in[:, j], zi=[l * q0[j]])
-    return (q @ W.T).real
+    out = np.zeros(d.shape)
+    for j, l in enumerate(lam):                         # q_j(n) = l q_j(n-1) + (W^-1 d(n))_j
+        q_in = np.einsum("nk,k->n", d, Winv[j])
+        q, _ = lfilter([1.0], [1.0, -l], q_in, zi=[l * q0[j]])
+        out += np.einsum("n,k->nk", q, W[:, j]).real    # s = W q
+    return out
 
 
 def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndarray:
@@ -87,19 +89,19 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
     z = (0.5 * dt * (v + vp) - L * (i - ip)) / alpha - r0 * c
     w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
     IKH = np.eye(4) - d.K @ d.H
-    drive = w @ (IKH @ d.B).T + z[:, None] * d.K[:, 0]
+    drive = np.einsum("nu,ku->nk", w, IKH @ d.B) + z[:, None] * d.K[:, 0]
     s_prev0 = np.array(est.s)
     s = _lti(lam, W, Winv, s_prev0, drive)
     s_before = np.vstack((s_prev0, s[:-1]))            # s(n-1)
     HF = (d.H @ d.F)[0]
     HB = (d.H @ d.B)[0]
-    r = z - s_before @ HF - w @ HB                     # bias-free innovations
+    r = z - np.einsum("nk,k->n", s_before, HF) - np.einsum("nu,u->n", w, HB)   # bias-free innovations
     x = s[:, 0].copy()
     if est.track:
         V_prev0 = np.array(est.V)
         V = _lti(lam, W, Winv, V_prev0, -c[:, None] * d.K[:, 0])
         V_before = np.vstack((V_prev0, V[:-1]))
-        S = V_before @ HF + c
+        S = np.einsum("nk,k->n", V_before, HF) + c
         dr_path = _resistance_filter(est, S, r)
         x += V[:, 0] * dr_path
         est.V = V[-1].tolist()
