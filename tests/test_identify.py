@@ -65,6 +65,21 @@ def test_electrical_gives_r_within_1_percent_and_l_within_2(recordings, name, cf
     assert res.quality["residual_over_noise"] < 1.5
 
 
+def test_electrical_does_not_lean_on_a_wrong_stage_config(recordings):
+    """On the creeping Table 1 stage the back-EMF is 11 % of the voltage: its shape is fitted,
+    so a stage config 30 % off does not move R."""
+    ax = _truth(DPF)
+    wrong = config.StageConfig(stiffness_n_per_m=ax.stage.stiffness_n_per_m * 1.3,
+                               damping_n_s_per_m=ax.stage.damping_n_s_per_m * 0.7, mass_kg=ax.stage.mass_kg * 1.2)
+    rec = recordings["dpf-electrical"]
+    on = rec.find("enabled", "x") > 0.5
+    cols = {n: rec.find(n, "x")[on] for n in ("v", "i", "u")}
+    res = identify.electrical(cols["v"], cols["i"], 1e-4, ax.coil, wrong, cols["u"])
+    assert _err(res.coil["resistance_ohm"], ax.coil.resistance_ohm) <= 0.01
+    assert _err(res.coil["inductance_h"], ax.coil.inductance_h) <= 0.02
+    assert "stage_shape_from_back_emf" in res.details
+
+
 @pytest.mark.parametrize("name,cfg_path", [("xy-step", XY), ("dpf-step", DPF)])
 def test_step_gives_k_m_within_2_percent_and_c_within_5(recordings, name, cfg_path):
     ax = _truth(cfg_path)

@@ -360,22 +360,44 @@ def electrical(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage:
     di = _loop_derivative(loop, i, dt)
     alpha = coil.force_constant_n_per_a
     b, d = stage.stiffness_n_per_m / stage.mass_kg, stage.damping_n_s_per_m / stage.mass_kg
-    emf = alpha * alpha / stage.mass_kg * second_order(u if loop else i, dt, b, d, velocity=True, loop=loop)
-    columns = [i, di, np.ones_like(i)]
+    drive = u if loop else i
+
+    def emf_of(theta):
+        """alpha x' of the configured alpha and mass with the stage shape ``theta`` (log k/m, log c/m)."""
+        return alpha * alpha / stage.mass_kg * second_order(drive, dt, math.exp(theta[0]), math.exp(theta[1]),
+                                                            velocity=True, loop=loop)
+
+    theta = np.array([math.log(b), math.log(d)])
+    emf = emf_of(theta)
+    base = [i, di, np.ones_like(i)]
     names = ["R", "L", "V0"]
     emf_share = float(np.sqrt(np.mean(emf ** 2)) / max(np.sqrt(np.mean(v ** 2)), 1e-12))
-    if emf_share > 0.002:
-        columns.append(emf)
+    if emf_share > 0.01:
+        # the stage moves a lot (an overdamped stage creeping on the plateaus): its back-EMF
+        # must not lean on the configured stage, so its shape (k/m, c/m) is fitted too
         names.append("g")
-    a = np.column_stack(columns)
+        starts = [theta + np.array([sb, sd]) for sb in (0.0, -0.7, 0.7) for sd in (0.0, -0.7, 0.7)]
+        theta, coef, res, jac = _varpro(lambda th: np.column_stack(base + [emf_of(th)]), v, starts,
+                                        max(float(np.sqrt(np.mean(v ** 2))), 1e-12))
+        emf = emf_of(theta)
+        columns = base + [emf]
+        a = np.column_stack(columns)
+        cov = _covariance(jac, res, len(coef) + 2)
+        sigma = np.sqrt(np.diag(cov))[:len(coef)]
+        result.details["stage_shape_from_back_emf"] = {"k_over_m": math.exp(theta[0]),
+                                                       "c_over_m": math.exp(theta[1])}
+    else:
+        columns = base + ([emf] if emf_share > 0.002 else [])
+        if emf_share > 0.002:
+            names.append("g")
+        a = np.column_stack(columns)
+        coef = np.linalg.lstsq(a, v, rcond=None)[0]
+        res = v - a @ coef
+        sigma = np.sqrt(np.diag(_covariance(a, res, len(coef))))
 
     def fit(part: slice) -> np.ndarray:
         return np.linalg.lstsq(a[part], v[part], rcond=None)[0]
 
-    coef = fit(slice(None))
-    res = v - a @ coef
-    cov = _covariance(a, res, len(coef))
-    sigma = np.sqrt(np.diag(cov))
     spread = _segment_sigma(fit, len(v))
     if spread is not None:
         sigma = np.maximum(sigma, spread)
@@ -406,8 +428,10 @@ def electrical(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage:
     if "g" in names:
         g = float(coef[names.index("g")])
         result.details["back_emf_scale_vs_config"] = g
+        how = ("its shape fitted too" if "stage_shape_from_back_emf" in result.details
+               else "with the configured stage's shape")
         result.notes.append(f"the stage moved: its back-EMF ({100 * emf_share:.2g} % of the voltage) was "
-                            f"fitted with the configured stage's shape, scale {g:.3g}")
+                            f"fitted, {how}, scale {g:.3g}")
     return result
 
 
