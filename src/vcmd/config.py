@@ -149,6 +149,24 @@ class TelemetryConfig:
 
 
 @dataclass(frozen=True)
+class DaemonConfig:
+    """``vcmd serve``: where its control socket and recordings live, and its run-time limits."""
+
+    socket_path: str = "/run/vcmd/vcmd.sock"
+    socket_mode: int = bounds(ge=0, le=0o777, default=0o660,
+                              doc="file mode of the socket (YAML 0660 is octal); who may command the stage")
+    socket_group: str | None = None
+    recordings_dir: str = "/var/lib/vcmd"
+    max_clients: int = bounds(ge=1, le=1024, default=16)
+    max_request_bytes: int = bounds(ge=256, le=16_777_216, default=65536)
+    watch_max_rate_hz: float = bounds(gt=0, le=10_000, default=1000.0, doc="fastest telemetry stream")
+    move_velocity_m_per_s: float = bounds(gt=0, le=10, default=0.005, doc="default move speed")
+    move_acceleration_m_per_s2: float = bounds(gt=0, le=1000, default=0.05, doc="default move acceleration")
+    shutdown_ramp_s: float = bounds(gt=0, le=1.5, default=0.3,
+                                    doc="on SIGTERM: reference to rest, then current to zero, within this")
+
+
+@dataclass(frozen=True)
 class DeviceConfig:
     """A device: one driver instance. ``options`` is the driver's own option dataclass."""
 
@@ -165,6 +183,7 @@ class Config:
     telemetry: TelemetryConfig
     scan: str | None = None
     source: str | None = None
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
     @property
     def dt(self) -> float:
@@ -184,6 +203,7 @@ class _TopLevel:
     axes: Mapping[str, Any] = field(default_factory=dict)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     scan: str | None = None
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
 
 def load(path: str | Path) -> Config:
@@ -265,7 +285,7 @@ def _resolve(top: _TopLevel, data: dict, lines: LineMap, file: str | None) -> Co
             raise lines.error(("scan",), err.message) from None
     return Config(loop=top.loop, devices=types.MappingProxyType(devices),
                   axes=types.MappingProxyType(axes), telemetry=top.telemetry,
-                  scan=top.scan, source=file)
+                  scan=top.scan, source=file, daemon=top.daemon)
 
 
 def to_plain(obj: Any) -> Any:
@@ -276,6 +296,7 @@ def to_plain(obj: Any) -> Any:
             "devices": {n: {"driver": d.driver, **to_plain(d.options)} for n, d in obj.devices.items()},
             "axes": {n: to_plain(a) for n, a in obj.axes.items()},
             "telemetry": to_plain(obj.telemetry),
+            "daemon": to_plain(obj.daemon),
             **({"scan": obj.scan} if obj.scan else {}),
         }
     if is_dataclass(obj):
@@ -288,6 +309,6 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
-__all__ = ["AxisConfig", "ChannelRef", "CoilConfig", "Config", "ConfigError", "DeviceConfig",
+__all__ = ["AxisConfig", "ChannelRef", "CoilConfig", "Config", "ConfigError", "DaemonConfig", "DeviceConfig",
            "EstimatorConfig", "LimitsConfig", "LoopConfig", "PidConfig", "StageConfig", "load",
            "loads", "to_plain", "dotted"]

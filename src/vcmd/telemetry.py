@@ -180,6 +180,22 @@ class Telemetry:
             pass
         self.record_to(None)
 
+    def rows_since(self, start: int) -> tuple[int, np.ndarray]:
+        """Rows from absolute index ``start`` (or the oldest still in the ring) up to the newest.
+
+        Returns ``(first_index, rows)``. For readers that follow the loop without
+        consuming the ring (the daemon's ``watch`` streams); the oldest row is
+        skipped, being the one the loop may overwrite next.
+        """
+        head = self.head
+        first = max(start, head - self.capacity + 1, 0)
+        if first >= head:
+            return head, self._view[:0].copy()
+        a, b = first % self.capacity, head % self.capacity
+        if a < b:
+            return first, self._view[a:b].copy()
+        return first, np.concatenate((self._view[a:], self._view[:b]))
+
     def last_rows(self, count: int) -> np.ndarray:
         """The newest ``count`` rows still in the ring (for status and tests)."""
         head = self.head

@@ -21,7 +21,7 @@ EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
 #: ``add_parser(subparsers)`` that sets ``func`` through ``set_defaults``
-COMMAND_MODULES = ("identify", "plot")
+COMMAND_MODULES = ("identify", "plot", "serve")
 
 EPILOG = """\
 examples:
@@ -203,6 +203,8 @@ def format_summary(s: dict) -> str:
     for f in s["faults"]:
         lines.append(f"FAULT axis {f['axis']}: {f['cause']} at t={f['t_s']:.4f} s (tick {f['tick']})"
                      + (f": {f['detail']}" if f["detail"] else ""))
+    for note in s.get("notes", []):
+        lines.append(f"note: {note}")
     if s["interrupted"]:
         lines.append("interrupted: outputs zeroed, recording flushed")
     return "\n".join(lines)

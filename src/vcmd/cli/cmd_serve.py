@@ -1,0 +1,40 @@
+"""``vcmd serve CONFIG``: the daemon systemd runs (see docs/daemon.md and vcmd.daemon).
+
+A config error refuses the start with one line (on stderr, so in the journal) and exit 1;
+systemd's ``RestartPreventExitStatus=1`` keeps it from retrying a config that cannot work.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve", help="run the controller as a service: control loop in real time plus a control socket",
+        description="Load and validate CONFIG, open its devices with every axis disabled, run the control "
+                    "loop in real time (the simulator too) and serve the control socket for vcmctl. "
+                    "Speaks systemd's notify protocol (READY, STATUS, WATCHDOG from the loop, STOPPING). "
+                    "SIGTERM/SIGINT: every axis to rest at zero current, amplifiers disabled, recording "
+                    "closed, exit 0.")
+    p.add_argument("config", help="YAML config, for example /etc/vcmd/vcmd.yaml")
+    p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
+    p.add_argument("--recordings", metavar="DIR",
+                   help="where relative recording names go (default: daemon.recordings_dir)")
+    p.set_defaults(func=cmd_serve)
+
+
+def cmd_serve(args) -> int:
+    from .. import config as cfgmod
+    from ..daemon import Daemon
+    from ..journal import Journal
+    from ..notify import Notifier
+    from ..server import Server
+
+    journal = Journal(prefix=bool(os.environ.get("JOURNAL_STREAM") or os.environ.get("NOTIFY_SOCKET")
+                                  or os.environ.get("VCMD_LOG_PRIORITY")))
+    cfg = cfgmod.load(args.config)
+    daemon = Daemon(cfg, journal=journal, notifier=Notifier(), recordings_dir=args.recordings)
+    socket_path = args.socket or cfg.daemon.socket_path
+    return daemon.run(lambda d: Server(d, socket_path, mode=cfg.daemon.socket_mode,
+                                       group=cfg.daemon.socket_group))

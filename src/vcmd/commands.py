@@ -1,0 +1,424 @@
+"""What each control-socket command does, split where the threads split.
+
+Each handler runs in the server thread and does everything that may take
+time or touch a file: checking the request (types, bounds "validated like the
+config" through the same schema builder, setpoints against the limits -
+refused, never clamped), parsing scan specs, opening recordings. What must
+change the controller it returns as a :class:`Deferred`: a closure the loop
+runs between ticks (:meth:`vcmd.daemon.Daemon.submit`), which checks the
+state of the moment (enabled? at rest? faulted?) and acts, or refuses.
+
+A handler returns a plain dict (the reply's fields), a Deferred, or raises
+:class:`~vcmd.protocol.RequestError` / another :class:`~vcmd.errors.VcmdError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from . import protocol as pr
+from .config import LimitsConfig, PidConfig, to_plain
+from .errors import ConfigError, VcmdError
+from .motion import move_duration, move_shape, stop_duration, stop_shape
+from .protocol import RequestError
+from .schema import LineMap, build
+from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
+from .trajectory import AxisTrajectory, parse_scan
+
+_W = len(AXIS_COLUMNS)
+#: a reference slower than this counts as at rest
+REST_SPEED_M_PER_S = 1e-9
+RECENT_WINDOW_S = 0.1
+MAX_STALL_S = 10.0
+
+
+@dataclass
+class Deferred:
+    """Run ``apply`` in the loop thread; then ``after(result)`` in the server thread (optional)."""
+
+    apply: Callable[[], dict]
+    after: Callable[[Any], Any] | None = None
+
+
+class Commands:
+    def __init__(self, daemon):
+        self.d = daemon
+        self.ctl = daemon.controller
+        self.axes = list(daemon.axis_names)
+        self._record_start_rows = 0
+
+    def handle(self, req: dict) -> dict | Deferred:
+        return getattr(self, "cmd_" + req["cmd"])(req)
+
+    # -- reads ---------------------------------------------------------------------------------
+    def cmd_status(self, req: dict) -> dict:
+        d, ctl, st = self.d, self.ctl, self.d.stats
+        row = d.telemetry.last_rows(1)
+        recent = d.telemetry.last_rows(int(RECENT_WINDOW_S / d.dt))
+        now_age = None
+        if math.isfinite(st.last_tick_wall):
+            now_age = time.monotonic() - st.last_tick_wall
+        axes = {}
+        for k, ax in enumerate(ctl.axes):
+            base = 1 + k * _W
+            r = row[0] if len(row) else np.full(d.telemetry.width, math.nan)
+            x_true = float(r[base + X])
+            entry = {
+                "enabled": bool(ax.enabled), "activity": d.activity[ax.name],
+                "estimate_m": float(r[base + XHAT]), "reference_m": float(r[base + R]),
+                "current_a": float(r[base + U]), "true_position_m": x_true,
+                "tracking_error_m": float(r[base + R] - x_true),
+                "estimate_error_m": float(r[base + XHAT] - x_true),
+                "voltage_v": float(r[base + V]), "measured_current_a": float(r[base + I]),
+                "resistance_ohm": float(r[base + RES]),
+                "gains": {"kp": ax.pid.kp, "ki": ax.pid.ki, "kd": ax.pid.kd},
+                "limits": {"current_a": ax.i_max, "position_m": [ax.x_low, ax.x_high],
+                           "following_error_m": ax.follow_max},
+            }
+            if len(recent):
+                on = recent[:, base + ENABLED] > 0.5
+                xs = recent[on, base + X]
+                if on.any() and np.isfinite(xs).all():
+                    entry["recent"] = {
+                        "window_s": len(recent) * d.dt,
+                        "tracking_error_max_m": float(np.max(np.abs(recent[on, base + R] - xs))),
+                        "estimate_error_max_m": float(np.max(np.abs(recent[on, base + XHAT] - xs))),
+                    }
+            axes[ax.name] = entry
+        tel = d.telemetry
+        return pr.ok(req, state=d.state, config=d.config.source, simulated=d.simulated,
+                     loop={"rate_hz": d.config.loop.rate_hz, "measured_rate_hz": st.measured_rate_hz,
+                           "ticks": st.ticks, "t_s": ctl.t, "overruns": st.overruns,
+                           "missed_ticks": st.missed_ticks, "worst_lateness_s": st.worst_lateness_s,
+                           "recent_worst_lateness_s": st.last_window_lateness_s,
+                           "last_tick_age_s": now_age, "commands_applied": st.commands_applied,
+                           "watchdog_pings": st.watchdog_pings,
+                           "watchdog_interval_s": d.notifier.watchdog_s,
+                           "scheduling": d.scheduling.as_dict() if d.scheduling else None},
+                     faults=[f.as_dict() for f in list(ctl.faults)],
+                     axes=axes,
+                     recording={"path": tel.path, "rows": tel.rows_recorded - self._record_start_rows
+                                if tel.path else 0, "dropped_rows": tel.dropped})
+
+    # -- enable / disable / clear --------------------------------------------------------------
+    def cmd_enable(self, req: dict) -> Deferred:
+        names = pr.axes(req, self.axes)
+
+        def apply() -> dict:
+            sel = names or self.axes
+            self.ctl.enable(sel)
+            for a in sel:
+                if self.d.activity[a] == "disabled":
+                    self.d.activity[a] = "hold"
+            return pr.ok(req, enabled=[a.name for a in self.ctl.axes if a.enabled])
+        return Deferred(apply)
+
+    def cmd_disable(self, req: dict) -> Deferred:
+        names = pr.axes(req, self.axes)
+
+        def apply() -> dict:
+            sel = names or self.axes
+            for a in sel:
+                self.d.cancel(a)
+                self.ctl.by_name[a].excitation = None
+                self.d.activity[a] = "disabled"
+            self.ctl.disable(sel)
+            return pr.ok(req, enabled=[a.name for a in self.ctl.axes if a.enabled])
+        return Deferred(apply)
+
+    def cmd_clear(self, req: dict) -> Deferred:
+        def apply() -> dict:
+            cleared = self.ctl.clear_faults()
+            for ax in self.ctl.axes:
+                ax.excitation = None
+                self.d.cancel(ax.name)
+                self.d.activity[ax.name] = "disabled"
+            return pr.ok(req, cleared=[f.as_dict() for f in cleared])
+        return Deferred(apply)
+
+    # -- motion --------------------------------------------------------------------------------
+    def _at_rest(self, names) -> None:
+        """Loop thread: refuse unless each axis is enabled, closed loop and its reference at rest."""
+        for a in names:
+            ax = self.ctl.by_name[a]
+            if not ax.enabled:
+                raise RequestError("refused", f"axis {a} is not enabled")
+            if ax.excitation is not None or self.d.activity[a] not in ("hold",):
+                raise RequestError("refused", f"axis {a} is busy ({self.d.activity[a]}); stop it first")
+            _, rd, _ = self.d.reference(a)
+            if abs(rd) > REST_SPEED_M_PER_S:
+                raise RequestError("refused", f"axis {a} is moving; stop it first")
+
+    def _check_position(self, a: str, p: float, what: str) -> None:
+        ax = self.ctl.by_name[a]
+        if not ax.x_low <= p <= ax.x_high:
+            raise RequestError("refused", f"{what}: {p * 1e3:.4g} mm is outside axis {a}'s limits "
+                                          f"[{ax.x_low * 1e3:g}, {ax.x_high * 1e3:g}] mm (refused, not clamped)")
+
+    def _check_current(self, a: str, r: float, rd: float, rdd: float, what: str) -> None:
+        ax = self.ctl.by_name[a]
+        need = abs(ax.ff_m * rdd + ax.ff_c * rd + ax.ff_k * r)
+        if need > ax.i_max:
+            raise RequestError("refused", f"{what}: needs {need:.3g} A on axis {a}, above its "
+                                          f"{ax.i_max:g} A limit (refused)")
+
+    def cmd_move(self, req: dict) -> Deferred:
+        targets = req.get("positions_m")
+        if not isinstance(targets, dict) or not targets:
+            raise RequestError("invalid", "move: 'positions_m' must be a mapping axis -> position [m]")
+        cfg = self.d.config.daemon
+        v = pr.number(req, "velocity_m_per_s", default=cfg.move_velocity_m_per_s, gt=0, le=10)
+        acc = pr.number(req, "acceleration_m_per_s2", default=cfg.move_acceleration_m_per_s2, gt=0, le=1000)
+        goals = {}
+        for a, p in targets.items():
+            if a not in self.axes:
+                raise RequestError("invalid", f"move: no axis {a!r}; axes: {', '.join(self.axes)}")
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p):
+                raise RequestError("invalid", f"move: position of {a} must be a finite number [m]")
+            self._check_position(a, float(p), "move")
+            self._check_current(a, float(p), v, acc, "move")
+            goals[a] = float(p)
+
+        def apply() -> dict:
+            self._at_rest(goals)
+            t = self.ctl.t
+            out = {}
+            for a, p in goals.items():
+                self._check_position(a, p, "move")          # limits may have changed since
+                r0 = self.d.reference(a)[0]
+                ax = self.ctl.by_name[a]
+                ax.trajectory = AxisTrajectory(move_shape(r0, p, v, acc), t, r0, 1e-9)
+                span = move_duration(p - r0, v, acc)
+                self.d.activity[a] = "move"
+                self.d.at(a, t + span, lambda a=a: self.d.activity.__setitem__(a, "hold"))
+                out[a] = {"from_m": r0, "to_m": p, "duration_s": span}
+            return pr.ok(req, moves=out)
+        return Deferred(apply)
+
+    def cmd_scan(self, req: dict) -> Deferred:
+        spec = pr.string(req, "spec", max_len=400)
+        scan = parse_scan(spec, self.axes)
+        duration = pr.number(req, "duration_s", default=scan.duration_s, ge=0, le=1e6)
+        names = list(scan.shapes) or None
+        # the pattern itself must stay inside the limits and the current budget, sampled finely
+        span = scan.duration_s if duration == 0 else min(duration, max(scan.duration_s, 1.0))
+        taus = np.linspace(0.0, span, min(20_000, max(2_000, int(span * 2000))))
+        for a, shape in scan.shapes.items():
+            for tau in taus:
+                r, rd, rdd = shape(float(tau))
+                self._check_position(a, r, f"scan {spec}")
+                self._check_current(a, r, rd, rdd, f"scan {spec}")
+
+        def apply() -> dict:
+            sel = names or [ax.name for ax in self.ctl.axes if ax.enabled]
+            if not sel:
+                raise RequestError("refused", "scan: no axis is enabled")
+            self._at_rest(sel)
+            t = self.ctl.t
+            starts = {a: self.d.reference(a)[0] for a in sel}
+            for a, traj in scan.start(t, starts).items():
+                self.ctl.by_name[a].trajectory = traj
+                self.d.activity[a] = "scan"
+                if duration > 0:
+                    self.d.at(a, t + duration, lambda a=a: self._stop_axis(a))
+            return pr.ok(req, spec=spec, axes=sel, duration_s=duration or None, ramp_s=scan.ramp_s)
+        return Deferred(apply)
+
+    def _stop_axis(self, a: str) -> float:
+        """Loop thread: bring axis ``a``'s reference smoothly to rest; return how long it takes."""
+        ax = self.ctl.by_name[a]
+        self.d.cancel(a)
+        if not ax.enabled:
+            return 0.0
+        if ax.excitation is not None:
+            self.ctl.set_excitation(a, None)
+            self.d.activity[a] = "hold"
+            return 0.0
+        r, rd, _ = self.d.reference(a)
+        acc = self.d.config.daemon.move_acceleration_m_per_s2
+        t = self.ctl.t
+        ax.trajectory = AxisTrajectory(stop_shape(r, rd, acc), t, r, 1e-9)
+        span = stop_duration(rd, acc)
+        self.d.activity[a] = "stop"
+        self.d.at(a, t + span, lambda: self.d.activity.__setitem__(a, "hold"))
+        return span
+
+    def cmd_stop(self, req: dict) -> Deferred:
+        names = pr.axes(req, self.axes)
+
+        def apply() -> dict:
+            sel = names or self.axes
+            return pr.ok(req, stopping={a: self._stop_axis(a) for a in sel if self.ctl.by_name[a].enabled})
+        return Deferred(apply)
+
+    # -- run-time gains and limits, validated like the config ----------------------------------
+    def cmd_gains(self, req: dict) -> Deferred:
+        names = pr.axes(req, self.axes) or self.axes
+        given = {k: req[k] for k in ("kp", "ki", "kd") if k in req}
+        if not given:
+            raise RequestError("invalid", "gains: give at least one of kp [A/m], ki [A/(m s)], kd [A s/m]")
+        new = {}
+        for a in names:
+            ax = self.ctl.by_name[a]
+            merged = {**to_plain(ax.cfg.pid), "kp": ax.pid.kp, "ki": ax.pid.ki, "kd": ax.pid.kd, **given}
+            new[a] = _validated(PidConfig, merged, ("axes", a, "pid"))
+
+        def apply() -> dict:
+            for a, p in new.items():
+                self.ctl.by_name[a].pid.set_gains(p.kp, p.ki, p.kd)
+            return pr.ok(req, gains={a: {"kp": p.kp, "ki": p.ki, "kd": p.kd} for a, p in new.items()})
+        return Deferred(apply)
+
+    def cmd_limits(self, req: dict) -> Deferred:
+        names = pr.axes(req, self.axes) or self.axes
+        given = {k: req[k] for k in ("current_a", "position_m", "following_error_m") if k in req}
+        if not given:
+            raise RequestError("invalid", "limits: give at least one of current_a, position_m, following_error_m")
+        new = {}
+        for a in names:
+            ax = self.ctl.by_name[a]
+            merged = {"current_a": ax.i_max, "position_m": [ax.x_low, ax.x_high],
+                      "following_error_m": ax.follow_max, **given}
+            new[a] = _validated(LimitsConfig, merged, ("axes", a, "limits"))
+
+        def apply() -> dict:
+            for a, lim in new.items():
+                ax = self.ctl.by_name[a]
+                low, high = lim.position_m
+                for what, p in (("estimate", ax.xhat), ("reference", ax.r)):
+                    if not low <= p <= high:
+                        raise RequestError("refused", f"limits: axis {a}'s {what} {p * 1e3:.4g} mm is outside "
+                                                      f"the new position limits")
+            for a, lim in new.items():
+                ax = self.ctl.by_name[a]
+                ax.i_max = lim.current_a
+                ax.x_low, ax.x_high = lim.position_m
+                ax.follow_max = lim.following_error_m
+                ax.pid.integral_limit = ax.cfg.pid.integral_limit_a or lim.current_a
+            return pr.ok(req, limits={a: to_plain(lim) for a, lim in new.items()})
+        return Deferred(apply)
+
+    # -- recordings ----------------------------------------------------------------------------
+    def resolve_path(self, name: str) -> str:
+        if os.path.isabs(name):
+            return os.path.normpath(name)
+        if ".." in name.split("/"):
+            raise RequestError("refused", "record: a relative name may not climb out of the recordings dir")
+        return os.path.join(self.d.recordings_dir, name)
+
+    def start_recording(self, name: str, overwrite: bool) -> str:
+        tel = self.d.telemetry
+        if tel.path:
+            raise RequestError("refused", f"record: already recording to {tel.path}; stop it first")
+        path = self.resolve_path(name)
+        if os.path.exists(path) and not overwrite:
+            raise RequestError("refused", f"record: {path} exists (give overwrite to replace it)")
+        self._record_start_rows = tel.rows_recorded
+        try:
+            tel.record_to(path)
+        except OSError as err:
+            raise RequestError("refused", f"record: cannot write {path}: {err.strerror}") from None
+        return path
+
+    def cmd_record(self, req: dict) -> dict:
+        action = pr.string(req, "action", max_len=10)
+        tel = self.d.telemetry
+        if action == "start":
+            overwrite = req.get("overwrite", False)
+            if not isinstance(overwrite, bool):
+                raise RequestError("invalid", "record: 'overwrite' must be true or false")
+            path = self.start_recording(pr.string(req, "path"), overwrite)
+            return pr.ok(req, recording=path)
+        if action == "stop":
+            if "path" in req or "overwrite" in req:
+                raise RequestError("invalid", "record stop takes no path")
+            if not tel.path:
+                raise RequestError("refused", "record: not recording")
+            path = tel.path
+            if self.d.identify_recording == path:
+                self.d.identify_recording = None
+            total = self.d.stop_recording()
+            return pr.ok(req, recording=path, rows=total - self._record_start_rows, dropped_rows=tel.dropped)
+        raise RequestError("invalid", f"record: 'action' must be start or stop, got {action!r}")
+
+    # -- commissioning -------------------------------------------------------------------------
+    def cmd_identify(self, req: dict) -> Deferred:
+        try:
+            from . import identify
+        except ImportError as err:
+            raise RequestError("unavailable", f"identify: not available ({err})") from None
+        plan = getattr(identify, "plan_excitation", None)
+        tests = getattr(identify, "TESTS", ())
+        if plan is None:
+            raise RequestError("unavailable", "identify: this build has no live excitations")
+        axis = pr.string(req, "axis", max_len=64)
+        if axis not in self.axes:
+            raise RequestError("invalid", f"identify: no axis {axis!r}; axes: {', '.join(self.axes)}")
+        test = pr.string(req, "test", max_len=32)
+        if test not in tests:
+            raise RequestError("invalid", f"identify: unknown test {test!r}; tests: {', '.join(tests)}")
+        exc = plan(test, self.d.config.axes[axis], self.d.config.loop.rate_hz)
+        ax = self.ctl.by_name[axis]
+        if not ax.enabled:
+            raise RequestError("refused", f"axis {axis} is not enabled")
+        path = self.start_recording(req["record"], False) if "record" in req else None
+        if path is not None:
+            self.d.identify_recording = path
+
+        def apply() -> dict:
+            self._at_rest([axis])
+            t0 = self.ctl.t
+            f = exc.current
+            self.ctl.set_excitation(axis, lambda t: f(t - t0))
+            self.d.activity[axis] = "identify"
+
+            def done() -> None:
+                self.ctl.set_excitation(axis, None)
+                self.d.activity[axis] = "hold"
+                self.d.events.append(("identify-done", (axis, test)))
+            self.d.at(axis, t0 + exc.duration_s, done)
+            return pr.ok(req, axis=axis, test=test, excitation=exc.description, duration_s=exc.duration_s,
+                         recording=path,
+                         analyse=f"vcmd identify CONFIG {path or 'RECORDING.csv'} --axis {axis} --test {test} "
+                                 f"-o {axis}-{test}.yaml")
+
+        def after(result):
+            if isinstance(result, BaseException) and path is not None:
+                self.d.identify_recording = None
+                self.d.stop_recording()
+            return result
+        return Deferred(apply, after)
+
+    # -- test hook: an injected stall of the loop (simulator only) ----------------------------
+    def cmd_stall(self, req: dict) -> Deferred:
+        """Stop the loop thread for ``seconds``: how the watchdog is shown to stop when the loop does.
+
+        Only on a config made of simulators: on hardware a stalled loop holds the last current.
+        """
+        if not self.d.simulated:
+            raise RequestError("refused", "stall: only on a simulator config")
+        seconds = pr.number(req, "seconds", gt=0, le=MAX_STALL_S)
+
+        def apply() -> dict:
+            self.d.stall(seconds)
+            return pr.ok(req, stalled_s=seconds)
+        return Deferred(apply)
+
+
+def _validated(cls, data: dict, path: tuple):
+    for key, value in data.items():
+        if isinstance(value, list) and len(value) > 16:
+            raise RequestError("invalid", f"{'.'.join(path)}.{key}: too long")
+    try:
+        return build(cls, data, LineMap(None, None), path)
+    except ConfigError as err:
+        raise RequestError("invalid", str(err)) from None
+    except (TypeError, VcmdError) as err:
+        raise RequestError("invalid", f"{'.'.join(path)}: {err}") from None
+

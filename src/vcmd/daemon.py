@@ -1,0 +1,405 @@
+"""``vcmd serve``: the controller as a service - the loop thread, its commands, its shutdown.
+
+Threads and who may do what::
+
+    main      set-up, signals, journal, STATUS= lines, shutdown and teardown
+    loop      clock.wait -> controller.tick -> apply queued commands -> WATCHDOG=1
+    server    the control socket (vcmd.server): parses and validates requests
+    telemetry the ring's writer (recording, statistics)
+
+The loop thread owns the controller. Other threads never call into it; they
+*queue* a command (a closure) that the loop runs between two ticks, at most
+:data:`COMMANDS_PER_TICK` per tick, and get the reply through a callback. A
+client can therefore never block or stall the loop: the worst a flood of
+requests does is wait its turn. Reads for ``status`` are attribute reads of
+plain floats, safe under the GIL without stopping the loop.
+
+Safety (DESIGN.md): every axis starts disabled and a restart never enables
+one; ``WATCHDOG=1`` is sent only from the loop thread after a good tick
+(completed, not late by more than :data:`GOOD_TICK_LATENESS_S`); on SIGTERM
+or SIGINT every enabled axis is brought to rest at zero current (reference
+blended to the flexure's rest position, then the current ramped to zero),
+the amplifiers are disabled, the recording is flushed and closed, and the
+process exits 0.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from typing import Any, Callable
+
+from . import journal as jl
+from .clock import RealClock, apply_realtime, make_clock
+from .config import Config
+from .controller import Controller, build_devices
+from .errors import VcmdError
+from .job import REALTIME_SWITCH_INTERVAL_S, DevicePacedClock
+from .motion import blend_to
+from .notify import Notifier
+from .telemetry import Telemetry
+from .trajectory import AxisTrajectory
+
+COMMANDS_PER_TICK = 2
+#: a tick later than this is not "good": no watchdog ping for it
+GOOD_TICK_LATENESS_S = 0.02
+#: further behind than this, the loop gives up the missed deadlines instead of racing through them
+RESYNC_LATENESS_S = 0.01
+#: after the shutdown ramp: ticks held disabled, so the recording's last ticks show zero current
+TAIL_TICKS = 20
+RATE_WINDOW_S = 0.5
+STATUS_EVERY_S = 5.0
+EXIT_OK, EXIT_CONFIG, EXIT_SOFTWARE = 0, 1, 70
+
+
+class LoopStats:
+    """Counters the loop thread keeps and the server thread reads."""
+
+    def __init__(self) -> None:
+        self.started = False
+        self.ticks = 0
+        self.overruns = 0
+        self.missed_ticks = 0
+        self.worst_lateness_s = 0.0
+        self.window_worst_lateness_s = 0.0
+        self.measured_rate_hz = math.nan
+        self.last_tick_wall = math.nan
+        self.last_window_lateness_s = 0.0
+        self.watchdog_pings = 0
+        self.last_ping_wall = math.nan
+        self.commands_applied = 0
+
+
+class Daemon:
+    def __init__(self, config: Config, *, journal: jl.Journal, notifier: Notifier,
+                 recordings_dir: str | None = None):
+        self.config = config
+        self.journal = journal
+        self.notifier = notifier
+        self.recordings_dir = recordings_dir or config.daemon.recordings_dir
+        self.dt = config.dt
+        self.devices = build_devices(config)
+        self.telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / self.dt), lossless=False)
+        self.telemetry.chunk_rows = 64        # short GIL holds for the writer
+        self.controller = Controller(config, self.devices, self.telemetry)
+        self.controller.on_fault = self._on_fault
+        self.axis_names = list(config.axes)
+        #: what each axis is doing: disabled, hold, move, scan, stop, identify, shutdown
+        self.activity = {a: "disabled" for a in self.axis_names}
+        self._timers: dict[str, tuple[float, Callable[[], None]]] = {}   # axis -> (t, action)
+        self.stats = LoopStats()
+        self.inbox: collections.deque = collections.deque()
+        self.events: collections.deque = collections.deque()   # loop -> main (identify finished...)
+        self.simulated = all(getattr(d.driver_class, "simulated", False) for d in config.devices.values())
+        self.state = "starting"
+        self.scheduling = None
+        self._shutdown = threading.Event()
+        self._hard_stop = False
+        self._loop_done = threading.Event()
+        self._loop_error: BaseException | None = None
+        self._stall_s = 0.0
+        self._opened: list = []
+        self.identify_recording: str | None = None
+
+    # -- the loop thread -----------------------------------------------------------------------
+    def _make_clock(self):
+        paced = [d for d in self.devices.values() if getattr(d, "paces_loop", False)]
+        if paced:
+            return DevicePacedClock(self.dt, paced)
+        return make_clock(False, self.dt, self.config.loop.realtime)
+
+    def _loop(self) -> None:
+        try:
+            self._run_loop()
+        except Exception as err:         # a bug: make the outputs safe, then let main report it
+            self._loop_error = err
+            for dev in self._opened:
+                dev.disable()
+        finally:
+            self._loop_done.set()
+
+    def _run_loop(self) -> None:
+        ctl, stats, inbox, dt = self.controller, self.stats, self.inbox, self.dt
+        notifier = self.notifier
+        ping_every = notifier.ping_interval_s
+        clock = self._make_clock()
+        clock.start()
+        mono = time.monotonic
+        window_n, window_t = 0, mono()
+        next_ping = mono()
+        n = 0
+        shutdown_started = False
+        tail = -1
+        while True:
+            late = clock.wait(n)
+            if late > RESYNC_LATENESS_S and isinstance(clock, RealClock):
+                missed = int(late / dt)
+                clock.t0 += missed * dt           # give the missed deadlines up, keep the phase
+                stats.missed_ticks += missed
+            ctl.tick()
+            n += 1
+            now = mono()
+            stats.ticks = n
+            stats.last_tick_wall = now
+            if late > dt:
+                stats.overruns += 1
+            if late > stats.window_worst_lateness_s:
+                stats.window_worst_lateness_s = late
+            if n - window_n >= RATE_WINDOW_S / dt:
+                stats.measured_rate_hz = (n - window_n) / (now - window_t)
+                stats.worst_lateness_s = max(stats.worst_lateness_s, stats.window_worst_lateness_s)
+                stats.last_window_lateness_s = stats.window_worst_lateness_s
+                stats.window_worst_lateness_s = 0.0
+                window_n, window_t = n, now
+                if stats.overruns:
+                    self.journal.post(jl.WARNING, f"loop: {stats.overruns} overruns so far, worst lateness "
+                                                  f"{stats.worst_lateness_s * 1e6:.0f} us",
+                                      key="overruns", interval=30.0)
+            if not stats.started:
+                stats.started = True
+            # the watchdog: from this thread only, after a good tick
+            if ping_every is not None and now >= next_ping and late <= GOOD_TICK_LATENESS_S:
+                if notifier.watchdog():
+                    stats.watchdog_pings += 1
+                    stats.last_ping_wall = now
+                next_ping = now + ping_every
+            # between ticks: queued commands, then timed transitions
+            k = 0
+            while inbox and k < COMMANDS_PER_TICK and not shutdown_started:
+                thunk, done = inbox.popleft()
+                done(self._apply(thunk))
+                k += 1
+            if self._timers:
+                self._run_timers()
+            if self._stall_s:
+                stall, self._stall_s = self._stall_s, 0.0
+                time.sleep(stall)                 # the injected stall (simulator only; see commands)
+            if self._shutdown.is_set():
+                if not shutdown_started:
+                    shutdown_started = True
+                    self._begin_shutdown()
+                if self._hard_stop and tail < 0:
+                    ctl.disable()
+                    tail = n + TAIL_TICKS
+                if tail < 0 and not self._timers:
+                    ctl.disable()
+                    self._set_all("disabled")
+                    tail = n + TAIL_TICKS
+                if 0 <= tail <= n:
+                    break
+
+    def _apply(self, thunk: Callable[[], dict]) -> dict | BaseException:
+        try:
+            result = thunk()
+        except (VcmdError, KeyError, ValueError) as err:
+            return err
+        self.stats.commands_applied += 1
+        return result
+
+    # -- timed transitions (loop thread) -------------------------------------------------------
+    def at(self, axis: str, t: float, action: Callable[[], None]) -> None:
+        self._timers[axis] = (t, action)
+
+    def cancel(self, axis: str) -> None:
+        self._timers.pop(axis, None)
+
+    def _run_timers(self) -> None:
+        t = self.controller.t
+        for axis, (when, action) in list(self._timers.items()):
+            if when <= t:
+                del self._timers[axis]
+                action()
+
+    def _set_all(self, activity: str) -> None:
+        for a in self.axis_names:
+            self.activity[a] = activity
+
+    def reference(self, axis: str) -> tuple[float, float, float]:
+        """The axis's reference (r, r', r'') at the present time (loop thread)."""
+        ax = self.controller.by_name[axis]
+        if not ax.enabled or ax.trajectory is None or ax.excitation is not None:
+            return ax.xhat, 0.0, 0.0
+        return ax.trajectory.at(self.controller.t)
+
+    def _on_fault(self, fault) -> None:
+        """Loop thread: log it (rate-limited per cause), and every axis is now disabled."""
+        self.journal.post(jl.ERR, f"FAULT {fault}", key=f"fault:{fault.axis}:{fault.cause}", interval=5.0)
+        self._timers.clear()
+        self._set_all("disabled")
+        for ax in self.controller.axes:
+            ax.excitation = None          # a clear, then an enable, must not resume a test
+
+    # -- shutdown (loop thread) ----------------------------------------------------------------
+    def _begin_shutdown(self) -> None:
+        """Rest at zero current: reference to the flexure's rest, then the current ramped out."""
+        ctl = self.controller
+        ramp = self.config.daemon.shutdown_ramp_s
+        t = ctl.t
+        self._timers.clear()
+        for ax in ctl.axes:
+            if not ax.enabled:
+                continue
+            self.activity[ax.name] = "shutdown"
+            if ax.excitation is None:
+                old = ax.trajectory
+                target = min(max(0.0, ax.x_low), ax.x_high)
+                ax.trajectory = AxisTrajectory(blend_to(old.at, target, t, 0.8 * ramp), t, ax.r, 1e-9)
+                self.at(ax.name, t + 0.8 * ramp, lambda ax=ax: self._ramp_current(ax, 0.2 * ramp))
+            else:
+                self._ramp_current(ax, ramp)
+
+    def _ramp_current(self, ax, span: float) -> None:
+        ctl = self.controller
+        u0, t0 = ax.u, ctl.t
+        span = max(span, 0.02)
+        ctl.set_excitation(ax.name, lambda t: u0 * max(0.0, 1.0 - (t - t0) / span))
+        self.at(ax.name, t0 + span + self.dt, lambda: None)
+
+    # -- main thread ---------------------------------------------------------------------------
+    def request_stop(self, hard: bool = False) -> None:
+        if self._shutdown.is_set():
+            self._hard_stop = True
+        self._shutdown.set()
+        if hard:
+            self._hard_stop = True
+
+    def submit(self, thunk: Callable[[], dict], done: Callable[[Any], None]) -> None:
+        """Queue ``thunk`` for the loop (any thread); ``done`` gets its dict or its exception."""
+        self.inbox.append((thunk, done))
+
+    def stall(self, seconds: float) -> None:
+        """Loop thread (from a command): stop ticking for ``seconds`` once this tick is done."""
+        self._stall_s = seconds
+
+    def run(self, server_factory) -> int:
+        """Open, serve, and on a signal shut down. Returns the exit code."""
+        cfg = self.config
+        journal = self.journal
+        signal.signal(signal.SIGTERM, lambda *_: self.request_stop())
+        signal.signal(signal.SIGINT, lambda *_: self.request_stop())
+        server = None
+        loop_thread = None
+        switch_interval = sys.getswitchinterval()
+        code = EXIT_OK
+        try:
+            for dev in self.devices.values():
+                dev.open()
+                self._opened.append(dev)
+            server = server_factory(self)          # bind the socket before READY
+            # before any thread starts, so all inherit it: a thread left at SCHED_OTHER holding
+            # the GIL behind other processes would stall the loop (see vcmd.job)
+            self.scheduling = apply_realtime(cfg.loop.realtime)
+            for note in self.scheduling.notes:
+                journal.write(jl.WARNING, f"scheduling: {note}")
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+            threading.stack_size(4 * 1024 * 1024)  # mlockall(MCL_FUTURE) locks each thread's stack
+            self.telemetry.start()
+            loop_thread = threading.Thread(target=self._loop, name="vcmd-loop", daemon=True)
+            loop_thread.start()
+            deadline = time.monotonic() + 5.0
+            while not self.stats.started and not self._loop_done.is_set() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            if not self.stats.started:
+                raise VcmdError("the control loop did not start")
+            self.state = "running"
+            server.start()
+            summary = self.status_line()
+            self.notifier.ready(summary)
+            journal.write(jl.NOTICE, f"ready: {summary}; socket {server.path}; "
+                                     f"scheduling {self.scheduling.policy} {self.scheduling.priority}"
+                          + (f"; watchdog ping every {self.notifier.ping_interval_s:g} s"
+                             if self.notifier.ping_interval_s else ""))
+            next_status = time.monotonic() + STATUS_EVERY_S
+            while not self._shutdown.wait(0.05):
+                journal.flush()
+                self._main_events()
+                if self._loop_done.is_set():
+                    break
+                if time.monotonic() >= next_status:
+                    self.notifier.status(self.status_line())
+                    next_status = time.monotonic() + STATUS_EVERY_S
+            if self._loop_done.is_set() and not self._shutdown.is_set():
+                raise VcmdError("the control loop stopped")
+            t_sig = time.monotonic()
+            self.state = "stopping"
+            self.notifier.stopping("stopping: bringing the axes to rest at zero current")
+            journal.write(jl.NOTICE, "stopping: ramping every axis to zero current")
+            if not self._loop_done.wait(cfg.daemon.shutdown_ramp_s + 0.8):
+                journal.write(jl.CRIT, "stopping: the loop did not finish its ramp; disabling the outputs now")
+                code = EXIT_SOFTWARE
+            journal.write(jl.INFO, f"stopping: loop finished after {time.monotonic() - t_sig:.3f} s")
+        except VcmdError as err:
+            journal.write(jl.ERR, f"error: {err}")
+            code = EXIT_CONFIG if self.state == "starting" else EXIT_SOFTWARE
+        finally:
+            self._shutdown.set()
+            self._hard_stop = True
+            if loop_thread is not None:
+                loop_thread.join(0.5)
+            for dev in self._opened:
+                dev.disable()
+            if server is not None:
+                server.close()
+            self.telemetry.stop()
+            for dev in self._opened:
+                try:
+                    dev.close()
+                except VcmdError as err:
+                    journal.write(jl.WARNING, f"closing a device: {err}")
+            sys.setswitchinterval(switch_interval)
+            if self._loop_error is not None:
+                journal.write(jl.CRIT, "the control loop crashed (a bug in vcmd; please report): "
+                              + " | ".join(traceback.format_exception_only(self._loop_error)).strip())
+                for line in traceback.format_exception(self._loop_error):
+                    journal.write(jl.DEBUG, line.rstrip())
+                code = EXIT_SOFTWARE
+            self.state = "stopped"
+            journal.write(jl.NOTICE, f"stopped ({self.stats.ticks} ticks, {self.stats.overruns} overruns, "
+                                     f"{self.stats.missed_ticks} missed)")
+            self.notifier.close()
+        return code
+
+    def _main_events(self) -> None:
+        while self.events:
+            kind, payload = self.events.popleft()
+            if kind == "identify-done":
+                axis, test = payload
+                msg = f"identify {test} on axis {axis}: excitation finished, axis back in closed loop"
+                if self.identify_recording is not None and self.telemetry.path == self.identify_recording:
+                    rows = self.stop_recording()
+                    msg += f"; recording {self.identify_recording} ({rows} rows)"
+                    self.identify_recording = None
+                self.journal.write(jl.NOTICE, msg)
+
+    # -- helpers for the server thread ---------------------------------------------------------
+    def stop_recording(self) -> int:
+        """Write every row up to now, then close the file (not the loop's thread: file I/O)."""
+        tel = self.telemetry
+        target = tel.head
+        deadline = time.monotonic() + 2.0
+        while tel.tail < target and time.monotonic() < deadline:
+            if not tel.drain():
+                time.sleep(0.001)
+        rows = tel.rows_recorded
+        tel.record_to(None)
+        return rows
+
+    def status_line(self) -> str:
+        ctl = self.controller
+        enabled = [a.name for a in ctl.axes if a.enabled]
+        faults = ctl.faults
+        rate = self.stats.measured_rate_hz
+        rate_text = f"{rate:.0f} Hz" if math.isfinite(rate) else f"{self.config.loop.rate_hz:g} Hz"
+        parts = [f"{self.state}", f"loop {rate_text}", f"{self.stats.overruns} overruns",
+                 f"enabled: {', '.join(enabled) or 'none'}"]
+        if faults:
+            parts.append(f"FAULT {faults[0]}")
+        if self.telemetry.path:
+            parts.append(f"recording {os.path.basename(self.telemetry.path)}")
+        return "; ".join(parts)

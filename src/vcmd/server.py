@@ -1,0 +1,399 @@
+"""The control socket: a Unix stream socket, one selector thread, newline-delimited JSON.
+
+One thread serves every client with :mod:`selectors`, so many clients cost
+no threads and a slow or hostile client cannot hold anything but its own
+buffers. Per connection, requests are answered in order; a request the loop
+must apply (a :class:`~vcmd.commands.Deferred`) is queued to the loop and
+the connection waits for its reply while the others go on. The loop hands
+replies back through a deque and a wake-up pipe, never blocking.
+
+Defences, each answered rather than acted on:
+
+* a line longer than ``daemon.max_request_bytes``: an error reply, then the
+  connection is closed (there is no telling where the next request starts);
+* bytes that are not UTF-8 JSON of the protocol: an error reply;
+* more than ``daemon.max_clients`` connections: an error reply and close;
+* a client that does not read its replies: closed once its output buffer
+  passes :data:`MAX_OUTPUT_BYTES` (watch streams drop rows instead).
+
+The socket file is created with the configured mode (0660 by default) and
+group under a umask that never lets it be wider, even for an instant; an
+existing file there is taken over only when it is a socket nobody answers on.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import grp
+import math
+import os
+import selectors
+import socket
+import stat
+import threading
+from typing import Any
+
+from . import journal as jl
+from . import protocol as pr
+from .commands import Commands, Deferred
+from .errors import VcmdError
+from .protocol import RequestError
+from .telemetry import AXIS_COLUMNS, ENABLED, R, U, X, XHAT
+
+MAX_OUTPUT_BYTES = 4 * 1024 * 1024
+WATCH_BUFFER_BYTES = 256 * 1024
+POLL_S = 0.02
+_W = len(AXIS_COLUMNS)
+
+
+class Connection:
+    def __init__(self, sock: socket.socket, number: int):
+        self.sock = sock
+        self.number = number
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.lines: collections.deque = collections.deque()
+        self.busy = False
+        self.closing = False          # close once the output is written
+        self.watch: dict | None = None
+        self.requests = 0
+
+
+class Server:
+    def __init__(self, daemon, path: str, *, mode: int, group: str | None):
+        self.d = daemon
+        self.path = path
+        self.commands = Commands(daemon)
+        self.max_line = daemon.config.daemon.max_request_bytes
+        self.max_clients = daemon.config.daemon.max_clients
+        self.sel = selectors.DefaultSelector()
+        self.conns: dict[int, Connection] = {}
+        self.done: collections.deque = collections.deque()
+        self._count = 0
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self.requests = 0
+        self.errors = 0
+        self.listener = _bind(path, mode, group)
+        self.listener.setblocking(False)
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self.sel.register(self.listener, selectors.EVENT_READ, "listen")
+        self.sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+
+    # -- thread --------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="vcmd-server", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop = True
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(1.0)
+        for conn in list(self.conns.values()):
+            self._drop(conn)
+        try:
+            self.sel.unregister(self.listener)
+        except (KeyError, ValueError):
+            pass
+        self.listener.close()
+        try:
+            if stat.S_ISSOCK(os.lstat(self.path).st_mode):
+                os.unlink(self.path)
+        except OSError:
+            pass
+        os.close(self._wake_r)
+        os.close(self._wake_w)
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"!")
+        except (BlockingIOError, OSError):
+            pass                      # the pipe is full: the server is being woken anyway
+
+    def _run(self) -> None:
+        while not self._stop:
+            for key, events in self.sel.select(POLL_S):
+                tag = key.data
+                if tag == "listen":
+                    self._accept()
+                elif tag == "wake":
+                    try:
+                        os.read(self._wake_r, 4096)
+                    except BlockingIOError:
+                        pass
+                else:
+                    conn = tag
+                    if events & selectors.EVENT_READ and conn.number in self.conns:
+                        self._read(conn)
+                    if events & selectors.EVENT_WRITE and conn.number in self.conns:
+                        self._flush(conn)
+            self._completions()
+            self._watches()
+            self.d.journal.flush()
+
+    # -- connections ---------------------------------------------------------------------------
+    def _accept(self) -> None:
+        for _ in range(64):
+            try:
+                sock, _ = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:
+                self.d.journal.post(jl.WARNING, f"socket: accept failed: {err.strerror}", key="accept")
+                return
+            sock.setblocking(False)
+            self._count += 1
+            conn = Connection(sock, self._count)
+            self.conns[conn.number] = conn
+            self.sel.register(sock, selectors.EVENT_READ, conn)
+            if len(self.conns) > self.max_clients:
+                self._reply(conn, pr.error(None, "busy", f"too many clients (at most {self.max_clients})"))
+                conn.closing = True
+                self._flush(conn)
+
+    def _drop(self, conn: Connection) -> None:
+        self.conns.pop(conn.number, None)
+        try:
+            self.sel.unregister(conn.sock)
+        except (KeyError, ValueError):
+            pass
+        conn.sock.close()
+
+    def _read(self, conn: Connection) -> None:
+        try:
+            data = conn.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(conn)
+            return
+        if not data:
+            self._drop(conn)
+            return
+        if conn.closing:
+            return
+        conn.inbuf += data
+        while True:
+            nl = conn.inbuf.find(b"\n")
+            if nl < 0:
+                if len(conn.inbuf) > self.max_line:
+                    self._oversized(conn)
+                break
+            if nl > self.max_line:
+                self._oversized(conn)
+                break
+            conn.lines.append(bytes(conn.inbuf[:nl]))
+            del conn.inbuf[:nl + 1]
+        if conn.watch is not None and conn.lines:
+            self._end_watch(conn)
+        self._pump(conn)
+        if len(conn.lines) > 100_000:
+            self._reply(conn, pr.error(None, "busy", "too many requests queued on this connection"))
+            conn.lines.clear()
+            conn.closing = True
+            self._flush(conn)
+
+    def _oversized(self, conn: Connection) -> None:
+        self.errors += 1
+        conn.inbuf.clear()
+        conn.lines.clear()
+        self._reply(conn, pr.error(None, "bad_request",
+                                   f"request longer than {self.max_line} bytes; closing the connection"))
+        conn.closing = True
+        self._flush(conn)
+
+    def _reply(self, conn: Connection, obj: dict) -> None:
+        if not obj.get("ok", True):
+            self.errors += 1
+        conn.outbuf += pr.encode(obj)
+        if len(conn.outbuf) > MAX_OUTPUT_BYTES:
+            self._drop(conn)              # it does not read its replies
+            return
+        self._flush(conn)
+
+    def _flush(self, conn: Connection) -> None:
+        if conn.number not in self.conns:
+            return
+        if conn.outbuf:
+            try:
+                sent = conn.sock.send(conn.outbuf)
+                del conn.outbuf[:sent]
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                self._drop(conn)
+                return
+        want = selectors.EVENT_READ | (selectors.EVENT_WRITE if conn.outbuf else 0)
+        if conn.closing and not conn.outbuf:
+            try:
+                conn.sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            self._drop(conn)
+            return
+        try:
+            self.sel.modify(conn.sock, want, conn)
+        except (KeyError, ValueError):
+            pass
+
+    # -- requests ------------------------------------------------------------------------------
+    def _pump(self, conn: Connection) -> None:
+        while conn.lines and not conn.busy and conn.watch is None and not conn.closing \
+                and conn.number in self.conns:
+            line = conn.lines.popleft()
+            self.requests += 1
+            conn.requests += 1
+            req = None
+            try:
+                req = pr.decode(line)
+                if req["cmd"] == "watch":
+                    self._start_watch(conn, req)
+                    continue
+                result = self.commands.handle(req)
+            except RequestError as err:
+                self._reply(conn, pr.error(req, err.code, err.message))
+                continue
+            except VcmdError as err:
+                self._reply(conn, pr.error(req, "invalid", str(err)))
+                continue
+            except Exception as err:       # a bug in a handler: answer it, keep serving
+                self.d.journal.post(jl.ERR, f"socket: internal error on {req and req.get('cmd')}: "
+                                            f"{type(err).__name__}: {err}", key="internal")
+                self._reply(conn, pr.error(req, "internal", f"{type(err).__name__}: {err}"))
+                continue
+            if isinstance(result, Deferred):
+                conn.busy = True
+                self.d.submit(result.apply, lambda res, c=conn, r=req, a=result.after:
+                              self._loop_done(c, r, res, a))
+            else:
+                self._reply(conn, result)
+
+    def _loop_done(self, conn: Connection, req: dict, result: Any, after) -> None:
+        """Called in the loop thread: hand over and wake, nothing more."""
+        self.done.append((conn, req, result, after))
+        self._wake()
+
+    def _completions(self) -> None:
+        while self.done:
+            conn, req, result, after = self.done.popleft()
+            if after is not None:
+                result = after(result)
+            conn.busy = False
+            if conn.number not in self.conns:
+                continue
+            if isinstance(result, RequestError):
+                self._reply(conn, pr.error(req, result.code, result.message))
+            elif isinstance(result, BaseException):
+                self._reply(conn, pr.error(req, "refused", str(result).strip("'\"")))
+            else:
+                self._reply(conn, result)
+            self._pump(conn)
+
+    # -- watch streams -------------------------------------------------------------------------
+    def _start_watch(self, conn: Connection, req: dict) -> None:
+        rate = self.d.config.loop.rate_hz
+        smallest = max(1, math.ceil(rate / self.d.config.daemon.watch_max_rate_hz))
+        dec = req.get("decimation", max(smallest, int(rate / 10)))
+        if isinstance(dec, bool) or not isinstance(dec, int) or not smallest <= dec <= 10_000_000:
+            raise RequestError("invalid", f"watch: 'decimation' must be a whole number >= {smallest} "
+                                          f"(at most {self.d.config.daemon.watch_max_rate_hz:g} rows/s)")
+        count = req.get("count")
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
+            raise RequestError("invalid", "watch: 'count' must be a whole number >= 1")
+        head = self.d.telemetry.head
+        conn.watch = {"req": req, "dec": dec, "next": head, "left": count, "dropped": 0}
+        self._reply(conn, pr.ok(req, watching=True, decimation=dec, rate_hz=rate / dec,
+                                axes=list(self.d.axis_names),
+                                fields=["t_s", "estimate_m", "reference_m", "current_a", "true_position_m",
+                                        "enabled"]))
+
+    def _end_watch(self, conn: Connection) -> None:
+        w = conn.watch
+        conn.watch = None
+        if w is not None and conn.number in self.conns:
+            self._reply(conn, pr.ok(w["req"], watching=False, dropped_rows=w["dropped"]))
+
+    def _watches(self) -> None:
+        for conn in list(self.conns.values()):
+            w = conn.watch
+            if w is None:
+                continue
+            first, rows = self.d.telemetry.rows_since(w["next"])
+            if not len(rows):
+                continue
+            dec = w["dec"]
+            skip = (-(first - w["next"])) % dec if first > w["next"] else 0
+            picked = rows[skip::dec]
+            w["next"] = first + skip + len(picked) * dec
+            if w["left"] is not None:
+                picked = picked[:w["left"]]
+            out = bytearray()
+            for row in picked:
+                axes = {}
+                for k, name in enumerate(self.d.axis_names):
+                    b = 1 + k * _W
+                    axes[name] = [float(row[b + XHAT]), float(row[b + R]), float(row[b + U]),
+                                  float(row[b + X]), bool(row[b + ENABLED] > 0.5)]
+                out += pr.encode({"version": pr.VERSION, "watch": {"t_s": float(row[0]), "axes": axes}})
+            if len(conn.outbuf) > WATCH_BUFFER_BYTES:
+                w["dropped"] += len(picked)
+            else:
+                conn.outbuf += out
+                self._flush(conn)
+            if w["left"] is not None:
+                w["left"] -= len(picked)
+                if w["left"] <= 0:
+                    self._end_watch(conn)
+                    self._pump(conn)
+
+
+def _bind(path: str, mode: int, group: str | None) -> socket.socket:
+    """Create the listening socket at ``path`` with ``mode`` and ``group``, never wider."""
+    gid = -1
+    if group is not None:
+        try:
+            gid = int(group) if group.isdigit() else grp.getgrnam(group).gr_gid
+        except KeyError:
+            raise VcmdError(f"socket group {group!r} does not exist") from None
+    directory = os.path.dirname(path) or "."
+    if not os.path.isdir(directory):
+        raise VcmdError(f"socket directory {directory} does not exist (systemd's RuntimeDirectory=vcmd "
+                        f"makes /run/vcmd; by hand: --socket PATH)")
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        pass
+    else:
+        if not stat.S_ISSOCK(st.st_mode):
+            raise VcmdError(f"{path} exists and is not a socket; refusing to replace it")
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            probe.connect(path)
+        except OSError:
+            os.unlink(path)           # stale: left by a daemon that was killed
+        else:
+            raise VcmdError(f"{path}: another vcmd serve is answering there")
+        finally:
+            probe.close()
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+    old = os.umask(0o777 & ~mode)
+    try:
+        sock.bind(path)
+    except OSError as err:
+        sock.close()
+        raise VcmdError(f"cannot create the socket {path}: {err.strerror}") from None
+    finally:
+        os.umask(old)
+    try:
+        if gid != -1:
+            os.chown(path, -1, gid)
+        os.chmod(path, mode)
+    except OSError as err:
+        sock.close()
+        os.unlink(path)
+        hint = " (the daemon's user must be in that group)" if err.errno == errno.EPERM else ""
+        raise VcmdError(f"cannot set the socket's group/mode: {err.strerror}{hint}") from None
+    sock.listen(64)
+    return sock

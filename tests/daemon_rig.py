@@ -1,0 +1,148 @@
+"""A real ``vcmd serve`` subprocess for the daemon tests, driven only through its socket and vcmctl.
+
+These are the suite's only real-time tests (DESIGN.md keeps every other test in
+virtual time): the daemon's job is to run in real time, so that is what they
+measure. Bounds are wide where timing is involved and say why.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SIM_XY = ROOT / "config" / "sim-xy.yaml"
+START_TIMEOUT_S = 20.0
+
+
+class Conn:
+    """One control-socket connection speaking the protocol by hand (no vcmctl code)."""
+
+    def __init__(self, path: str, timeout: float = 10.0):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(timeout)
+        self.sock.connect(path)
+        self.file = self.sock.makefile("rb")
+
+    def request(self, cmd: str, **args) -> dict:
+        self.sock.sendall((json.dumps({"version": 1, "cmd": cmd, **args}) + "\n").encode())
+        return self.receive()
+
+    def receive(self) -> dict:
+        line = self.file.readline()
+        if not line:
+            raise ConnectionError("closed")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.file.close()
+        self.sock.close()
+
+
+class NotifyListener:
+    """A datagram socket standing in for systemd: records (monotonic time, message)."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.settimeout(0.05)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def times(self, key: str) -> list[float]:
+        return [t for t, m in self.messages if key in m.split("\n")]
+
+    def has(self, prefix: str) -> bool:
+        return any(line.startswith(prefix) for _, m in self.messages for line in m.split("\n"))
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(1.0)
+        self.sock.close()
+
+
+class Daemon:
+    def __init__(self, tmp: Path, config: Path = SIM_XY, env: dict | None = None,
+                 socket_path: Path | None = None):
+        self.tmp = tmp
+        self.socket = str(socket_path or (tmp / "vcmd.sock"))
+        self.log_path = tmp / "serve.log"
+        full_env = {**os.environ, "VCMD_LOG_PRIORITY": "1", **(env or {})}
+        self.log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vcmd.cli.main", "serve", str(config), "--socket", self.socket,
+             "--recordings", str(tmp)],
+            cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT)
+        self._wait_socket()
+
+    def _wait_socket(self) -> None:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"vcmd serve exited {self.proc.returncode}: {self.log_text()}")
+            try:
+                c = Conn(self.socket, timeout=2.0)
+                reply = c.request("status")
+                c.close()
+                if reply.get("state") == "running":
+                    return
+            except OSError:
+                pass
+            time.sleep(0.05)
+        raise RuntimeError(f"vcmd serve did not come up: {self.log_text()}")
+
+    def conn(self) -> Conn:
+        return Conn(self.socket)
+
+    def request(self, cmd: str, **args) -> dict:
+        c = self.conn()
+        try:
+            return c.request(cmd, **args)
+        finally:
+            c.close()
+
+    def vcmctl(self, *args: str, timeout: float = 30.0, **kw) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "vcmd.cli.vcmctl", "--socket", self.socket, *args],
+                              cwd=ROOT, capture_output=True, text=True, timeout=timeout, **kw)
+
+    def vcmctl_json(self, *args: str) -> dict:
+        out = self.vcmctl("--json", *args)
+        assert out.returncode == 0, (out.returncode, out.stdout, out.stderr)
+        return json.loads(out.stdout)
+
+    def terminate(self, timeout: float = 10.0) -> tuple[int, float]:
+        """SIGTERM; return (exit code, seconds until it exited)."""
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGTERM)
+        code = self.proc.wait(timeout)
+        return code, time.monotonic() - t0
+
+    def log_text(self) -> str:
+        self.log.flush()
+        return self.log_path.read_text()
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        self.log.close()

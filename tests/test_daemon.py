@@ -1,0 +1,146 @@
+"""``vcmd serve config/sim-xy.yaml`` as a real subprocess, in real time, driven by socket and vcmctl.
+
+One daemon for the module; the tests run in file order and the last one stops it
+with SIGTERM. The simulator returns the true stage position, which status
+reports beside the estimate, so tracking is scored against the truth.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tests.daemon_rig import Daemon
+from vcmd.telemetry import header
+
+#: the core issue's bound on tracking (reference vs true position) and estimate error
+TRACK_BOUND_M = 5e-6
+CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
+DT = 1e-4
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    d = Daemon(tmp_path_factory.mktemp("daemon"))
+    yield d
+    d.kill()
+
+
+def test_starts_with_every_axis_disabled(daemon):
+    s = daemon.vcmctl_json("status")
+    assert s["ok"] and s["version"] == 1 and s["state"] == "running"
+    assert not s["faults"]
+    assert all(not a["enabled"] and a["current_a"] == 0.0 for a in s["axes"].values())
+    human = daemon.vcmctl("status")
+    assert human.returncode == 0 and "disabled" in human.stdout and "loop" in human.stdout
+
+
+def test_setpoints_beyond_limits_are_refused_not_clamped(daemon):
+    assert daemon.vcmctl("enable").returncode == 0
+    out = daemon.vcmctl("move", "x=7mm")
+    assert out.returncode == 1 and "outside" in out.stderr and "not clamped" in out.stderr
+    out = daemon.vcmctl("scan", "circle:diameter=14mm,frequency=0.15Hz")
+    assert out.returncode == 1 and "outside" in out.stderr
+    s = daemon.request("status")
+    assert all(a["activity"] == "hold" for a in s["axes"].values())
+
+
+def test_move_is_velocity_limited_and_arrives(daemon):
+    r = daemon.vcmctl_json("move", "x=0.5mm", "--velocity", "5mm/s", "--acceleration", "50mm/s2")
+    dur = r["moves"]["x"]["duration_s"]
+    assert dur == pytest.approx(0.5e-3 / 5e-3 + 5e-3 / 50e-3, rel=1e-6)   # trapezoid: d/v + v/a
+    time.sleep(dur + 0.3)
+    a = daemon.request("status")["axes"]["x"]
+    assert a["activity"] == "hold"
+    assert abs(a["true_position_m"] - 0.5e-3) < TRACK_BOUND_M
+    assert daemon.vcmctl("move", "x=0mm").returncode == 0
+    time.sleep(0.3 + 0.3)
+
+
+def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_path):
+    rec = tmp_path / "circle.csv"
+    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    out = daemon.vcmctl("scan", CIRCLE)
+    assert out.returncode == 0, out.stderr
+    time.sleep(1.2)                                  # past the 1 s blend-in
+    worst_track = worst_est = 0.0
+    for _ in range(10):
+        s = daemon.request("status")
+        assert not s["faults"]
+        for a in s["axes"].values():
+            assert a["activity"] == "scan"
+            worst_track = max(worst_track, abs(a["tracking_error_m"]), a["recent"]["tracking_error_max_m"])
+            worst_est = max(worst_est, abs(a["estimate_error_m"]), a["recent"]["estimate_error_max_m"])
+        time.sleep(0.15)
+    print(f"circle in the daemon: tracking max {worst_track * 1e6:.2f} um, estimate max {worst_est * 1e6:.2f} um")
+    assert worst_track < TRACK_BOUND_M and worst_est < TRACK_BOUND_M
+    # gains at run time: the P term in the recording is the new kp times the error
+    g = daemon.vcmctl_json("gains", "--axis", "x", "--kp", "6000")
+    assert set(g["gains"]) == {"x"} and g["gains"]["x"]["kp"] == 6000.0
+    assert daemon.request("status")["axes"]["y"]["gains"]["kp"] == 10900.0
+    bad = daemon.vcmctl("gains", "--kp", "-1")
+    assert bad.returncode == 1 and "axes.x.pid.kp" in bad.stderr and ">= 0" in bad.stderr
+    time.sleep(0.4)
+    stop = daemon.vcmctl_json("record", "stop")
+    rows = stop["rows"]
+    df = pd.read_csv(rec)
+    assert list(df.columns) == header(["x", "y"])
+    assert len(df) == rows and rows > 20_000 and stop["dropped_rows"] == 0
+    t = df["t_s"].to_numpy()
+    assert np.allclose(np.diff(t), DT, atol=1e-9), "a gap or a repeat in the recording"
+    assert not df.isna().to_numpy().any()
+    # rows after the change: p = kp (r - xhat) with kp = 6000 on x, 10900 still on y
+    tail = df.iloc[-2000:]
+    for axis, kp in (("x", 6000.0), ("y", 10900.0)):
+        err = tail[f"{axis}.r_m"] - tail[f"{axis}.xhat_m"]
+        ok = err.abs() > 2e-8
+        ratio = tail[f"{axis}.p_A"][ok] / err[ok]
+        assert np.allclose(ratio, kp, rtol=1e-4), (axis, ratio.describe())
+    assert daemon.vcmctl("gains", "--axis", "x", "--kp", "10900").returncode == 0
+
+
+def test_watch_streams_at_the_decimation(daemon):
+    out = daemon.vcmctl("--json", "watch", "--decimation", "100", "--count", "20")
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(x) for x in out.stdout.splitlines()]
+    rows = [x["watch"] for x in lines if "watch" in x]
+    assert len(rows) == 20
+    t = np.array([r["t_s"] for r in rows])
+    assert np.allclose(np.diff(t), 100 * DT, atol=1e-9)
+    human = daemon.vcmctl("watch", "--decimation", "1000", "--count", "3")
+    assert human.returncode == 0 and human.stdout.count("t=") == 3
+
+
+def test_identify_is_wired_or_says_why(daemon):
+    daemon.vcmctl("stop")
+    time.sleep(0.2)
+    out = daemon.vcmctl("identify", "x", "nonsense")
+    assert out.returncode == 1 and ("unknown test" in out.stderr or "not available" in out.stderr)
+
+
+def test_sigterm_ramps_to_zero_and_exits_0_within_2s(daemon, tmp_path):
+    rec = tmp_path / "last.csv"
+    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    assert daemon.vcmctl("scan", "circle:diameter=2mm,frequency=1Hz", "--duration", "0").returncode == 0
+    time.sleep(1.5)
+    moving = daemon.request("status")["axes"]
+    assert max(abs(a["current_a"]) for a in moving.values()) > 0.05
+    code, seconds = daemon.terminate()
+    print(f"SIGTERM -> exit {code} in {seconds:.3f} s")
+    assert code == 0 and seconds < 2.0
+    df = pd.read_csv(rec)
+    last = df.iloc[-1]
+    for axis in ("x", "y"):
+        assert last[f"{axis}.u_A"] == 0.0 and last[f"{axis}.enabled"] == 0.0
+        # a ramp, not a cut: the current fell over several ms before the disable
+        u = df[f"{axis}.u_A"].to_numpy()
+        on = df[f"{axis}.enabled"].to_numpy() > 0.5
+        last_on = np.nonzero(on)[0][-1]
+        assert abs(u[last_on]) < 0.01
+    assert np.allclose(np.diff(df["t_s"].to_numpy()), DT, atol=1e-9)
+    log = daemon.log_text()
+    assert "stopping" in log and "Traceback" not in log
