@@ -20,7 +20,12 @@ def test_circle_on_emulated_drives_tracks_within_5_um():
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["faults"] == []
-    assert summary["ticks"] == 10050 and summary["virtual_time"] is True
+    from vcmd import config
+    from vcmd.controller import rest_window_ticks
+
+    cfg = config.load(CONFIG)
+    settle = max(rest_window_ticks(a, cfg.loop.settle_s, cfg.dt) for a in cfg.axes.values())
+    assert summary["ticks"] == settle + 10000 and summary["virtual_time"] is True
     for axis in ("x", "y"):
         stats = summary["axes"][axis]
         assert stats["samples"] == 10000

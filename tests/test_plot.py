@@ -121,8 +121,10 @@ def test_default_window_is_the_enabled_part(xy_run):
 def test_from_to_picks_a_window_and_the_statistics_follow_it(xy_run):
     rec = recording.read(xy_run[0])
     whole = plot.figure(rec)
-    part = plot.figure(rec, t_from=0.2, t_to=0.4)
-    assert part.axes[0].get_xlim() == pytest.approx((0.2, 0.4))
+    t_on = float(rec.find("t", None)[np.argmax(rec.find("enabled", "x") > 0.5)])
+    a, b = round(t_on + 0.1, 4), round(t_on + 0.3, 4)     # on the sample grid
+    part = plot.figure(rec, t_from=a, t_to=b)
+    assert part.axes[0].get_xlim() == pytest.approx((a, b))
     assert part.stats["x"].samples == 2001
     assert part.stats["x"].estimate_max_m <= whole.stats["x"].estimate_max_m
 

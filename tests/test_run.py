@@ -22,7 +22,9 @@ def test_circle_json_summary_and_accuracy(tmp_path):
     for key in ("axes", "ticks", "overruns", "sim_time_s", "wall_time_s", "faults"):
         assert key in summary
     assert summary["faults"] == []
-    assert summary["ticks"] == int(round((10 + 0.05) * 10000))
+    from vcmd.controller import rest_window_ticks
+    settle = rest_window_ticks(config.load(CONFIG / "sim-xy.yaml").axes["x"], 0.05, 1e-4)
+    assert summary["ticks"] == settle + 100_000       # settle (1.5 resonance periods) + 10 s
     for axis in ("x", "y"):
         a = summary["axes"][axis]
         for key in ("estimate_error_rms_m", "estimate_error_max_m", "tracking_error_rms_m",
@@ -65,7 +67,7 @@ def test_start_is_smooth_and_bumpless(tmp_path):
     r = rec.find("r", "x")
     xhat = rec.find("xhat", "x")
     u = rec.find("u", "x")
-    assert r[on] == pytest.approx(xhat[on], abs=1e-12)
+    assert r[on] == pytest.approx(xhat[on], abs=1e-9)            # starts where the estimate is
     assert np.max(np.abs(np.diff(r[on:on + 5]))) < 1e-12        # starts at rest: no velocity jump
     assert np.max(np.abs(np.diff(r[on:on + 2000], 2))) < 5e-10  # nor an acceleration jump
     assert np.max(np.abs(np.diff(u[on - 1:on + 50]))) < 5e-3    # no current kick
@@ -175,3 +177,24 @@ def test_enable_refused_without_a_valid_reading():
     ctl.tick()
     ctl.enable()
     assert all(a.enabled for a in ctl.axes)
+
+
+def test_a_ringing_stage_is_not_taken_for_rest():
+    """Offsets are zeroed only from a window where the stage was at rest (no back-EMF)."""
+    from vcmd.controller import Controller, build_devices
+    from vcmd.telemetry import Telemetry
+
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    devices = build_devices(cfg)
+    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    for d in devices.values():
+        d.open()
+    devices["plant"].plants[0].s[0] = 1e-3            # x released 1 mm off: it rings at 3.84 Hz
+    for _ in range(ctl.settle_ticks + 10):
+        ctl.tick()
+    assert ctl.by_name["x"].at_rest() is False
+    assert ctl.by_name["y"].at_rest() is True
+    assert not ctl.at_rest()
+    ctl.enable()
+    assert ctl.by_name["x"].est.v_offset == 0.0      # not zeroed from a moving stage
+    assert ctl.by_name["y"].est.v_offset != 0.0

@@ -34,6 +34,15 @@ from .trajectory import AxisTrajectory, Scan
 
 _DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
 _WIDTH = len(AXIS_COLUMNS)
+#: a disabled stage whose voltage spreads more than this many times the converter noise is moving
+REST_SPREAD_FACTOR = 2.0
+
+
+def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
+    """Length of the windows of disabled readings: ``settle_s``, but at least 1.5 periods of
+    the stage's resonance, or a ringing stage caught near a turning point would look still."""
+    period = 2.0 * math.pi / cfg.stage.natural_frequency_rad_s
+    return max(1, int(round(max(settle_s, 1.5 * period) / dt)))
 
 
 class Axis:
@@ -68,10 +77,28 @@ class Axis:
         self.excitation: Callable[[float], float] | None = None
         self.sense_index = 0                   # set by the Controller
         self.drive_commands: list[float] = []  # the drive device's command buffer
-        # offsets are averaged over the latest stretch spent disabled
+        # while disabled, readings are summed over windows of loop.settle_s: the latest complete
+        # window gives the converters' offsets, and its voltage spread says whether the stage
+        # is at rest (a ringing stage shows its back-EMF)
+        self.voltage_noise_v = spec.voltage_noise_v
         self.off_n = 0
         self.off_v = 0.0
         self.off_i = 0.0
+        self.off_v2 = 0.0
+        self.window: tuple[int, float, float, float] | None = None   # (n, sum v, sum i, sum v^2)
+        self.window_ticks = 1                  # set by the Controller
+
+    def at_rest(self) -> bool | None:
+        """Whether the latest disabled window looks like a stage at rest (None: no window yet).
+
+        At rest the voltage only shows converter noise; a stage still ringing from a previous
+        job shows its back-EMF, alpha x', far above it.
+        """
+        if self.window is None:
+            return None
+        n, sv, _, sv2 = self.window
+        spread = math.sqrt(max(0.0, sv2 / n - (sv / n) ** 2))
+        return spread <= REST_SPREAD_FACTOR * max(self.voltage_noise_v, 1e-4)
 
 
 class Controller:
@@ -95,7 +122,10 @@ class Controller:
         for axis in self.axes:
             axis.sense_index = self._device_list.index(axis.sense)
             axis.drive_commands = self._commands[id(axis.drive)]
-        self._settle_ticks = int(round(config.loop.settle_s / self.dt))
+        for axis in self.axes:
+            axis.window_ticks = rest_window_ticks(axis.cfg, config.loop.settle_s, self.dt)
+        #: ticks to hold disabled before every axis has a first complete window
+        self.settle_ticks = max(a.window_ticks for a in self.axes)
         #: called with each new Fault (the daemon logs them; tests watch them)
         self.on_fault: Callable[[Fault], None] | None = None
 
@@ -118,10 +148,12 @@ class Controller:
             if axis.enabled:
                 continue
             est = axis.est
-            if axis.cfg.estimator.zero_offsets and axis.off_n >= max(1, self._settle_ticks):
-                # the amplifier was off: the mean readings are the converters' offsets
+            if axis.cfg.estimator.zero_offsets and axis.at_rest():
+                # the amplifier was off and the stage at rest: the mean readings are the
+                # converters' offsets, and the stage sits at position zero
+                n, sv, si, _ = axis.window
                 v_last, i_last = self._last_reading(axis)
-                est.set_offsets(axis.off_v / axis.off_n, axis.off_i / axis.off_n)
+                est.set_offsets(sv / n, si / n)
                 est.reset(v_last, i_last, x0=0.0)
                 axis.xhat = est.position
             axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
@@ -133,7 +165,8 @@ class Controller:
     def disable(self, names: Sequence[str] | None = None) -> None:
         for axis in self._select(names):
             axis.enabled = False
-            axis.off_n, axis.off_v, axis.off_i = 0, 0.0, 0.0
+            axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
+            axis.window = None
         if all(not a.enabled for a in self.axes):
             for dev in self._device_list:
                 dev.disable()
@@ -154,6 +187,10 @@ class Controller:
         if excitation is None and axis.enabled:
             axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
+
+    def at_rest(self) -> bool:
+        """Every axis has a complete disabled window that looks like a stage at rest."""
+        return all(a.at_rest() for a in self.axes)
 
     def clear_faults(self) -> list[Fault]:
         """Reset latched faults. Every axis stays disabled."""
@@ -251,6 +288,10 @@ class Controller:
                     axis.off_n += 1
                     axis.off_v += v
                     axis.off_i += i
+                    axis.off_v2 += v * v
+                    if axis.off_n >= axis.window_ticks:
+                        axis.window = (axis.off_n, axis.off_v, axis.off_i, axis.off_v2)
+                        axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
                 row[base:base + 12] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
                                        0.0)
             axis.r = r

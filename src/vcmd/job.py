@@ -3,8 +3,11 @@
 The sequence is the one a careful person follows at the bench:
 
 1. open the devices with every output at zero and disabled;
-2. hold disabled for ``loop.settle_s`` while the converters' offsets are
-   averaged (the amplifier is off, so the mean readings *are* the offsets);
+2. hold disabled for ``loop.settle_s`` (at least 1.5 periods of the stage's
+   resonance) while the converters' offsets are
+   averaged (the amplifier is off, so the mean readings *are* the offsets),
+   and longer if the stage is still ringing from a previous job (its
+   back-EMF shows in the voltage), up to ``MAX_REST_WAIT_S``;
 3. enable: the reference starts at the estimate, the integrator at zero;
 4. run the scan, which blends in smoothly from where the stage is;
 5. disable, flush the recording, close the devices - on every exit path.
@@ -28,6 +31,8 @@ from .telemetry import Telemetry
 from .trajectory import Scan, parse_scan
 
 AFTER_FAULT_S = 0.2
+#: how long a job waits, disabled, for a stage still ringing from a previous job to come to rest
+MAX_REST_WAIT_S = 30.0
 #: how long another Python thread may hold the GIL before the loop can take it back
 REALTIME_SWITCH_INTERVAL_S = 0.0002
 DEFAULT_SCAN = "hold"
@@ -100,13 +105,18 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
     clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
     sched = SchedulingReport(policy="virtual time")
-    settle = int(round(config.loop.settle_s / dt))
-    total = settle + int(round(scan.duration_s / dt))
-    stop_at = total
+    settle = controller.settle_ticks
+    scan_ticks = int(round(scan.duration_s / dt))
+    rest_wait = int(round(MAX_REST_WAIT_S / dt))
+    total = settle + scan_ticks                   # grows if the stage needs time to come to rest
+    stop_at = settle + rest_wait + scan_ticks     # until enable sets it
+    enabled_at = None
+    notes: list[str] = []
     overruns = 0
     worst_late = 0.0
     opened = []
     interrupted = False
+    faulted = False
     wall0 = time.perf_counter()
     switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
     try:
@@ -131,15 +141,25 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                 overruns += 1
             if late > worst_late:
                 worst_late = late
-            if n == settle and not controller.faults:
-                controller.enable()
-                controller.start_scan(scan)
-                for name, f in (excitations or {}).items():
-                    controller.set_excitation(name, lambda t, f=f, t0=controller.t: f(t - t0))
+            if enabled_at is None and n >= settle and not controller.faults:
+                at_rest = controller.at_rest()
+                if at_rest or n >= settle + rest_wait:
+                    if not at_rest:
+                        notes.append(f"the stage was still moving after {MAX_REST_WAIT_S:g} s disabled: "
+                                     "enabled without zeroing the offsets")
+                    elif n > settle:
+                        notes.append(f"waited {(n - settle) * dt:.2f} s for the stage to come to rest")
+                    controller.enable()
+                    controller.start_scan(scan)
+                    for name, f in (excitations or {}).items():
+                        controller.set_excitation(name, lambda t, f=f, t0=controller.t: f(t - t0))
+                    enabled_at = n
+                    total = stop_at = n + scan_ticks
             controller.tick()
             n += 1
-            if controller.faults and stop_at == total:
-                stop_at = min(total, n + int(AFTER_FAULT_S / dt))
+            if controller.faults and not faulted:
+                faulted = True
+                stop_at = min(stop_at, n + int(AFTER_FAULT_S / dt)) if enabled_at is not None else n
             if progress is not None and not n & 1023:
                 progress(n * dt, total * dt)
     except KeyboardInterrupt:
@@ -178,6 +198,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         "faults": [f.as_dict() for f in controller.faults],
         "devices": {name: dev.status() for name, dev in devices.items()},
         "interrupted": interrupted,
+        "notes": notes,
     }
     return JobResult(summary=summary, faults=list(controller.faults))
 

@@ -17,6 +17,7 @@ import numpy as np
 from vcmd.hal.base import SenseSpec
 
 from .config import Config
+from .controller import REST_SPREAD_FACTOR, rest_window_ticks
 from .errors import RecordingError
 from .estimators import batch, make_estimator
 from .recording import Recording, require_finite
@@ -45,11 +46,17 @@ def estimate(config: Config, rec: Recording, axis: str, *,
     spec = sense_spec_for(config, axis)
     est = make_estimator(config.axes[axis], dt, spec.voltage_noise_v, spec.current_noise_a)
     zero_at = -1
+    offsets = (0.0, 0.0)
     if enabled is not None and config.axes[axis].estimator.zero_offsets:
         on = np.nonzero(enabled > 0.5)[0]
-        settle = max(1, int(round(config.loop.settle_s / dt)))
-        if len(on) and on[0] >= settle:
-            zero_at = int(on[0])
+        window = rest_window_ticks(config.axes[axis], config.loop.settle_s, dt)
+        if len(on) and on[0] >= window:
+            # the live loop's last complete window of disabled readings before enable
+            end = (int(on[0]) // window) * window
+            wv, wi = v[end - window:end], i[end - window:end]
+            if float(np.std(wv)) <= REST_SPREAD_FACTOR * max(spec.voltage_noise_v, 1e-4):
+                zero_at = int(on[0])
+                offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
     out = np.empty(len(t))
     est.reset(float(v[0]), float(i[0]))
     out[0] = est.position
@@ -60,7 +67,7 @@ def estimate(config: Config, rec: Recording, axis: str, *,
     for start, stop in segments:
         if start == zero_at:
             # the live loop zeroes offsets and restarts the estimator at the enable tick
-            est.set_offsets(float(np.mean(v[:start])), float(np.mean(i[:start])))
+            est.set_offsets(*offsets)
             est.reset(float(v[start - 1]), float(i[start - 1]), x0=0.0)
         for a in range(start, stop, batch.CHUNK):
             b = min(stop, a + batch.CHUNK)
