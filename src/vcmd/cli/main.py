@@ -21,7 +21,7 @@ EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
 #: ``add_parser(subparsers)`` that sets ``func`` through ``set_defaults``
-COMMAND_MODULES = ("identify", "plot", "serve")
+COMMAND_MODULES = ("identify", "plot", "serve", "bench")
 
 EPILOG = """\
 examples:

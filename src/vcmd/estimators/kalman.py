@@ -130,6 +130,7 @@ class KalmanEstimator:
                  voltage_noise_v: float, current_noise_a: float):
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
+        self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
         self.r0 = coil.resistance_ohm

@@ -1,0 +1,219 @@
+"""``vcmd bench``: what a tick costs, and how late real-time ticks run, beside the machine's own jitter.
+
+Two parts, both on the config's own devices and axes:
+
+* **Virtual time.** The real loop runs ``ticks`` ticks with a scan (so the
+  estimator, PID and feedforward do real work). Each tick is timed whole,
+  and the device ``read()`` inside it separately, so the cost *excluding
+  the plant integration* (which a real bench does not pay: the board does
+  it) is reported too. Each stage is then timed on its own, on the loop's
+  live objects with this run's values, for the breakdown.
+* **Real time.** The same loop at the configured rate for
+  ``realtime_seconds``, reporting lateness percentiles and overruns and the
+  scheduling that was granted; then a *bare* loop that only waits for the
+  same deadlines, so the machine's own jitter stands beside vcmd's.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .clock import RealClock, apply_realtime, release_realtime
+from .config import Config
+from .controller import Controller, build_devices
+from .job import REALTIME_SWITCH_INTERVAL_S
+from .telemetry import Telemetry
+from .trajectory import parse_scan
+
+DEFAULT_SCAN = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
+
+
+def _pct(samples_s: np.ndarray) -> dict:
+    us = np.asarray(samples_s) * 1e6
+    p50, p99, p999 = np.percentile(us, [50, 99, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p999": float(p999), "max": float(us.max()),
+            "mean": float(us.mean())}
+
+
+def _time_each(fn: Callable[[], object], n: int) -> np.ndarray:
+    out = np.empty(n)
+    clock = time.perf_counter
+    for k in range(n):
+        t0 = clock()
+        fn()
+        out[k] = clock() - t0
+    return out
+
+
+def _controller(config: Config, virtual: bool) -> tuple[Controller, dict, Telemetry]:
+    devices = build_devices(config)
+    telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / config.dt), lossless=virtual)
+    controller = Controller(config, devices, telemetry)
+    for dev in devices.values():
+        dev.open()
+    return controller, devices, telemetry
+
+
+def _start(controller: Controller, spec: str) -> None:
+    while not controller.at_rest() and controller.n < controller.settle_ticks + 100_000:
+        controller.tick()
+    controller.enable()
+    controller.start_scan(parse_scan(spec, [a.name for a in controller.axes]))
+
+
+def virtual_part(config: Config, ticks: int, spec: str = DEFAULT_SCAN) -> dict:
+    controller, devices, telemetry = _controller(config, virtual=True)
+    telemetry.start()
+    try:
+        _start(controller, spec)
+        device_list = list(devices.values())
+        reads = {id(d): d.read for d in device_list}
+        read_time = np.zeros(ticks)
+        clock = time.perf_counter
+
+        # time the device reads from inside the tick without changing it: wrap them
+        def timed(dev):
+            inner = reads[id(dev)]
+
+            def read():
+                t0 = clock()
+                out = inner()
+                read_time[k] += clock() - t0
+                return out
+            return read
+        for dev in device_list:
+            dev.read = timed(dev)
+        total = np.empty(ticks)
+        for k in range(ticks):
+            t0 = clock()
+            controller.tick()
+            total[k] = clock() - t0
+        for dev in device_list:
+            dev.read = reads[id(dev)]
+        stages = _stages(controller, device_list, telemetry, min(ticks, 20_000))
+    finally:
+        telemetry.stop()
+        for dev in devices.values():
+            dev.close()
+    return {"ticks": ticks, "axes": len(controller.axes), "scan": spec,
+            "tick_cost_us": _pct(total), "tick_cost_excluding_read_us": _pct(total - read_time),
+            "read_us": _pct(read_time), "stages_us": stages,
+            "faults": [f.as_dict() for f in controller.faults]}
+
+
+def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int) -> dict:
+    """Each stage alone, on the live objects, summed over the axes (p50, in us)."""
+    axes = controller.axes
+    t = controller.t
+    samples = [d.read() for d in devices]
+    inputs = []
+    for a in axes:
+        s = samples[a.sense_index]
+        inputs.append((s[3 * a.sense_slot], s[3 * a.sense_slot + 1]))
+
+    def estimate():
+        for a, (v, i) in zip(axes, inputs):
+            a.est.update(v, i)
+
+    def trajectory():
+        for a in axes:
+            a.trajectory.at(t)
+
+    refs = [a.trajectory.at(t) for a in axes]
+
+    def feedforward():
+        for a, (r, rd, rdd) in zip(axes, refs):
+            _ = a.ff_m * rdd + a.ff_c * rd + a.ff_k * r
+
+    def pid():
+        for a, (r, rd, _) in zip(axes, refs):
+            a.pid.update(r, a.xhat, -a.i_max, a.i_max, rd)
+
+    def supervise():
+        for a, (r, _, _) in zip(axes, refs):
+            _ = (-a.v_range < 0.1 < a.v_range and -a.follow_max <= r - a.xhat <= a.follow_max
+                 and a.x_low <= a.xhat <= a.x_high)
+
+    def write():
+        for dev, commands in controller._device_commands:
+            dev.write(commands)
+
+    parts = {"driver read": lambda: [d.read() for d in devices], "estimator": estimate,
+             "trajectory": trajectory, "feedforward": feedforward, "pid": pid, "supervisor": supervise,
+             "telemetry push": telemetry.push, "driver write": write}
+    return {name: float(np.median(_time_each(fn, n)) * 1e6) for name, fn in parts.items()}
+
+
+def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN) -> dict:
+    import sys
+
+    dt = config.dt
+    n = max(1, int(round(seconds / dt)))
+    controller, devices, telemetry = _controller(config, virtual=False)
+    sched = apply_realtime(config.loop.realtime)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    telemetry.chunk_rows = 256
+    telemetry.start()
+    try:
+        _start(controller, spec)
+        clock = RealClock(dt, config.loop.realtime.spin_s)
+        late = np.empty(n)
+        clock.start()
+        for k in range(n):
+            late[k] = clock.wait(k)
+            controller.tick()
+        bare_clock = RealClock(dt, config.loop.realtime.spin_s)
+        bare = np.empty(n)
+        bare_clock.start()
+        for k in range(n):
+            bare[k] = bare_clock.wait(k)
+    finally:
+        telemetry.stop()
+        for dev in devices.values():
+            dev.close()
+        sys.setswitchinterval(switch)
+        release_realtime(sched)
+    return {"rate_hz": config.loop.rate_hz, "seconds": n * dt, "lateness_us": _pct(late),
+            "bare_lateness_us": _pct(bare), "overruns": int(np.sum(late > dt)),
+            "bare_overruns": int(np.sum(bare > dt)), "scheduling": sched.as_dict(),
+            "faults": [f.as_dict() for f in controller.faults]}
+
+
+def run(config: Config, *, ticks: int, realtime_seconds: float) -> dict:
+    out = {"config": config.source, "virtual": virtual_part(config, ticks)}
+    out["tick_cost_us"] = out["virtual"]["tick_cost_us"]
+    if realtime_seconds > 0:
+        out["realtime"] = realtime_part(config, realtime_seconds)
+    return out
+
+
+def format_report(r: dict) -> str:
+    v = r["virtual"]
+    rows = [f"vcmd bench {r['config']}: {v['axes']} axes, {v['ticks']} ticks in virtual time ({v['scan']})",
+            f"{'':34s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  [us]"]
+
+    def line(label, p):
+        return f"{label:34s} {p['p50']:8.2f} {p['p99']:8.2f} {p['p999']:8.2f} {p['max']:8.1f}"
+    rows.append(line("tick, whole", v["tick_cost_us"]))
+    rows.append(line("tick, excluding driver read", v["tick_cost_excluding_read_us"]))
+    rows.append(line("driver read (sim: plant + ADC)", v["read_us"]))
+    rows.append("stages alone, all axes (p50 us): " + ", ".join(f"{k} {x:.2f}" for k, x in v["stages_us"].items()))
+    rt = r.get("realtime")
+    if rt:
+        rows.append(f"real time at {rt['rate_hz']:g} Hz for {rt['seconds']:.1f} s "
+                    f"({rt['scheduling']['policy']}, memory locked: {rt['scheduling']['memory_locked']}, "
+                    f"timer slack {rt['scheduling']['timer_slack_ns']} ns)")
+        rows.append(line("lateness, vcmd loop", rt["lateness_us"]) + f"   overruns {rt['overruns']}")
+        rows.append(line("lateness, bare loop (same deadlines)", rt["bare_lateness_us"])
+                    + f"   overruns {rt['bare_overruns']}")
+        ratio = rt["lateness_us"]["p99"] / max(rt["bare_lateness_us"]["p99"], 1e-9)
+        rows.append(f"p99 lateness, vcmd / bare: {ratio:.2f}")
+        rows += [f"note: {n}" for n in rt["scheduling"]["notes"]]
+    return "\n".join(rows)
+
+
+__all__ = ["run", "format_report", "virtual_part", "realtime_part"]
