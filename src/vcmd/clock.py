@@ -76,6 +76,55 @@ class RealClock:
         return time.monotonic() - self.t0
 
 
+class OverrunMonitor:
+    """Counts late ticks, keeps their sizes, and says when the loop has lost its rate.
+
+    An overrun is a tick that started more than one period after its deadline. With
+    absolute deadlines the loop catches up by itself, so one late tick is a blemish, but a
+    run of them means the stage is being controlled at a lower rate than it was tuned for
+    (or not at all): after ``max_consecutive`` in a row, :meth:`observe` returns the reason
+    for a fault. Every overrun is kept in a histogram by size, and the first ``keep`` with
+    their tick numbers.
+    """
+
+    EDGES_S = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 0.1, 0.2, 0.5, 1.0)
+
+    def __init__(self, dt: float, max_consecutive: int, keep: int = 1000):
+        self.dt = dt
+        self.max_consecutive = max_consecutive
+        self.keep = keep
+        self.count = 0
+        self.consecutive = 0
+        self.worst_s = 0.0
+        self.events: list[tuple[int, float]] = []
+        self.histogram = [0] * (len(self.EDGES_S) + 1)
+
+    def observe(self, n: int, late_s: float) -> str | None:
+        if late_s > self.worst_s:
+            self.worst_s = late_s
+        if late_s <= self.dt:
+            self.consecutive = 0
+            return None
+        self.count += 1
+        self.consecutive += 1
+        if len(self.events) < self.keep:
+            self.events.append((n, late_s))
+        k = 0
+        while k < len(self.EDGES_S) and late_s > self.EDGES_S[k]:
+            k += 1
+        self.histogram[k] += 1
+        if self.consecutive == self.max_consecutive:
+            return (f"{self.consecutive} ticks in a row started over a period late "
+                    f"(latest {late_s * 1e3:.2f} ms)")
+        return None
+
+    def as_dict(self) -> dict:
+        labels = [f"<={e * 1e3:g}ms" for e in self.EDGES_S] + [f">{self.EDGES_S[-1] * 1e3:g}ms"]
+        return {"count": self.count, "worst_s": self.worst_s,
+                "histogram": {lab: c for lab, c in zip(labels, self.histogram) if c},
+                "first": [{"tick": n, "late_s": late} for n, late in self.events[:50]]}
+
+
 def make_clock(virtual: bool, dt: float, rt: RealtimeConfig):
     return VirtualClock(dt) if virtual else RealClock(dt, rt.spin_s)
 

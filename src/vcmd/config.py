@@ -141,6 +141,8 @@ class LoopConfig:
     settle_s: float = bounds(ge=0, le=60, default=0.05,
                              doc="time held disabled at start, for offset zeroing, before a job enables")
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    max_consecutive_overruns: int = bounds(ge=1, le=1_000_000, default=20,
+                                           doc="this many ticks in a row over a period late is a fault")
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from .clock import SchedulingReport, apply_realtime, make_clock, release_realtime
+from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
 from .telemetry import Telemetry
@@ -112,8 +112,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     stop_at = settle + rest_wait + scan_ticks     # until enable sets it
     enabled_at = None
     notes: list[str] = []
-    overruns = 0
-    worst_late = 0.0
+    monitor = OverrunMonitor(dt, config.loop.max_consecutive_overruns)
     opened = []
     interrupted = False
     faulted = False
@@ -137,10 +136,9 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         n = 0
         while n < stop_at:
             late = clock.wait(n)
-            if late > dt:
-                overruns += 1
-            if late > worst_late:
-                worst_late = late
+            lost_rate = monitor.observe(n, late)
+            if lost_rate and not controller.faults:
+                controller.trip("all", "loop overrun", lost_rate)
             if enabled_at is None and n >= settle and not controller.faults:
                 at_rest = controller.at_rest()
                 if at_rest or n >= settle + rest_wait:
@@ -185,8 +183,9 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                  for name, a in controller.by_name.items()},
         "ticks": controller.n,
         "rate_hz": config.loop.rate_hz,
-        "overruns": overruns,
-        "max_lateness_s": worst_late,
+        "overruns": monitor.count,
+        "max_lateness_s": monitor.worst_s,
+        "overrun_detail": monitor.as_dict(),
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "realtime_factor": sim_time / wall if wall > 0 else None,
