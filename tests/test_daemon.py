@@ -51,14 +51,27 @@ def test_setpoints_beyond_limits_are_refused_not_clamped(daemon):
 
 def test_move_is_velocity_limited_and_arrives(daemon):
     r = daemon.vcmctl_json("move", "x=0.5mm", "--velocity", "5mm/s", "--acceleration", "50mm/s2")
-    dur = r["moves"]["x"]["duration_s"]
-    assert dur == pytest.approx(0.5e-3 / 5e-3 + 5e-3 / 50e-3, rel=1e-6)   # trapezoid: d/v + v/a
-    time.sleep(dur + 0.3)
-    a = daemon.request("status")["axes"]["x"]
-    assert a["activity"] == "hold"
+    m = r["moves"]["x"]
+    dur = m["duration_s"]
+    assert m["to_m"] == 0.5e-3 and abs(m["from_m"]) < 5e-6             # from the reference at enable
+    assert dur == pytest.approx((0.5e-3 - m["from_m"]) / 5e-3 + 5e-3 / 50e-3, rel=1e-9)   # d/v + v/a
+    time.sleep(dur)
+    a = _wait_hold(daemon, "x")
     assert abs(a["true_position_m"] - 0.5e-3) < TRACK_BOUND_M
     assert daemon.vcmctl("move", "x=0mm").returncode == 0
-    time.sleep(0.3 + 0.3)
+    _wait_hold(daemon, "x")
+
+
+def _wait_hold(daemon, axis: str, timeout: float = 5.0) -> dict:
+    """Poll status until the axis holds: loop time may lag wall time when ticks were missed."""
+    deadline = time.monotonic() + timeout
+    while True:
+        a = daemon.request("status")["axes"][axis]
+        if a["activity"] == "hold" or time.monotonic() > deadline:
+            assert a["activity"] == "hold", a
+            time.sleep(0.1)
+            return daemon.request("status")["axes"][axis]
+        time.sleep(0.05)
 
 
 def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_path):

@@ -52,6 +52,14 @@ class Commands:
         self.ctl = daemon.controller
         self.axes = list(daemon.axis_names)
         self._record_start_rows = 0
+        # imported now, before the loop starts: a first import mid-run (scipy...) would hold the
+        # GIL, and so stall the loop, for most of a second
+        try:
+            from . import identify
+        except ImportError as err:
+            identify = None
+            self._identify_missing = str(err)
+        self.identify = identify
 
     def handle(self, req: dict) -> dict | Deferred:
         return getattr(self, "cmd_" + req["cmd"])(req)
@@ -349,10 +357,9 @@ class Commands:
 
     # -- commissioning -------------------------------------------------------------------------
     def cmd_identify(self, req: dict) -> Deferred:
-        try:
-            from . import identify
-        except ImportError as err:
-            raise RequestError("unavailable", f"identify: not available ({err})") from None
+        identify = self.identify
+        if identify is None:
+            raise RequestError("unavailable", f"identify: not available ({self._identify_missing})")
         plan = getattr(identify, "plan_excitation", None)
         tests = getattr(identify, "TESTS", ())
         if plan is None:

@@ -26,6 +26,7 @@ process exits 0.
 from __future__ import annotations
 
 import collections
+import gc
 import math
 import os
 import signal
@@ -40,7 +41,7 @@ from .clock import RealClock, apply_realtime, make_clock
 from .config import Config
 from .controller import Controller, build_devices
 from .errors import VcmdError
-from .job import REALTIME_SWITCH_INTERVAL_S, DevicePacedClock
+from .job import DevicePacedClock
 from .motion import blend_to
 from .notify import Notifier
 from .telemetry import Telemetry
@@ -55,6 +56,10 @@ RESYNC_LATENESS_S = 0.01
 TAIL_TICKS = 20
 RATE_WINDOW_S = 0.5
 STATUS_EVERY_S = 5.0
+#: how long another thread may hold the GIL once the loop wants it. Shorter than vcmd run's
+#: (vcmd.job.REALTIME_SWITCH_INTERVAL_S) because the daemon has a server thread that may be
+#: busy for seconds (a request flood): at 200 us the fuzz test missed ~1000 ticks, at 50 us 0-100.
+DAEMON_SWITCH_INTERVAL_S = 0.00005
 EXIT_OK, EXIT_CONFIG, EXIT_SOFTWARE = 0, 1, 70
 
 
@@ -297,8 +302,12 @@ class Daemon:
             self.scheduling = apply_realtime(cfg.loop.realtime)
             for note in self.scheduling.notes:
                 journal.write(jl.WARNING, f"scheduling: {note}")
-            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+            sys.setswitchinterval(DAEMON_SWITCH_INTERVAL_S)
             threading.stack_size(4 * 1024 * 1024)  # mlockall(MCL_FUTURE) locks each thread's stack
+            # everything loaded so far (numpy, scipy, the config) lives for the whole run: take it
+            # out of the collector's sight, so a full collection stays short (it holds the GIL)
+            gc.collect()
+            gc.freeze()
             self.telemetry.start()
             loop_thread = threading.Thread(target=self._loop, name="vcmd-loop", daemon=True)
             loop_thread.start()
@@ -308,9 +317,9 @@ class Daemon:
             if not self.stats.started:
                 raise VcmdError("the control loop did not start")
             self.state = "running"
-            server.start()
             summary = self.status_line()
-            self.notifier.ready(summary)
+            self.notifier.ready(summary)          # the socket already listens: early clients wait
+            server.start()
             journal.write(jl.NOTICE, f"ready: {summary}; socket {server.path}; "
                                      f"scheduling {self.scheduling.policy} {self.scheduling.priority}"
                           + (f"; watchdog ping every {self.notifier.ping_interval_s:g} s"

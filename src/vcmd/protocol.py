@@ -25,6 +25,7 @@ from typing import Any, Mapping
 from .errors import VcmdError
 
 VERSION = 1
+MAX_BRACKETS = 64
 
 #: command -> the request keys it accepts (besides version, id, cmd)
 COMMANDS: dict[str, frozenset[str]] = {
@@ -69,6 +70,10 @@ def decode(line: bytes) -> dict:
         raise RequestError("bad_request", "request is not UTF-8") from None
     if not text.strip():
         raise RequestError("bad_request", "empty request")
+    if text.count("[") + text.count("{") > MAX_BRACKETS:
+        # no request nests or lists this much; refusing before parsing keeps a pathological
+        # line from holding the GIL (and so the loop) for milliseconds
+        raise RequestError("bad_request", f"more than {MAX_BRACKETS} brackets: not a request")
     try:
         req = json.loads(text, parse_constant=_no_constants)
     except RequestError:

@@ -113,6 +113,14 @@ class Server:
             pass                      # the pipe is full: the server is being woken anyway
 
     def _run(self) -> None:
+        # clients wait, the loop does not: this thread leaves SCHED_FIFO (inherited from the
+        # daemon's set-up) so it only gets the CPU the loop leaves. Measured under the
+        # 10,000-request fuzz on a 2-CPU VM shared with other jobs: 0-660 ticks missed of
+        # ~30,000, against 860-1180 with the server at the loop's FIFO priority.
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError):
+            pass
         while not self._stop:
             for key, events in self.sel.select(POLL_S):
                 tag = key.data
