@@ -147,7 +147,11 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
     return {name: float(np.median(_time_each(fn, n)) * 1e6) for name, fn in parts.items()}
 
 
-def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN) -> dict:
+def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
+                  switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S, chunk_rows: int = 256,
+                  record: str | None = None) -> dict:
+    """``switch_interval_s`` and ``chunk_rows`` are vcmd's GIL settings; benchmarks/bench_gil.py
+    runs this with Python's defaults too, to show what they buy."""
     import sys
 
     dt = config.dt
@@ -155,8 +159,9 @@ def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN) -> d
     controller, devices, telemetry = _controller(config, virtual=False)
     sched = apply_realtime(config.loop.realtime)
     switch = sys.getswitchinterval()
-    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-    telemetry.chunk_rows = 256
+    sys.setswitchinterval(switch_interval_s)
+    telemetry.chunk_rows = chunk_rows
+    telemetry.record_to(record)
     telemetry.start()
     try:
         _start(controller, spec)
