@@ -13,18 +13,43 @@ the initial state at t = 0.
 
 Everything random comes from one seeded generator, so a run is repeatable to
 the bit.
+
+Fault injection (``faults:`` in the options, or :meth:`SimDriver.inject` from
+a test): each fault starts at ``at_s`` on one channel and lasts ``duration_s``
+(default: to the end). The kinds are what a bench does when it breaks, so the
+controller's protections can be seen to catch every one (docs/faults.md):
+
+=====================  ==========================================================
+``stuck``              a hard stop: the stage stays where it is, whatever the force
+``open_coil``          no current can flow; the amplifier rails trying
+``shorted_coil``       the coil's terminals shorted: current flows, no force, ~0 V
+``current_sign_flip``  the current sensor wired backwards
+``offset_step``        the converters' offsets jump by ``offset_v`` / ``offset_a``
+``nan_reading``        the voltage reads NaN
+``out_of_range``       the current reads at full scale (a clipped converter)
+``daq_timeout``        ``read()`` raises :class:`~vcmd.errors.DaqTimeout`
+``frozen``             the same sample returned again and again (a hung ADC)
+``supply_collapse``    the amplifier supply drops to ``supply_v``: it saturates
+``disturbance``        a sudden external force ``force_n``
+``stall``              ``read()`` sleeps ``stall_s`` once (real time only: in
+                       virtual time a stall costs nothing and is not a fault)
+=====================  ==========================================================
+
+Faults cost the healthy per-tick path one integer comparison.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
 from vcmd.config import CoilConfig, StageConfig
-from vcmd.errors import ConfigError
+from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from .base import Driver, SenseSpec
@@ -106,6 +131,40 @@ def _apply(base, override):
     return out
 
 
+FAULT_KINDS = ("stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
+               "out_of_range", "daq_timeout", "frozen", "supply_collapse", "disturbance", "stall")
+
+
+@dataclass(frozen=True)
+class FaultOptions:
+    """One injected fault: what, on which channel, from when, for how long."""
+
+    kind: Literal["stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
+                  "out_of_range", "daq_timeout", "frozen", "supply_collapse", "disturbance", "stall"]
+    channel: str
+    at_s: float = bounds(ge=0, le=1e6, doc="when the fault starts, from the first read()")
+    duration_s: float | None = bounds(gt=0, le=1e6, default=None, doc="default: to the end of the run")
+    offset_v: float = bounds(ge=-100, le=100, default=0.5, doc="offset_step: voltage offset added")
+    offset_a: float = bounds(ge=-100, le=100, default=0.0, doc="offset_step: current offset added")
+    force_n: float = bounds(ge=-1e4, le=1e4, default=20.0, doc="disturbance: the external force")
+    supply_v: float = bounds(gt=0, le=1000, default=0.5, doc="supply_collapse: what is left of the supply")
+    stall_s: float = bounds(gt=0, le=60, default=0.01, doc="stall: how long read() sleeps, once")
+
+
+class _Active:
+    """A fault at run time: its window in ticks and the plant state it needs."""
+
+    __slots__ = ("f", "k", "start", "end", "on", "held", "saved")
+
+    def __init__(self, f: FaultOptions, k: int, dt: float):
+        self.f, self.k = f, k
+        self.start = int(round(f.at_s / dt))
+        self.end = self.start + int(round(f.duration_s / dt)) if f.duration_s is not None else None
+        self.on = False
+        self.held = None       # stuck: the position held; frozen: the sample repeated
+        self.saved = None      # what the fault replaced, put back when it ends
+
+
 class SimDriver(Driver):
     name = "sim"
     simulated = True
@@ -121,11 +180,18 @@ class SimDriver(Driver):
         xy_coupling_n_per_m: float = bounds(ge=-1e9, le=1e9, default=0.0,
                                             doc="stiffness coupling channel x and channel y")
         channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
+        #: injected faults (tests, docs/faults.md); never on a bench, the sim only
+        faults: tuple[FaultOptions, ...] = ()
 
         def validate(self) -> None:
             preset = PRESETS.get(self.stage, {}) if self.stage else {}
             if not preset and not self.channels:
                 raise ConfigError("give a 'stage' preset (biflex-xy, dpf) or 'channels' with the true plant")
+            names = list(preset) + [n for n in self.channels if n not in preset]
+            for n, f in enumerate(self.faults):
+                if f.channel not in names:
+                    raise ConfigError(f"no channel {f.channel!r}; channels: {', '.join(names)}",
+                                      path=f"faults.{n}.channel")
             for name, ch in self.channels.items():
                 coil, stage = preset.get(name, (None, None))
                 for part, base, over in (("coil", coil, ch.coil), ("stage", stage, ch.stage)):
@@ -177,6 +243,113 @@ class SimDriver(Driver):
             self._pair = (self.bound.index("x"), self.bound.index("y"))
         #: extra force per channel [N], settable by tests and fault injection
         self.external_force = [0.0] * len(self.bound)
+        self._faults: list[_Active] = []
+        self._next_fault = None        # the tick at which a fault starts or ends next (None: never)
+        for f in options.faults:
+            if f.channel in self.bound:
+                self.inject(f)
+
+    # -- fault injection -----------------------------------------------------------------------
+    def inject(self, kind: str | FaultOptions, channel: str | None = None, at_s: float = 0.0,
+               **params: float) -> FaultOptions:
+        """Inject a fault (a test's way in; the config's ``faults:`` list comes here too).
+
+        ``inject("open_coil", "x", at_s=1.0)``; ``at_s`` counts from the first read().
+        """
+        f = kind if isinstance(kind, FaultOptions) else FaultOptions(kind=kind, channel=channel, at_s=at_s,
+                                                                     **params)
+        if f.kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault kind {f.kind!r}; kinds: {', '.join(FAULT_KINDS)}")
+        if f.channel not in self.bound:
+            raise ValueError(f"channel {f.channel!r} is not bound; bound: {', '.join(self.bound)}")
+        self._faults.append(_Active(f, self.bound.index(f.channel), self.dt))
+        self._schedule()
+        return f
+
+    def _schedule(self) -> None:
+        n = self.ticks
+        edges = [max(a.start, n) for a in self._faults if not a.on and (a.end is None or a.end > n)] + \
+                [a.end for a in self._faults if a.on and a.end is not None]
+        self._next_fault = min(edges) if edges else None
+
+    def _switch_faults(self) -> None:
+        """Start and end faults at this tick (off the healthy path: only on a fault edge)."""
+        n = self.ticks
+        for a in self._faults:
+            if not a.on and a.start <= n and (a.end is None or n < a.end):
+                a.on = True
+                self._begin(a)
+            elif a.on and a.end is not None and n >= a.end:
+                a.on = False
+                self._finish(a)
+        self._schedule()
+
+    def _begin(self, a: _Active) -> None:
+        plant, f = self.plants[a.k], a.f
+        if f.kind == "stuck":
+            a.held = plant.s[0]
+        elif f.kind == "supply_collapse":
+            a.saved = plant.p
+            plant.p = dataclasses.replace(plant.p, supply_v=f.supply_v)
+        elif f.kind == "disturbance":
+            self.external_force[a.k] += f.force_n
+        elif f.kind == "shorted_coil":
+            a.saved = self.external_force[a.k]
+        elif f.kind == "frozen":
+            a.held = None               # taken from the first sample of the fault
+        elif f.kind == "stall":
+            time.sleep(f.stall_s)       # once, inside read(): the loop misses its deadline
+
+    def _finish(self, a: _Active) -> None:
+        if a.f.kind == "supply_collapse" and a.saved is not None:
+            self.plants[a.k].p = a.saved
+        elif a.f.kind == "disturbance":
+            self.external_force[a.k] -= a.f.force_n
+        elif a.f.kind == "shorted_coil":
+            self.external_force[a.k] = a.saved
+
+    def _during_step(self) -> None:
+        """Faults that change the physics, applied after each plant step."""
+        for a in self._faults:
+            if not a.on:
+                continue
+            plant, kind = self.plants[a.k], a.f.kind
+            s = plant.s
+            if kind == "stuck":
+                s[0], s[1] = a.held, 0.0
+            elif kind == "open_coil":
+                s[2] = 0.0                                   # no current; the PI winds up to the rail
+                v = plant.kp * (s[4] - s[2]) + plant.ki * s[3]
+                vs = plant.p.supply_v
+                plant.v = vs if v > vs else (-vs if v < -vs else v)
+            elif kind == "shorted_coil":
+                # the amplifier's current flows through the short: no force on the stage (undo
+                # what the step applied), and the sense wires see only the short's drop
+                alpha = plant.p.force_constant_n_per_a
+                self.external_force[a.k] = -alpha * s[2] + (a.saved or 0.0)
+                plant.v = 0.01 * s[2]
+
+    def _on_sample(self, out: list[float]) -> None:
+        """Faults that change what the converters report, applied to this tick's sample."""
+        for a in self._faults:
+            if not a.on:
+                continue
+            kind, k = a.f.kind, 3 * a.k
+            if kind == "current_sign_flip":
+                out[k + 1] = -out[k + 1]
+            elif kind == "offset_step":
+                out[k] += a.f.offset_v
+                out[k + 1] += a.f.offset_a
+            elif kind == "nan_reading":
+                out[k] = math.nan
+            elif kind == "out_of_range":
+                out[k + 1] = self._range_i
+            elif kind == "frozen":
+                if a.held is None:
+                    a.held = (out[k], out[k + 1])
+                out[k], out[k + 1] = a.held
+            elif kind == "daq_timeout":
+                raise DaqTimeout(f"sim: injected DAQ timeout on channel {a.f.channel!r} at tick {self.ticks - 1}")
 
     # -- the driver contract -------------------------------------------------------------------
     def open(self) -> None:
@@ -201,6 +374,8 @@ class SimDriver(Driver):
 
     def read(self) -> list[float]:
         plants = self.plants
+        if self._next_fault is not None and self.ticks >= self._next_fault:
+            self._switch_faults()
         if self.ticks:
             cmds = self.commands
             if self._vib_b or self._pair:
@@ -211,6 +386,8 @@ class SimDriver(Driver):
                 ext = self.external_force
                 for k, plant in enumerate(plants):
                     plant.step(cmds[k], ext[k])
+            if self._faults:
+                self._during_step()
         self.ticks += 1
         out = self.sample
         noise = self._noise
@@ -231,6 +408,8 @@ class SimDriver(Driver):
             out[3 * k + 1] = ri if i > ri else (-ri if i < -ri else i)
             out[3 * k + 2] = plant.s[0]
         self._noise_at = at
+        if self._faults:
+            self._on_sample(out)
         return out
 
     def sense_spec(self, channel: str) -> SenseSpec:

@@ -100,6 +100,8 @@ def _type_name(tp: Any) -> str:
         return "a string"
     if origin is Literal:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin is tuple and typing.get_args(tp)[-1:] == (Ellipsis,):
+        return "a list"
     if origin is tuple:
         return f"a list of {len(typing.get_args(tp))} numbers"
     if dataclasses.is_dataclass(tp) or origin in (dict, Mapping, collections.abc.Mapping):
@@ -144,6 +146,11 @@ def _convert(tp: Any, data: Any, lines: LineMap, path: tuple, meta: Mapping | No
                 raise lines.error(path + (key,), "keys here must be non-empty names", key=True)
             out[key] = _convert(value_type, value, lines, path + (key,))
         return types.MappingProxyType(out)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        # a list of any length, each item checked against the one item type (fault injection)
+        if not isinstance(data, list):
+            raise lines.error(path, f"must be a list, got {_describe(data)}")
+        return tuple(_convert(args[0], v, lines, path + (i,), meta) for i, v in enumerate(data))
     if origin is tuple:
         if not isinstance(data, list) or len(data) != len(args):
             raise lines.error(path, f"must be {_type_name(tp)}, got {_describe(data)}")
