@@ -112,6 +112,33 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class ProtectionConfig:
+    """Per-axis protections beyond the limits (docs/faults.md). Every one is on by default.
+
+    The bounds are where a protection still protects: a value past them would switch it off
+    in effect, so it is refused, and switching one off takes an explicit ``unsafe_`` key.
+    """
+
+    model_check_sigma: float = bounds(ge=2, le=20, default=3.0,
+                                      doc="an innovation beyond this many of its design sigmas is a miss")
+    model_check_s: float = bounds(gt=0, le=1.0, default=0.03,
+                                  doc="time constant of the exponential average of misses")
+    model_check_fraction: float = bounds(ge=0.2, le=0.95, default=0.6,
+                                         doc="trip when that average exceeds this fraction of ticks")
+    rated_current_a: float | None = bounds(gt=0, le=1e3, default=None,
+                                           doc="the coil's continuous rating, for I2t; default: limits.current_a")
+    thermal_time_constant_s: float = bounds(gt=0, le=3600, default=30.0,
+                                            doc="the coil's thermal time constant, for I2t")
+    max_velocity_m_per_s: float = bounds(gt=0, le=10, default=0.5, doc="over-speed on |estimated velocity|")
+    frozen_reading_s: float = bounds(gt=0, le=1.0, default=0.01,
+                                     doc="trip when v and i both repeat exactly for this long")
+    unsafe_disable_model_check: bool = False
+    unsafe_disable_i2t: bool = False
+    unsafe_disable_overspeed: bool = False
+    unsafe_disable_frozen_check: bool = False
+
+
+@dataclass(frozen=True)
 class AxisConfig:
     coil: CoilConfig
     stage: StageConfig
@@ -120,6 +147,13 @@ class AxisConfig:
     limits: LimitsConfig
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     pid: PidConfig = field(default_factory=PidConfig)
+    protection: ProtectionConfig = field(default_factory=ProtectionConfig)
+
+    def validate(self) -> None:
+        rated = self.protection.rated_current_a
+        if rated is not None and rated > 2.0 * self.limits.current_a:
+            raise ConfigError(f"{rated:g} A is over twice limits.current_a, so I2t could never trip; "
+                              "to switch it off say unsafe_disable_i2t: true", path="protection.rated_current_a")
 
 
 @dataclass(frozen=True)
@@ -312,5 +346,5 @@ def to_plain(obj: Any) -> Any:
 
 
 __all__ = ["AxisConfig", "ChannelRef", "CoilConfig", "Config", "ConfigError", "DaemonConfig", "DeviceConfig",
-           "EstimatorConfig", "LimitsConfig", "LoopConfig", "PidConfig", "StageConfig", "load",
+           "EstimatorConfig", "LimitsConfig", "LoopConfig", "PidConfig", "ProtectionConfig", "StageConfig", "load",
            "loads", "to_plain", "dotted"]

@@ -87,6 +87,36 @@ class Axis:
         self.off_v2 = 0.0
         self.window: tuple[int, float, float, float] | None = None   # (n, sum v, sum i, sum v^2)
         self.window_ticks = 1                  # set by the Controller
+        self._arm_protections(cfg, dt)
+
+    def _arm_protections(self, cfg: AxisConfig, dt: float) -> None:
+        """Per-axis protection state, as plain floats (docs/faults.md).
+
+        A protection switched off (``unsafe_disable_*``) gets an infinite threshold rather
+        than a flag, so the tick runs the same few comparisons either way.
+        """
+        pr = cfg.protection
+        inf = math.inf
+        # model consistency: an exponential average of "innovation beyond k sigma" (0 or 1).
+        # Counting misses, not summing innovation^2, is what tells a fault from a transient: a
+        # hard reversal gives tens of sigmas for a few ms (a sum would trip), a stuck or open
+        # coil gives a few sigmas for ever (docs/faults.md has the measurements)
+        var = getattr(getattr(self.est, "d", None), "innovation_var", None)
+        self.mc_gain = min(1.0, dt / pr.model_check_s)
+        self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
+        self.mc_limit = inf if pr.unsafe_disable_model_check or not var else pr.model_check_fraction
+        self.mc = 0.0
+        # I2t: a first-order thermal model, i^2 averaged over the coil's time constant
+        rated = pr.rated_current_a or cfg.limits.current_a
+        self.i2t_gain = min(1.0, dt / pr.thermal_time_constant_s)
+        self.i2t_limit = inf if pr.unsafe_disable_i2t else rated * rated
+        self.i2t = 0.0
+        self.v_max = inf if pr.unsafe_disable_overspeed else pr.max_velocity_m_per_s
+        self.frozen_ticks = max(2, int(round(pr.frozen_reading_s / dt)))
+        if pr.unsafe_disable_frozen_check:
+            self.frozen_ticks = 1 << 62
+        self.frozen_n = 0
+        self.last_v = self.last_i = math.nan
 
     def at_rest(self) -> bool | None:
         """Whether the latest disabled window looks like a stage at rest (None: no window yet).
@@ -158,6 +188,8 @@ class Controller:
                 axis.xhat = est.position
             axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
+            axis.mc = 0.0
+            axis.frozen_n = 0
             axis.enabled = True
         for dev in {id(a.drive): a.drive for a in self._select(names)}.values():
             dev.enable()
@@ -227,6 +259,7 @@ class Controller:
             for k in range(len(cmds)):
                 cmds[k] = 0.0
             dev.disable()
+        self.telemetry.flush_soon()          # keep the recording: fsync it once the fault row is out
         if self.on_fault is not None:
             self.on_fault(fault)
         return fault
@@ -296,6 +329,33 @@ class Controller:
                                        0.0)
             axis.r = r
             axis.u = u
+            if valid:
+                # protections (docs/faults.md): plain floats, a few multiply-adds per tick
+                axis.i2t += (i * i - axis.i2t) * axis.i2t_gain
+                if axis.i2t > axis.i2t_limit:
+                    self._protection_fault(axis, "coil I2t",
+                                           f"rms current {math.sqrt(axis.i2t):.3f} A over the rating "
+                                           f"{math.sqrt(axis.i2t_limit):.3f} A")
+                if axis.enabled:
+                    inn = est.innovation
+                    axis.mc += ((1.0 if inn * inn > axis.mc_miss else 0.0) - axis.mc) * axis.mc_gain
+                    if axis.mc > axis.mc_limit:
+                        self._protection_fault(axis, "model inconsistent",
+                                               f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
+                                               f"sigma in {axis.mc * 100:.0f} % of recent ticks: "
+                                               "stuck, disconnected or mis-wired")
+                    vel = est.velocity
+                    if not -axis.v_max <= vel <= axis.v_max:
+                        self._protection_fault(axis, "over-speed",
+                                               f"|v| = {abs(vel) * 1e3:.1f} mm/s > {axis.v_max * 1e3:g} mm/s")
+                    if v == axis.last_v and i == axis.last_i:
+                        axis.frozen_n += 1
+                        if axis.frozen_n >= axis.frozen_ticks:
+                            self._protection_fault(axis, "frozen reading",
+                                                   f"v and i unchanged for {axis.frozen_n} ticks")
+                    else:
+                        axis.frozen_n = 0
+                axis.last_v, axis.last_i = v, i
             if not axis.x_low <= xhat <= axis.x_high:
                 self._position_fault(axis, xhat)
             axis.drive_commands[axis.drive_slot] = u
@@ -329,6 +389,10 @@ class Controller:
         if not self._has_fault(axis.name, "position limit"):
             self.trip(axis.name, "position limit",
                       f"xhat = {xhat * 1e3:.4f} mm outside [{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm")
+
+    def _protection_fault(self, axis: Axis, cause: str, detail: str) -> None:
+        if not self._has_fault(axis.name, cause):
+            self.trip(axis.name, cause, detail)
 
     def _has_fault(self, axis: str, cause: str) -> bool:
         return any(f.axis == axis and f.cause == cause for f in self.supervisor.faults)

@@ -17,6 +17,7 @@ time: the deadline matters more, and the count is reported).
 from __future__ import annotations
 
 import math
+import os
 import struct
 import threading
 import time
@@ -112,6 +113,7 @@ class Telemetry:
         #: rows per drain: small in real time, so the writer holds the GIL only briefly
         self.chunk_rows = 4096
         self._pack = struct.Struct(f"{self.width}d").pack_into
+        self._fsync = False                # set by flush_soon(): the next drain fsyncs the file
 
     # -- recording -----------------------------------------------------------------------------
     def record_to(self, path: str | None) -> None:
@@ -167,8 +169,19 @@ class Telemetry:
             if self._file is not None:
                 self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
                 self._file.flush()
+                if self._fsync:
+                    self._fsync = False
+                    os.fsync(self._file.fileno())
                 self.rows_recorded += n
             return n
+
+    def flush_soon(self) -> None:
+        """A fault: have the writer's next drain (within 10 ms) fsync the recording.
+
+        The loop never waits on the disk: it only sets a flag. A SIGKILL loses nothing the
+        writer has written (the page cache survives the process); the fsync is for power loss.
+        """
+        self._fsync = True
 
     def stop(self) -> None:
         """Drain everything, stop the thread, close the recording."""
