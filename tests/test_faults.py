@@ -1,0 +1,182 @@
+"""Every injected fault on the simulator ends latched on the right axis, in its documented ticks,
+with the amplifier command exactly zero from the fault tick on and the recording complete.
+
+The table in docs/faults.md is these cases; ``DETECT_TICKS`` are its budgets (10 kHz).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vcmd import config, recording
+from vcmd.errors import ConfigError
+from vcmd.job import resolve_scan, run_job
+
+from .conftest import SMALL_XY, run_cli
+
+SCAN = "circle:diameter=2mm,frequency=1Hz,ramp=0.1s"   # both axes move: a fault on either shows
+AT_S = 0.6                                      # after settle (0.39 s) and the scan's ramp-in
+DT = 1e-4
+
+#: kind, axis, extra keys, the cause latched first, the documented detection budget [ticks]
+CASES = [
+    ("stuck", "x", "", "model inconsistent", 300),
+    ("open_coil", "y", "", "model inconsistent", 300),
+    ("shorted_coil", "x", "", "model inconsistent", 300),
+    ("current_sign_flip", "y", "", "model inconsistent", 300),
+    ("offset_step", "x", ", offset_v: 0.5", "model inconsistent", 300),
+    ("nan_reading", "y", "", "reading not a number", 0),
+    ("out_of_range", "x", "", "reading out of range", 0),
+    ("daq_timeout", "y", "", "daq timeout", 0),
+    ("frozen", "x", "", "frozen reading", 100),
+    ("supply_collapse", "y", ", supply_v: 0.5", "following error", 600),
+    ("disturbance", "x", ", force_n: 20.0", "model inconsistent", 300),
+]
+
+
+def faulted_config(kind: str, channel: str, extra: str = "", at_s: float = AT_S, protection: str = "") -> str:
+    fault = f"    faults: [{{kind: {kind}, channel: {channel}, at_s: {at_s}{extra}}}]\n"
+    text = SMALL_XY.replace("    seed: 1", "    seed: 1\n" + fault.rstrip("\n"), 1)
+    if protection:
+        text = text.replace("following_error_m: 0.0005}", "following_error_m: 0.0005}\n"
+                            f"    protection: {protection}")
+    return text
+
+
+def run_faulted(text: str, tmp_path, scan: str = SCAN, duration: float = 1.0):
+    cfg = config.loads(text)
+    out = tmp_path / "rec.csv"
+    result = run_job(cfg, resolve_scan(cfg, scan, duration), record=str(out))
+    return result, recording.read(out)
+
+
+def assert_safe_from(fault_tick: int, rec, result) -> None:
+    """Outputs exactly zero and disabled from the fault tick on; every tick recorded."""
+    assert len(rec.data) == result.summary["ticks"] == result.summary["recorded_rows"]
+    assert not rec.dropped_partial_line
+    for axis in ("x", "y"):
+        assert np.all(rec.find("u", axis)[fault_tick:] == 0.0)
+        assert np.all(rec.find("enabled", axis)[fault_tick:] == 0.0)
+    t = rec.find("t", None)
+    assert np.all(np.diff(t) > 0) and t[0] == 0.0           # complete up to (and past) the fault
+
+
+@pytest.mark.parametrize("kind,axis,extra,cause,budget", CASES, ids=[c[0] for c in CASES])
+def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, cause, budget, tmp_path):
+    result, rec = run_faulted(faulted_config(kind, axis, extra), tmp_path)
+    assert result.faults, f"{kind}: not detected"
+    # the first fault of this axis has the cause, and nothing tripped earlier (a device's
+    # timeout trips every axis it serves, in the same tick)
+    first = next(f for f in result.faults if f.axis == axis)
+    assert first.cause == cause and first.tick == result.faults[0].tick, str(result.faults[0])
+    start = int(round(AT_S / DT))
+    assert 0 <= first.tick - start <= budget, f"{kind}: detected after {first.tick - start} ticks"
+    assert np.any(rec.find("u", axis)[:first.tick] != 0.0)   # it was driving before
+    assert_safe_from(first.tick, rec, result)
+
+
+def test_cli_json_shows_a_config_injected_fault(write_config):
+    path = write_config(faulted_config("open_coil", "y"))
+    proc = run_cli("run", str(path), "--scan", SCAN, "--duration", "1", "--json")
+    assert proc.returncode == 3, proc.stderr
+    summary = json.loads(proc.stdout)
+    first = summary["faults"][0]
+    assert first["axis"] == "y" and first["cause"] == "model inconsistent"
+    assert 0 <= first["tick"] - int(round(AT_S / DT)) <= 300
+
+
+def test_fault_that_ends_leaves_the_axis_latched(tmp_path):
+    """A glitch that clears by itself still latches: only an explicit clear resets a fault."""
+    result, rec = run_faulted(faulted_config("nan_reading", "x", ", duration_s: 0.0002"), tmp_path)
+    assert [f.cause for f in result.faults] == ["reading not a number"]
+    assert_safe_from(result.faults[0].tick, rec, result)
+
+
+def test_i2t_trips_on_a_coil_run_over_its_rating(tmp_path):
+    text = SMALL_XY.replace("following_error_m: 0.0005}", "following_error_m: 0.0005}\n"
+                            "    protection: {rated_current_a: 0.1, thermal_time_constant_s: 0.05}", 1)
+    result, rec = run_faulted(text, tmp_path, scan="sine:axis=x,amplitude=2.5mm,frequency=1Hz")
+    first = result.faults[0]
+    assert (first.axis, first.cause) == ("x", "coil I2t")
+    assert_safe_from(first.tick, rec, result)
+
+
+def test_over_speed_trips(tmp_path):
+    text = SMALL_XY.replace("following_error_m: 0.0005}", "following_error_m: 0.0005}\n"
+                            "    protection: {max_velocity_m_per_s: 0.003}", 1)
+    result, rec = run_faulted(text, tmp_path, scan="sine:axis=x,amplitude=1mm,frequency=1Hz")
+    first = result.faults[0]
+    assert (first.axis, first.cause) == ("x", "over-speed")
+    assert_safe_from(first.tick, rec, result)
+
+
+def test_unsafe_key_switches_the_model_check_off(tmp_path):
+    text = faulted_config("stuck", "x", protection="{unsafe_disable_model_check: true}")
+    result, _ = run_faulted(text, tmp_path, duration=0.5)
+    assert "model inconsistent" not in [f.cause for f in result.faults]
+
+
+@pytest.mark.parametrize("protection,words", [
+    ("{model_check_sigma: 1000}", "must be <= 20"),
+    ("{max_velocity_m_per_s: 1000.0}", "must be <= 10"),
+    ("{frozen_reading_s: 100}", "must be <= 1"),
+    ("{rated_current_a: 100}", "unsafe_disable_i2t"),
+    ("{disable_model_check: true}", "unknown key"),
+])
+def test_a_protection_switched_off_without_unsafe_key_is_refused(protection, words):
+    text = SMALL_XY.replace("following_error_m: 0.0005}", "following_error_m: 0.0005}\n"
+                            f"    protection: {protection}", 1)
+    with pytest.raises(ConfigError) as info:
+        config.loads(text, file="cfg.yaml")
+    assert words in str(info.value) and "protection" in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("fault,words", [
+    ("{kind: open_coil, channel: z, at_s: 1}", "no channel 'z'"),
+    ("{kind: opencoil, channel: x, at_s: 1}", "did you mean 'open_coil'"),
+    ("{kind: open_coil, channel: x}", "missing required key"),
+    ("{kind: open_coil, channel: x, at_s: -1}", "must be >= 0"),
+    ("{kind: open_coil, channel: x, at_s: 1, when: 2}", "unknown key"),
+])
+def test_fault_injection_keys_are_validated(fault, words):
+    text = SMALL_XY.replace("    seed: 1", f"    seed: 1\n    faults: [{fault}]", 1)
+    with pytest.raises(ConfigError) as info:
+        config.loads(text, file="cfg.yaml")
+    assert words in str(info.value) and "faults" in str(info.value)
+
+
+def test_inject_from_a_test_and_stall_sleeps_once(monkeypatch):
+    """``SimDriver.inject`` is the test's way in. A stall only sleeps (real time only)."""
+    from vcmd.controller import build_devices
+    import vcmd.hal.sim as sim
+
+    slept = []
+    monkeypatch.setattr(sim.time, "sleep", slept.append)
+    dev = build_devices(config.loads(SMALL_XY))["plant"]
+    dev.inject("stall", "x", at_s=0.001, stall_s=0.02)
+    dev.inject("daq_timeout", "y", at_s=0.002, duration_s=0.0001)
+    dev.open()
+    for _ in range(20):
+        dev.read()
+    assert slept == [0.02]
+    from vcmd.errors import DaqTimeout
+    with pytest.raises(DaqTimeout):
+        dev.read()
+    dev.read()                                   # the timeout lasted one tick
+    with pytest.raises(ValueError):
+        dev.inject("meteor", "x")
+
+
+def test_recording_is_readable_after_a_crash_mid_line(tmp_path):
+    """A SIGKILL can cut the last line: the reader drops it and keeps the rest."""
+    result, rec = run_faulted(faulted_config("open_coil", "x"), tmp_path, duration=0.3)
+    path = tmp_path / "rec.csv"
+    raw = path.read_bytes()
+    cut = tmp_path / "cut.csv"
+    cut.write_bytes(raw[:len(raw) - 17])
+    again = recording.read(cut)
+    assert again.dropped_partial_line and len(again.data) == len(rec.data) - 1
