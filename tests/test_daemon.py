@@ -50,14 +50,14 @@ def test_setpoints_beyond_limits_are_refused_not_clamped(daemon):
 
 
 def test_move_is_velocity_limited_and_arrives(daemon):
-    r = daemon.vcmctl_json("move", "x=0.5mm", "--velocity", "5mm/s", "--acceleration", "50mm/s2")
+    r = daemon.vcmctl_json("move", "x=1mm", "--velocity", "5mm/s", "--acceleration", "50mm/s2")
     m = r["moves"]["x"]
     dur = m["duration_s"]
-    assert m["to_m"] == 0.5e-3 and abs(m["from_m"]) < 5e-6             # from the reference at enable
-    assert dur == pytest.approx((0.5e-3 - m["from_m"]) / 5e-3 + 5e-3 / 50e-3, rel=1e-9)   # d/v + v/a
+    assert m["to_m"] == 1e-3 and abs(m["from_m"]) < 5e-6               # from the reference at enable
+    assert dur == pytest.approx((1e-3 - m["from_m"]) / 5e-3 + 5e-3 / 50e-3, rel=1e-9)   # d/v + v/a
     time.sleep(dur)
     a = _wait_hold(daemon, "x")
-    assert abs(a["true_position_m"] - 0.5e-3) < TRACK_BOUND_M
+    assert abs(a["true_position_m"] - 1e-3) < TRACK_BOUND_M
     assert daemon.vcmctl("move", "x=0mm").returncode == 0
     _wait_hold(daemon, "x")
 
@@ -128,11 +128,42 @@ def test_watch_streams_at_the_decimation(daemon):
     assert human.returncode == 0 and human.stdout.count("t=") == 3
 
 
-def test_identify_is_wired_or_says_why(daemon):
+def test_identify_runs_the_excitation_and_records_it(daemon, tmp_path):
     daemon.vcmctl("stop")
-    time.sleep(0.2)
+    _wait_hold(daemon, "x")
+    _wait_hold(daemon, "y")
     out = daemon.vcmctl("identify", "x", "nonsense")
     assert out.returncode == 1 and ("unknown test" in out.stderr or "not available" in out.stderr)
+    rec = tmp_path / "x-electrical.csv"
+    r = daemon.vcmctl_json("identify", "x", "electrical", "--record", str(rec))
+    assert r["recording"] == str(rec) and r["duration_s"] > 0
+    assert daemon.request("status")["axes"]["x"]["activity"] == "identify"
+    _wait_hold(daemon, "x", timeout=r["duration_s"] + 5)
+    deadline = time.monotonic() + 3
+    while daemon.request("status")["recording"]["path"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert daemon.request("status")["recording"]["path"] is None      # closed when the test ended
+    df = pd.read_csv(rec)
+    assert len(df) * DT > r["duration_s"] - 0.05
+    assert np.allclose(np.diff(df["t_s"].to_numpy()), DT, atol=1e-9)
+    u = df["x.u_A"].to_numpy()
+    assert u.max() > 0.05 and u.min() < -0.05                       # the square wave was driven
+
+
+def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
+    daemon.vcmctl("enable")
+    assert daemon.vcmctl("limits", "--axis", "y", "--following-error", "1nm").returncode == 0
+    time.sleep(0.2)
+    out = daemon.vcmctl("status")
+    assert out.returncode == 3 and "FAULT axis y: following error" in out.stdout
+    s = daemon.request("status")
+    assert all(not a["enabled"] and a["current_a"] == 0.0 for a in s["axes"].values())
+    assert daemon.vcmctl("enable").returncode == 1                   # refused while latched
+    assert daemon.vcmctl("clear").returncode == 0
+    assert daemon.vcmctl("limits", "--axis", "y", "--following-error", "0.5mm").returncode == 0
+    s = daemon.request("status")
+    assert not s["faults"] and all(not a["enabled"] for a in s["axes"].values())
+    assert daemon.vcmctl("enable").returncode == 0
 
 
 def test_sigterm_ramps_to_zero_and_exits_0_within_2s(daemon, tmp_path):

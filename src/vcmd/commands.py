@@ -108,6 +108,7 @@ class Commands:
                            "last_tick_age_s": now_age, "commands_applied": st.commands_applied,
                            "watchdog_pings": st.watchdog_pings,
                            "watchdog_interval_s": d.notifier.watchdog_s,
+                           "overrun_detail": d.monitor.as_dict(),
                            "scheduling": d.scheduling.as_dict() if d.scheduling else None},
                      faults=[f.as_dict() for f in list(ctl.faults)],
                      axes=axes,

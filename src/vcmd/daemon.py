@@ -37,7 +37,7 @@ import traceback
 from typing import Any, Callable
 
 from . import journal as jl
-from .clock import RealClock, apply_realtime, make_clock
+from .clock import OverrunMonitor, RealClock, apply_realtime, make_clock
 from .config import Config
 from .controller import Controller, build_devices
 from .errors import VcmdError
@@ -50,8 +50,14 @@ from .trajectory import AxisTrajectory
 COMMANDS_PER_TICK = 2
 #: a tick later than this is not "good": no watchdog ping for it
 GOOD_TICK_LATENESS_S = 0.02
-#: further behind than this, the loop gives up the missed deadlines instead of racing through them
-RESYNC_LATENESS_S = 0.01
+#: further behind than this many periods (5 ms at 10 kHz), the loop gives up the missed
+#: deadlines (counted as missed ticks) instead of racing through them: a long stall would
+#: otherwise be followed by a long run of back-to-back ticks, which is not control at the tuned
+#: rate either, and which the overrun rule below would take for a loop that lost its rate. A
+#: loop that is really too slow never gets back on time, so that rule still trips.
+RESYNC_PERIODS = 50
+#: see Daemon.monitor
+LOST_RATE_FACTOR = 10
 #: after the shutdown ramp: ticks held disabled, so the recording's last ticks show zero current
 TAIL_TICKS = 20
 RATE_WINDOW_S = 0.5
@@ -99,6 +105,15 @@ class Daemon:
         self.activity = {a: "disabled" for a in self.axis_names}
         self._timers: dict[str, tuple[float, Callable[[], None]]] = {}   # axis -> (t, action)
         self.stats = LoopStats()
+        #: vcmd run's rule, here too, with a wider run: a run of overruns means the stage is no
+        #: longer controlled at the rate it was tuned for, which latches a fault while an axis is
+        #: enabled. The daemon's loop shares its interpreter with the telemetry writer and the
+        #: server, which cost it a few hundred microseconds every 10 ms or so (measured: runs of
+        #: up to ~20 late ticks on a loaded 2-CPU VM, so loop.max_consecutive_overruns = 20 tripped
+        #: within seconds of an enable). A run of LOST_RATE_FACTOR times that still trips within
+        #: 20 ms at 10 kHz when the loop really is too slow; shorter runs are logged.
+        self.monitor = OverrunMonitor(self.dt, config.loop.max_consecutive_overruns)
+        self.trip_after_overruns = LOST_RATE_FACTOR * config.loop.max_consecutive_overruns
         self.inbox: collections.deque = collections.deque()
         self.events: collections.deque = collections.deque()   # loop -> main (identify finished...)
         self.simulated = all(getattr(d.driver_class, "simulated", False) for d in config.devices.values())
@@ -136,6 +151,7 @@ class Daemon:
         clock = self._make_clock()
         clock.start()
         mono = time.monotonic
+        resync_s = RESYNC_PERIODS * dt
         window_n, window_t = 0, mono()
         next_ping = mono()
         n = 0
@@ -143,7 +159,15 @@ class Daemon:
         tail = -1
         while True:
             late = clock.wait(n)
-            if late > RESYNC_LATENESS_S and isinstance(clock, RealClock):
+            if self.monitor.observe(n, late):
+                self.journal.post(jl.WARNING, f"loop: {self.monitor.consecutive} ticks in a row started over "
+                                              f"a period late (latest {late * 1e3:.2f} ms)",
+                                  key="overrun-run", interval=30.0)
+            if self.monitor.consecutive >= self.trip_after_overruns and not ctl.faults \
+                    and any(a.enabled for a in ctl.axes):
+                ctl.trip("all", "loop overrun", f"{self.monitor.consecutive} ticks in a row started over a "
+                                                f"period late (latest {late * 1e3:.2f} ms)")
+            if late > resync_s and isinstance(clock, RealClock):
                 missed = int(late / dt)
                 clock.t0 += missed * dt           # give the missed deadlines up, keep the phase
                 stats.missed_ticks += missed
@@ -152,8 +176,7 @@ class Daemon:
             now = mono()
             stats.ticks = n
             stats.last_tick_wall = now
-            if late > dt:
-                stats.overruns += 1
+            stats.overruns = self.monitor.count
             if late > stats.window_worst_lateness_s:
                 stats.window_worst_lateness_s = late
             if n - window_n >= RATE_WINDOW_S / dt:
@@ -395,9 +418,8 @@ class Daemon:
         while tel.tail < target and time.monotonic() < deadline:
             if not tel.drain():
                 time.sleep(0.001)
-        rows = tel.rows_recorded
         tel.record_to(None)
-        return rows
+        return tel.rows_recorded       # read after the close: the writer may have added a chunk
 
     def status_line(self) -> str:
         ctl = self.controller

@@ -42,8 +42,11 @@ class Journal:
         self.flush()
 
     def flush(self) -> None:
-        while self._posted:
-            priority, message, key, interval, when = self._posted.popleft()
+        while True:
+            try:
+                priority, message, key, interval, when = self._posted.popleft()
+            except IndexError:            # empty (maybe emptied by another thread's flush)
+                break
             if key is not None:
                 last = self._last.get(key)
                 if last is not None and when - last < interval:
