@@ -26,6 +26,7 @@ from .config import Config
 from .controller import Controller, build_devices
 from .job import REALTIME_SWITCH_INTERVAL_S
 from .telemetry import Telemetry
+from .telemetry_process import ProcessTelemetry
 from .trajectory import parse_scan
 
 DEFAULT_SCAN = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
@@ -48,9 +49,11 @@ def _time_each(fn: Callable[[], object], n: int) -> np.ndarray:
     return out
 
 
-def _controller(config: Config, virtual: bool) -> tuple[Controller, dict, Telemetry]:
+def _controller(config: Config, virtual: bool, writer_process: bool = False) -> tuple[Controller, dict, Telemetry]:
     devices = build_devices(config)
-    telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / config.dt), lossless=virtual)
+    rows = int(config.telemetry.ring_s / config.dt)
+    telemetry = ProcessTelemetry(list(config.axes), rows) if writer_process \
+        else Telemetry(list(config.axes), rows, lossless=virtual)
     controller = Controller(config, devices, telemetry)
     for dev in devices.values():
         dev.open()
@@ -149,14 +152,15 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
 
 def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
                   switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S, chunk_rows: int = 256,
-                  record: str | None = None) -> dict:
-    """``switch_interval_s`` and ``chunk_rows`` are vcmd's GIL settings; benchmarks/bench_gil.py
-    runs this with Python's defaults too, to show what they buy."""
+                  record: str | None = None, writer_process: bool = True) -> dict:
+    """``writer_process`` (vcmd's default in real time) moves the telemetry writer off the loop's
+    interpreter lock; ``switch_interval_s`` and ``chunk_rows`` matter for a writer thread.
+    benchmarks/bench_gil.py runs this all three ways."""
     import sys
 
     dt = config.dt
     n = max(1, int(round(seconds / dt)))
-    controller, devices, telemetry = _controller(config, virtual=False)
+    controller, devices, telemetry = _controller(config, virtual=False, writer_process=writer_process)
     sched = apply_realtime(config.loop.realtime)
     switch = sys.getswitchinterval()
     sys.setswitchinterval(switch_interval_s)

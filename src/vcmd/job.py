@@ -28,6 +28,7 @@ from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock,
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
 from .telemetry import Telemetry
+from .telemetry_process import ProcessTelemetry
 from .trajectory import Scan, parse_scan
 
 AFTER_FAULT_S = 0.2
@@ -100,7 +101,9 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     virtual = config.virtual_time() if virtual is None else virtual
     dt = config.dt
     devices = build_devices(config)
-    telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / dt), lossless=virtual)
+    rows = int(config.telemetry.ring_s / dt)
+    # real time: the writer in its own process, off the loop's interpreter lock
+    telemetry = Telemetry(list(config.axes), rows, lossless=True) if virtual else ProcessTelemetry(list(config.axes), rows)
     controller = Controller(config, devices, telemetry)
     paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
     clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
@@ -130,7 +133,6 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             sched = apply_realtime(config.loop.realtime)
             switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-            telemetry.chunk_rows = 256
         telemetry.start()
         clock.start()
         n = 0
