@@ -128,6 +128,29 @@ def test_watch_streams_at_the_decimation(daemon):
     assert human.returncode == 0 and human.stdout.count("t=") == 3
 
 
+def test_several_clients_at_once_and_a_cap_on_them(daemon):
+    watcher = daemon.conn()
+    first = watcher.request("watch", decimation=100)
+    assert first["ok"] and first["watching"]
+    others = [daemon.conn() for _ in range(5)]
+    for _ in range(3):
+        for c in others:
+            assert c.request("status")["state"] == "running"
+    rows = [watcher.receive() for _ in range(10)]                   # the stream went on meanwhile
+    assert all("watch" in r for r in rows)
+    # the daemon's cap (daemon.max_clients, 16): the next one is told so and closed
+    extra = [daemon.conn() for _ in range(16 - 1 - len(others))]
+    over = daemon.conn()
+    reply = over.receive()
+    assert reply["ok"] is False and reply["error"]["code"] == "busy"
+    with pytest.raises(ConnectionError):
+        over.receive()
+    for c in [watcher, *others, *extra, over]:
+        c.close()
+    time.sleep(0.1)
+    assert daemon.request("status")["ok"]
+
+
 def test_identify_runs_the_excitation_and_records_it(daemon, tmp_path):
     daemon.vcmctl("stop")
     _wait_hold(daemon, "x")

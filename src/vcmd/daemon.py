@@ -348,13 +348,17 @@ class Daemon:
                           + (f"; watchdog ping every {self.notifier.ping_interval_s:g} s"
                              if self.notifier.ping_interval_s else ""))
             next_status = time.monotonic() + STATUS_EVERY_S
+            shown = self._status_key()
             while not self._shutdown.wait(0.05):
                 journal.flush()
                 self._main_events()
                 if self._loop_done.is_set():
                     break
-                if time.monotonic() >= next_status:
+                key = self._status_key()
+                if time.monotonic() >= next_status or key != shown:
+                    # at once when something a person cares about changed (enable, fault, recording)
                     self.notifier.status(self.status_line())
+                    shown = key
                     next_status = time.monotonic() + STATUS_EVERY_S
             if self._loop_done.is_set() and not self._shutdown.is_set():
                 raise VcmdError("the control loop stopped")
@@ -420,6 +424,10 @@ class Daemon:
                 time.sleep(0.001)
         tel.record_to(None)
         return tel.rows_recorded       # read after the close: the writer may have added a chunk
+
+    def _status_key(self) -> tuple:
+        ctl = self.controller
+        return (self.state, tuple(a.enabled for a in ctl.axes), len(ctl.faults), self.telemetry.path)
 
     def status_line(self) -> str:
         ctl = self.controller
