@@ -71,7 +71,10 @@ class LineMap:
 def dotted(path: tuple) -> str:
     out = ""
     for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (("." if out else "") + str(part))
+        text = str(part)
+        if not text.isprintable():
+            text = repr(text)          # a key with a newline must not break the one-line error
+        out += f"[{part}]" if isinstance(part, int) else (("." if out else "") + text)
     return out
 
 
