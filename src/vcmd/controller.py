@@ -105,6 +105,7 @@ class Axis:
         self.mc_gain = min(1.0, dt / pr.model_check_s)
         self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
         self.mc_limit = inf if pr.unsafe_disable_model_check or not var else pr.model_check_fraction
+        self.mc_armed = self.mc_limit          # what mc_limit goes back to after an excitation
         self.mc = 0.0
         # I2t: a first-order thermal model, i^2 averaged over the coil's time constant
         rated = pr.rated_current_a or cfg.limits.current_a
@@ -216,6 +217,11 @@ class Controller:
         """
         axis = self._select([name])[0]
         axis.excitation = excitation
+        # open loop (commissioning) the model check is off: a sweep to hundreds of Hz goes past
+        # what the sampled observer model claims, and the DPF sweep tripped it at 13 s. Limits,
+        # I2t, over-speed, frozen and reading checks stay armed (docs/faults.md)
+        axis.mc_limit = math.inf if excitation is not None else axis.mc_armed
+        axis.mc = 0.0
         if excitation is None and axis.enabled:
             axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
