@@ -16,8 +16,8 @@ plain floats, safe under the GIL without stopping the loop.
 
 Safety (DESIGN.md): every axis starts disabled and a restart never enables
 one; ``WATCHDOG=1`` is sent only from the loop thread after a good tick
-(completed, not late by more than :data:`GOOD_TICK_LATENESS_S`); on SIGTERM
-or SIGINT every enabled axis is brought to rest at zero current (reference
+(completed, not late by more than :data:`GOOD_TICK_LATENESS_S`); on SIGTERM,
+SIGINT or SIGHUP every enabled axis is brought to rest at zero current (reference
 blended to the flexure's rest position, then the current ramped to zero),
 the amplifiers are disabled, the recording is flushed and closed, and the
 process exits 0.
@@ -309,8 +309,9 @@ class Daemon:
         """Open, serve, and on a signal shut down. Returns the exit code."""
         cfg = self.config
         journal = self.journal
-        signal.signal(signal.SIGTERM, lambda *_: self.request_stop())
-        signal.signal(signal.SIGINT, lambda *_: self.request_stop())
+        # SIGHUP too: the terminal of a daemon run by hand going away must not skip the ramp
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, lambda *_: self.request_stop())
         server = None
         loop_thread = None
         switch_interval = sys.getswitchinterval()
