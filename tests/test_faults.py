@@ -180,3 +180,10 @@ def test_recording_is_readable_after_a_crash_mid_line(tmp_path):
     cut.write_bytes(raw[:len(raw) - 17])
     again = recording.read(cut)
     assert again.dropped_partial_line and len(again.data) == len(rec.data) - 1
+
+
+def test_a_driver_timeout_is_one_fault_per_axis_it_serves(tmp_path):
+    """The NaN placeholder the controller puts in for a failed read is not a second fault."""
+    result, rec = run_faulted(faulted_config("daq_timeout", "y"), tmp_path, duration=0.3)
+    assert sorted((f.axis, f.cause) for f in result.faults) == [("x", "daq timeout"), ("y", "daq timeout")]
+    assert_safe_from(result.faults[0].tick, rec, result)

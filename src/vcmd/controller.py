@@ -33,6 +33,7 @@ from .telemetry import AXIS_COLUMNS, Telemetry
 from .trajectory import AxisTrajectory, Scan
 
 _DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
+_DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {"driver error"}
 _WIDTH = len(AXIS_COLUMNS)
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
@@ -388,6 +389,8 @@ class Controller:
 
     def _bad_reading(self, axis: Axis, v: float, i: float) -> None:
         cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) else "reading out of range"
+        if any(f.axis == axis.name and f.cause in _DRIVER_CAUSES for f in self.supervisor.faults):
+            return      # the driver failed: the NaN placeholders that follow are not another fault
         if not self._has_fault(axis.name, cause):
             self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
 
