@@ -112,7 +112,21 @@ def test_refuses_a_socket_another_daemon_answers_on(tmp_path):
         d.kill()
 
 
-def test_vcmctl_without_a_daemon_exits_4(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "vcmd.cli.vcmctl", "--socket", str(tmp_path / "none.sock"),
-                          "status"], cwd=ROOT, capture_output=True, text=True, timeout=30)
+def _vcmctl(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vcmd.cli.vcmctl", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=30)
+
+
+def test_vcmctl_exit_codes_without_a_daemon(tmp_path):
+    out = _vcmctl("--socket", str(tmp_path / "none.sock"), "status")
     assert out.returncode == 4 and "no daemon socket" in out.stderr
+    out = _vcmctl("--socket", str(tmp_path / "none.sock"), "move", "x")      # usage: before connecting
+    assert out.returncode == 2 and "AXIS=POSITION" in out.stderr and "Traceback" not in out.stderr
+    assert _vcmctl("frobnicate").returncode == 2
+
+
+def test_missing_socket_directory_is_one_line(tmp_path):
+    out = _serve(str(SIM_XY), "--socket", str(tmp_path / "no" / "such" / "v.sock"))
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "socket directory" in lines[0], out.stderr

@@ -372,7 +372,8 @@ class Daemon:
                 code = EXIT_SOFTWARE
             journal.write(jl.INFO, f"stopping: loop finished after {time.monotonic() - t_sig:.3f} s")
         except VcmdError as err:
-            journal.write(jl.ERR, f"error: {err}")
+            # refusing to start is one line, as every vcmd error is
+            journal.write(jl.ERR, f"vcmd: error: {err}")
             code = EXIT_CONFIG if self.state == "starting" else EXIT_SOFTWARE
         finally:
             self._shutdown.set()
@@ -396,9 +397,10 @@ class Daemon:
                 for line in traceback.format_exception(self._loop_error):
                     journal.write(jl.DEBUG, line.rstrip())
                 code = EXIT_SOFTWARE
+            if self.stats.started:
+                journal.write(jl.NOTICE, f"stopped ({self.stats.ticks} ticks, {self.stats.overruns} overruns, "
+                                         f"{self.stats.missed_ticks} missed)")
             self.state = "stopped"
-            journal.write(jl.NOTICE, f"stopped ({self.stats.ticks} ticks, {self.stats.overruns} overruns, "
-                                     f"{self.stats.missed_ticks} missed)")
             self.notifier.close()
         return code
 
