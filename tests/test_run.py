@@ -198,3 +198,46 @@ def test_a_ringing_stage_is_not_taken_for_rest():
     ctl.enable()
     assert ctl.by_name["x"].est.v_offset == 0.0      # not zeroed from a moving stage
     assert ctl.by_name["y"].est.v_offset != 0.0
+
+
+def test_a_failing_drive_only_device_faults_its_axis(write_config):
+    """An axis that reads one device and drives another must fault when the drive side fails."""
+    from vcmd.controller import Controller, build_devices
+    from vcmd.errors import LinkLost
+    from vcmd.telemetry import Telemetry
+
+    text = SMALL_XY.replace("devices:\n  plant:", "devices:\n  amp:\n    driver: sim\n    stage: biflex-xy\n  plant:", 1)
+    text = text.replace("drive: {device: plant, channel: x}", "drive: {device: amp, channel: x}", 1)
+    cfg = config.load(write_config(text))
+    devices = build_devices(cfg)
+    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    for d in devices.values():
+        d.open()
+    for _ in range(ctl.settle_ticks + 1):
+        ctl.tick()
+    ctl.enable()
+
+    def dead():
+        raise LinkLost("amplifier link gone")
+    devices["amp"].read = dead
+    ctl.tick()
+    assert any(f.axis == "x" and f.cause == "link lost" for f in ctl.faults)
+    assert not any(a.enabled for a in ctl.axes)
+
+
+def test_after_a_fault_no_stale_window_says_at_rest():
+    from vcmd.controller import Controller, build_devices
+    from vcmd.telemetry import Telemetry
+
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    devices = build_devices(cfg)
+    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    for d in devices.values():
+        d.open()
+    for _ in range(ctl.settle_ticks + 1):
+        ctl.tick()
+    assert ctl.at_rest()
+    ctl.enable()
+    ctl.trip("x", "test", "")
+    ctl.clear_faults()
+    assert not ctl.at_rest()                 # a fresh disabled window is needed first

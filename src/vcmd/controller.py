@@ -188,6 +188,7 @@ class Controller:
                 est.set_offsets(sv / n, si / n)
                 est.reset(v_last, i_last, x0=0.0)
                 axis.xhat = est.position
+            axis.window = None                 # spent: the next enable needs a fresh one
             axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
             axis.mc = 0.0
@@ -261,6 +262,9 @@ class Controller:
         for a in self.axes:
             a.enabled = False
             a.u = 0.0
+            # the stage was moving until now: no earlier window may say it is at rest
+            a.off_n, a.off_v, a.off_i, a.off_v2 = 0, 0.0, 0.0, 0.0
+            a.window = None
         for dev in self._device_list:
             cmds = self._commands[id(dev)]
             for k in range(len(cmds)):
@@ -306,7 +310,12 @@ class Controller:
                 # following error; every other protection stays armed)
                 i_max = axis.i_max
                 u = axis.excitation(t)
-                u = i_max if u > i_max else (-i_max if u < -i_max else u)
+                if not -i_max <= u <= i_max:
+                    if u != u:
+                        u = 0.0
+                        self.trip(axis.name, "command not a number", "excitation")
+                    else:
+                        u = i_max if u > 0.0 else -i_max
                 r = xhat
                 row[base:base + 12] = (v, i, x_true, xhat, r, u, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm, 1.0)
             elif axis.enabled:
@@ -315,7 +324,12 @@ class Controller:
                 ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
                 pid = axis.pid
                 u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
-                u = i_max if u > i_max else (-i_max if u < -i_max else u)
+                if not -i_max <= u <= i_max:
+                    if u != u:                 # NaN passes every clamp: never send it
+                        u = 0.0
+                        self.trip(axis.name, "command not a number", f"r={r!r}, xhat={xhat!r}")
+                    else:
+                        u = i_max if u > 0.0 else -i_max
                 if not -axis.follow_max <= r - xhat <= axis.follow_max:
                     self.trip(axis.name, "following error",
                               f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
@@ -384,7 +398,7 @@ class Controller:
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
         cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
         for axis in self.axes:
-            if axis.sense is dev and not self._has_fault(axis.name, cause):
+            if (axis.sense is dev or axis.drive is dev) and not self._has_fault(axis.name, cause):
                 self.trip(axis.name, cause, str(err))
 
     def _bad_reading(self, axis: Axis, v: float, i: float) -> None:
