@@ -104,3 +104,13 @@ def test_configs_are_frozen():
         cfg.axes["x"].coil.resistance_ohm = 1.0
     with pytest.raises(TypeError):
         cfg.axes["z"] = cfg.axes["x"]
+
+
+@pytest.mark.parametrize("text,words", [
+    ("a: &x [*x]\n", "aliases"),                                   # would recurse for ever
+    ("loop: {rate_hz: 1000}\nloop: {rate_hz: 2000}\n", "given twice"),
+])
+def test_aliases_and_duplicate_keys_are_refused(write_config, text, words):
+    with pytest.raises(ConfigError) as err:
+        config.load(write_config(text))
+    assert words in str(err.value) and "\n" not in str(err.value)

@@ -54,3 +54,13 @@ def test_multi_axis_needs_axis(tmp_path):
     rec.write_text("t_s,x.v_V,x.i_A,y.v_V,y.i_A\n0,0,0,0,0\n0.0001,0,0,0,0\n")
     proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 1 and "choose one with --axis" in proc.stderr
+
+
+def test_unwritable_output_is_one_line(tmp_path):
+    rec = tmp_path / "rec.csv"
+    rec.write_text(GOOD)
+    for cmd in (("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", "/dev/full"),
+                ("run", str(CONFIG / "sim-dpf.yaml"), "--duration", "0.2", "--record", "/dev/full")):
+        proc = run_cli(*cmd)
+        assert "Traceback" not in proc.stderr, (cmd, proc.stderr)
+        assert proc.returncode != 0 or "RECORDING FAILED" in proc.stdout, (cmd, proc.stdout, proc.stderr)

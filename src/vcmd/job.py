@@ -165,15 +165,18 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        # every step on its own: a failing one must not keep the next from making the bench safe
         controller.disable()
         for dev in opened:
-            dev.disable()
-        telemetry.stop()
-        for dev in opened:
-            dev.close()
-        if not virtual:
-            release_realtime(sched)
-            sys.setswitchinterval(switch_interval)
+            dev.disable()                      # never raises, by contract
+        try:
+            telemetry.stop()
+        finally:
+            for dev in opened:
+                dev.close()
+            if not virtual:
+                release_realtime(sched)
+                sys.setswitchinterval(switch_interval)
     wall = time.perf_counter() - wall0
     sim_time = controller.n * dt
     summary = {
@@ -196,6 +199,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         "telemetry_dropped_rows": telemetry.dropped,
         "recording": record,
         "recorded_rows": telemetry.rows_recorded,
+        "recording_error": telemetry.write_error,
         "faults": [f.as_dict() for f in controller.faults],
         "devices": {name: dev.status() for name, dev in devices.items()},
         "interrupted": interrupted,

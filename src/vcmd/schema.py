@@ -50,6 +50,9 @@ class LineMap:
         if isinstance(node, yaml.MappingNode):
             for key_node, value_node in node.value:
                 key = key_node.value
+                if path + (key,) in self.key_lines:
+                    raise ConfigError("key given twice (the second would silently win)", path=dotted(path + (key,)),
+                                      file=self.file, line=key_node.start_mark.line + 1)
                 self.key_lines[path + (key,)] = key_node.start_mark.line + 1
                 self._walk(value_node, path + (key,))
         elif isinstance(node, yaml.SequenceNode):
@@ -81,6 +84,11 @@ def dotted(path: tuple) -> str:
 def load_yaml(text: str, file: str | None = None) -> tuple[Any, LineMap]:
     """Parse YAML with the safe loader only, keeping line numbers."""
     try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(event, yaml.AliasEvent):
+                # aliases can recurse or expand exponentially; a config never needs them
+                raise ConfigError("YAML aliases (*name) are not accepted in a vcmd config", file=file,
+                                  line=event.start_mark.line + 1)
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:

@@ -26,6 +26,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .errors import RecordingError
+
 #: per-axis columns, ``{axis}.{name}_{unit}`` in the CSV header
 AXIS_COLUMNS = ("v_V", "i_A", "x_m", "xhat_m", "r_m", "u_A", "ff_A", "p_A", "iterm_A", "d_A",
                 "R_ohm", "enabled")
@@ -103,6 +105,7 @@ class Telemetry:
         self.dropped = 0
         self.stats = {a: AxisStats() for a in self.axes}
         self.rows_recorded = 0
+        self.write_error: str | None = None
         self._file = None
         self.path: str | None = None
         self._fmt_row = "%.10g" + ",%.9g" * (self.width - 1) + "\n"
@@ -120,14 +123,23 @@ class Telemetry:
         """Start (or, with None, stop) writing the CSV recording. Safe while running."""
         with self._lock:
             if self._file is not None:
-                self._file.flush()
-                self._file.close()
+                try:
+                    self._file.flush()
+                    self._file.close()
+                except OSError as err:
+                    self.write_error = self.write_error or f"recording {self.path}: {err.strerror or err}"
                 self._file = None
             self.path = path
             if path:
-                self._file = open(path, "w", encoding="ascii", newline="")
-                self._file.write(",".join(header(self.axes)) + "\n")
-                self._file.flush()
+                try:
+                    self._file = open(path, "w", encoding="ascii", newline="")
+                    self._file.write(",".join(header(self.axes)) + "\n")
+                    self._file.flush()
+                except OSError as err:
+                    if self._file is not None:
+                        self._close_quietly()
+                    self.path = None
+                    raise RecordingError(f"cannot write the recording {path}: {err.strerror or err}") from err
 
     # -- producer side (the loop) --------------------------------------------------------------
     def push(self) -> None:
@@ -167,13 +179,27 @@ class Telemetry:
             for k, axis in enumerate(self.axes):
                 self.stats[axis].add(block, 1 + k * len(AXIS_COLUMNS))
             if self._file is not None:
-                self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
-                self._file.flush()
-                if self._fsync:
-                    self._fsync = False
-                    os.fsync(self._file.fileno())
-                self.rows_recorded += n
+                try:
+                    self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
+                    self._file.flush()
+                    if self._fsync:
+                        self._fsync = False
+                        os.fsync(self._file.fileno())
+                    self.rows_recorded += n
+                except OSError as err:
+                    # a full disk must not stop the loop (a lossless ring would wait for ever):
+                    # the recording stops, the statistics go on, and the summary says so
+                    self.write_error = (f"recording {self.path} stopped after {self.rows_recorded} rows: "
+                                        f"{err.strerror or err}")
+                    self._close_quietly()
             return n
+
+    def _close_quietly(self) -> None:
+        try:
+            self._file.close()
+        except OSError:
+            pass
+        self._file = None
 
     def flush_soon(self) -> None:
         """A fault: have the writer's next drain (within 10 ms) fsync the recording.

@@ -28,6 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .errors import RecordingError
 from .telemetry import AxisStats, Telemetry
 
 _CTL = struct.Struct("qq")          # head, tail: the only words the two processes both touch
@@ -98,7 +99,7 @@ class ProcessTelemetry(Telemetry):
             raise OSError(f"the telemetry writer process ended (exit code {self._proc.poll()})")
         reply = json.loads(line)
         if "error" in reply:
-            raise OSError(reply["error"])
+            raise RecordingError(reply["error"])
         return reply
 
     def record_to(self, path: str | None) -> None:
@@ -120,6 +121,7 @@ class ProcessTelemetry(Telemetry):
             try:
                 reply = self._send({"cmd": "stop"})
                 self.rows_recorded = reply["rows"]
+                self.write_error = reply.get("write_error")
                 for axis, values in reply["stats"].items():
                     st = AxisStats()
                     st.__dict__.update(values)
@@ -208,13 +210,14 @@ def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int)
                 pass
             if request["cmd"] == "stop":
                 ring.record_to(None)
-                reply({"stats": {a: vars(s) for a, s in ring.stats.items()}, "rows": ring.rows_recorded})
+                reply({"stats": {a: vars(s) for a, s in ring.stats.items()}, "rows": ring.rows_recorded,
+                       "write_error": ring.write_error})
                 return 0
             try:
                 ring.record_to(request.get("path"))
                 reply({"ok": True, "rows": ring.rows_recorded})
-            except OSError as err:
-                reply({"error": f"cannot write the recording {request.get('path')}: {err.strerror}"})
+            except RecordingError as err:
+                reply({"error": str(err)})
         while ring.drain():
             pass
         ring.record_to(None)

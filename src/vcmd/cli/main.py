@@ -13,6 +13,7 @@ import argparse
 import importlib
 import json
 import math
+import signal
 import sys
 
 from ..errors import VcmdError
@@ -118,7 +119,7 @@ def cmd_check(args) -> int:
     cfg = cfgmod.load(args.config)
     plain = cfgmod.to_plain(cfg)
     if args.json:
-        print(json.dumps(plain, indent=2))
+        print(json.dumps(_finite_or_null(plain), indent=2, allow_nan=False))
     else:
         import yaml
 
@@ -143,19 +144,27 @@ def cmd_run(args) -> int:
     scan = resolve_scan(cfg, args.scan, args.duration)
     _check_writable(args.record)
     bar = Progress("vcmd run", unit="s")
+    # SIGTERM and SIGHUP end the job the way Ctrl-C does: outputs zeroed, recording flushed
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         result = run_job(cfg, scan, record=args.record, progress=bar,
                          virtual=False if args.realtime else None)
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         bar.close()
     s = result.summary
     if args.json:
-        print(json.dumps(s, allow_nan=False, default=_json_default))
+        print(json.dumps(_finite_or_null(s), allow_nan=False))
     else:
         print(format_summary(s))
     if s["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_FAULT if result.faults else EXIT_OK
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def _check_writable(path: str | None) -> None:
@@ -166,6 +175,17 @@ def _check_writable(path: str | None) -> None:
             pass
     except OSError as err:
         raise VcmdError(f"cannot write the recording {path}: {err.strerror}") from None
+
+
+def _finite_or_null(obj):
+    """JSON has no infinity: an unbounded range prints as null."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    return obj
 
 
 def _json_default(obj):
@@ -200,6 +220,8 @@ def format_summary(s: dict) -> str:
         lines.append(f"telemetry: {s['telemetry_dropped_rows']} rows dropped (ring full)")
     if s["recording"]:
         lines.append(f"recording: {s['recording']} ({s['recorded_rows']} rows)")
+    if s.get("recording_error"):
+        lines.append(f"RECORDING FAILED: {s['recording_error']}")
     for f in s["faults"]:
         lines.append(f"FAULT axis {f['axis']}: {f['cause']} at t={f['t_s']:.4f} s (tick {f['tick']})"
                      + (f": {f['detail']}" if f["detail"] else ""))
@@ -229,7 +251,10 @@ def cmd_estimate(args) -> int:
         t, x, _ = estimate(cfg, rec, axis, progress=bar)
     finally:
         bar.close()
-    recording.write_columns(args.output, ["t_s", "x_m"], [t, x])
+    try:
+        recording.write_columns(args.output, ["t_s", "x_m"], [t, x])
+    except OSError as err:
+        raise VcmdError(f"cannot write {args.output}: {err.strerror or err}") from err
     if rec.dropped_partial_line:
         print(f"vcmd: note: {args.recording} ended in a partial line (a crash?); it was ignored",
               file=sys.stderr)
