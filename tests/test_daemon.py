@@ -174,9 +174,14 @@ def test_identify_runs_the_excitation_and_records_it(daemon, tmp_path):
 
 
 def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
-    daemon.vcmctl("enable")
+    assert daemon.vcmctl("enable").returncode == 0
+    before = daemon.request("status")["loop"]["ticks"]
     assert daemon.vcmctl("limits", "--axis", "y", "--following-error", "1nm").returncode == 0
-    time.sleep(0.2)
+    t0 = time.monotonic()
+    while not daemon.request("status")["faults"] and time.monotonic() < t0 + 3.0:
+        time.sleep(0.02)
+    s = daemon.request("status")
+    print(f"fault seen after {time.monotonic() - t0:.3f} s, {s['loop']['ticks'] - before} ticks; {s['faults']}")
     out = daemon.vcmctl("status")
     assert out.returncode == 3 and "FAULT axis y: following error" in out.stdout
     s = daemon.request("status")
