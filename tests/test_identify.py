@@ -238,3 +238,15 @@ def test_too_little_excitation_is_one_line_for_each_test(tmp_path):
 def test_sweep_without_mass_is_one_line(recordings, tmp_path):
     path = _write(recordings["xy-electrical"], tmp_path / "e.csv")
     _one_line_error(_identify(tmp_path, path, "sweep"), "--mass-kg")
+
+
+def test_sweep_refuses_a_recording_that_is_not_a_sweep(tmp_path):
+    """A closed-loop hold fitted as a sweep gave R = 0.23 ohm with tiny uncertainties: refused."""
+    from .conftest import run_cli
+
+    rec = tmp_path / "hold.csv"
+    assert run_cli("run", "config/sim-xy.yaml", "--duration", "0.3", "--record", str(rec)).returncode == 0
+    proc = run_cli("identify", "config/sim-xy.yaml", str(rec), "--axis", "x", "--test", "sweep",
+                   "--mass-kg", "6.335", "-o", str(tmp_path / "o.yaml"))
+    assert proc.returncode == 1 and "not a current chirp" in proc.stderr
+    assert "Traceback" not in proc.stderr

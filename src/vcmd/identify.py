@@ -694,10 +694,14 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     if not (f_lo / 1.1 <= fn <= f_hi * 1.1):
         raise RecordingError(f"too little excitation for the sweep test: the sweep covers {f_lo:.3g}-{f_hi:.3g} Hz "
                              f"but the stage resonates at about {fn:.3g} Hz; sweep across it")
-    rel = sigma[2:] / values[2:]
+    if not 0.5 < r_ohm / coil.resistance_ohm < 2.0:
+        # a closed-loop hold or a recording of another coil can fit with tiny uncertainties
+        raise RecordingError(f"sweep fit gives R = {r_ohm:.3g} ohm where the config says "
+                             f"{coil.resistance_ohm:.3g} ohm: this is not a current chirp through this coil")
+    rel = np.abs(sigma / values)
     if np.any(rel > MAX_RELATIVE_SIGMA):
         raise RecordingError(f"too little excitation for the sweep test ({f_lo:.3g}-{f_hi:.3g} Hz): the impedance "
-                             "does not determine alpha, k and c (1-sigma "
+                             "does not determine R, L, alpha, k and c (1-sigma "
                              f"{', '.join(f'{100 * r:.2g} %' for r in rel)}); sweep wider across the resonance")
     ratio = float(np.sqrt(np.mean(res ** 2))) / max(_expected_residual_v(v, i, dt, r_ohm, l_h), 1e-12)
     if ratio > 2:
