@@ -79,3 +79,17 @@ def test_bad_specs(spec, words):
 def test_two_axis_pattern_on_one_axis_config():
     with pytest.raises(SpecError, match="needs two axes"):
         parse_scan("circle:diameter=2mm,frequency=1Hz", ["x"])
+
+
+@pytest.mark.parametrize("spec", ["triangle:amplitude=1mm,frequency=2Hz", "zigzag:amplitude=1mm,fx=1Hz,fy=2Hz"])
+def test_rounded_corners_still_reach_the_amplitude(spec):
+    _, data = sampled(spec, start=(0.0, 0.0))
+    peak = max(np.max(np.abs(arr[:, 0])) for arr in data.values())
+    assert peak == pytest.approx(1e-3, rel=1e-3)
+
+
+def test_default_step_starts_after_its_blend_in():
+    scan = parse_scan("step:amplitude=1mm,at=0.3s", AXES)
+    assert scan.ramp_s <= 0.3
+    tr = scan.start(0.0, {"x": 0.0, "y": 0.0})["x"]
+    assert tr.at(0.3 + 0.02 + 1e-9)[0] == pytest.approx(1e-3, rel=1e-6)   # full height after the rise

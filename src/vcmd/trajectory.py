@@ -61,14 +61,15 @@ def _triangle(ph: float, corner: float) -> tuple[float, float, float]:
     """
     ph = (ph + 0.25) % 1.0                      # now 0 at the bottom corner
     h = corner / 2.0
+    g = 1.0 / (1.0 - corner)                    # rounding takes `corner` off the peak: put it back
     for c_at, sign in ((0.0, 1.0), (0.5, -1.0), (1.0, 1.0)):
         d = ph - c_at
         if -h < d < h:
             acc = sign * 4.0 / h
-            return -sign + sign * 2.0 * h + 0.5 * acc * d * d, acc * d, acc
+            return g * (-sign + sign * 2.0 * h + 0.5 * acc * d * d), g * acc * d, g * acc
     if ph < 0.5:
-        return -1.0 + 4.0 * ph, 4.0, 0.0
-    return 1.0 - 4.0 * (ph - 0.5), -4.0, 0.0
+        return g * (-1.0 + 4.0 * ph), 4.0 * g, 0.0
+    return g * (1.0 - 4.0 * (ph - 0.5)), -4.0 * g, 0.0
 
 
 def _square(ph: float, edge: float) -> tuple[float, float, float]:
@@ -316,6 +317,8 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
         slowest = (lines - 1) / f
         natural = None
     ramp = v["ramp"] if v["ramp"] >= 0 else min(1.0, max(0.2, slowest))
+    if name == "step" and v["ramp"] < 0:
+        ramp = min(ramp, v["at"])            # the blend-in must be over before the step starts
     if natural is None:
         natural = ramp + slowest
     duration = v["duration"] if v["duration"] > 0 else natural
