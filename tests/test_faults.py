@@ -187,3 +187,26 @@ def test_a_driver_timeout_is_one_fault_per_axis_it_serves(tmp_path):
     result, rec = run_faulted(faulted_config("daq_timeout", "y"), tmp_path, duration=0.3)
     assert sorted((f.axis, f.cause) for f in result.faults) == [("x", "daq timeout"), ("y", "daq timeout")]
     assert_safe_from(result.faults[0].tick, rec, result)
+
+
+def test_a_fault_has_the_recording_fsynced(tmp_path, monkeypatch):
+    """Nothing lost: the writer fsyncs the recording once a fault is latched (not before)."""
+    import vcmd.telemetry as telemetry
+
+    synced = []
+    monkeypatch.setattr(telemetry.os, "fsync", synced.append)
+    cfg = config.loads(SMALL_XY)
+    run_job(cfg, resolve_scan(cfg, SCAN, 0.3), record=str(tmp_path / "ok.csv"))
+    assert synced == []                           # a healthy run never waits on the disk
+    run_faulted(faulted_config("open_coil", "x"), tmp_path, duration=0.3)
+    assert len(synced) >= 1
+
+
+@pytest.mark.parametrize("scan", ["step:amplitude=1mm", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms",
+                                  "triangle:amplitude=1mm,frequency=2Hz"])
+def test_hard_but_healthy_moves_do_not_trip(scan):
+    """The model check's false-trip cases: corners and fast starts, where the current slews hard
+    (docs/faults.md has the margins measured over 30 s of every trajectory)."""
+    cfg = config.loads(SMALL_XY)
+    result = run_job(cfg, resolve_scan(cfg, scan, 1.5))
+    assert result.faults == []

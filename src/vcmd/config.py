@@ -125,6 +125,10 @@ class ProtectionConfig:
                                   doc="time constant of the exponential average of misses")
     model_check_fraction: float = bounds(ge=0.2, le=0.95, default=0.6,
                                          doc="trip when that average exceeds this fraction of ticks")
+    model_check_inductance_error: float = bounds(ge=0, le=1, default=0.25,
+                                                 doc="allowance, as a fraction of the L di term, for what "
+                                                     "the sampled model misses while the current slews "
+                                                     "(measured: 12-16 % on the simulator)")
     rated_current_a: float | None = bounds(gt=0, le=1e3, default=None,
                                            doc="the coil's continuous rating, for I2t; default: limits.current_a")
     thermal_time_constant_s: float = bounds(gt=0, le=3600, default=30.0,

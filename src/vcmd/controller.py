@@ -105,6 +105,11 @@ class Axis:
         var = getattr(getattr(self.est, "d", None), "innovation_var", None)
         self.mc_gain = min(1.0, dt / pr.model_check_s)
         self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
+        # while the current slews the innovation carries a fixed share of the L di term (12-16 %
+        # on the simulator, step and Lissajous starts): widen the miss threshold by that much
+        slew = pr.model_check_sigma * pr.model_check_inductance_error * cfg.coil.inductance_h \
+            / cfg.coil.force_constant_n_per_a
+        self.mc_slew = slew * slew
         self.mc_limit = inf if pr.unsafe_disable_model_check or not var else pr.model_check_fraction
         self.mc_armed = self.mc_limit          # what mc_limit goes back to after an excitation
         self.mc = 0.0
@@ -359,7 +364,9 @@ class Controller:
                                            f"{math.sqrt(axis.i2t_limit):.3f} A")
                 if axis.enabled:
                     inn = est.innovation
-                    axis.mc += ((1.0 if inn * inn > axis.mc_miss else 0.0) - axis.mc) * axis.mc_gain
+                    di = i - axis.last_i
+                    miss = inn * inn > axis.mc_miss + axis.mc_slew * di * di
+                    axis.mc += ((1.0 if miss else 0.0) - axis.mc) * axis.mc_gain
                     if axis.mc > axis.mc_limit:
                         self._protection_fault(axis, "model inconsistent",
                                                f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
