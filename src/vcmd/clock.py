@@ -40,9 +40,6 @@ class VirtualClock:
         """Return lateness of tick ``n`` [s]: always zero in virtual time."""
         return 0.0
 
-    def elapsed(self, n: int) -> float:
-        return n * self.dt
-
 
 class RealClock:
     """Absolute deadlines on CLOCK_MONOTONIC; sleep, then spin for the last ``spin_s``."""
@@ -57,9 +54,6 @@ class RealClock:
     def start(self) -> None:
         self.t0 = time.monotonic()
 
-    def deadline(self, n: int) -> float:
-        return self.t0 + n * self.dt
-
     def wait(self, n: int) -> float:
         """Block until tick ``n`` is due; return how late we woke [s] (>= 0)."""
         deadline = self.t0 + n * self.dt
@@ -71,9 +65,6 @@ class RealClock:
             now = time.monotonic()
             if now >= deadline:
                 return now - deadline
-
-    def elapsed(self, n: int) -> float:
-        return time.monotonic() - self.t0
 
 
 class OverrunMonitor:

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from .config import CoilConfig, StageConfig
+from .config import StageConfig
 
 
 def stage_matrices(stage: StageConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -57,17 +57,6 @@ def discretise_noise(a: np.ndarray, g: np.ndarray, q: float, dt: float) -> np.nd
     e = expm(block)
     phi = e[n:, n:].T
     return phi @ e[:n, n:]
-
-
-def static_position(coil: CoilConfig, stage: StageConfig, current_a: float) -> float:
-    """Where the stage rests with a constant current: ``x = alpha i / k``."""
-    return coil.force_constant_n_per_a * current_a / stage.stiffness_n_per_m
-
-
-def feedforward_current(coil: CoilConfig, stage: StageConfig, r: float, rd: float, rdd: float) -> float:
-    """The current that makes the model follow ``r``: ``i_ff = (m r'' + c r' + k r) / alpha``."""
-    return (stage.mass_kg * rdd + stage.damping_n_s_per_m * rd + stage.stiffness_n_per_m * r) \
-        / coil.force_constant_n_per_a
 
 
 # -- the paper's section 4, with its slips corrected (see docs/commissioning.md) --------------

@@ -25,9 +25,6 @@ UNITS: dict[str, dict[str, float]] = {
     "number": {"": 1.0},
 }
 
-SI_NAME = {"length": "m", "frequency": "Hz", "time": "s", "angle": "rad",
-           "velocity": "m/s", "current": "A", "voltage": "V", "mass": "kg", "number": ""}
-
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\d\s].*?)?\s*$")
 
 
@@ -57,13 +54,3 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     if not math.isfinite(value):
         raise SpecError(f"{name}={text!r} is not finite")
     return value
-
-
-def format_quantity(value: float, dimension: str) -> str:
-    """A short human form, for summaries: ``format_quantity(2.3e-6, 'length') == '2.30 um'``."""
-    if dimension == "length":
-        mag = abs(value)
-        for unit, factor in (("mm", 1e-3), ("um", 1e-6), ("nm", 1e-9)):
-            if mag >= factor or unit == "nm":
-                return f"{value / factor:.3g} {unit}"
-    return f"{value:.4g} {SI_NAME.get(dimension, '')}".strip()
