@@ -177,6 +177,9 @@ def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
     assert daemon.vcmctl("enable").returncode == 0
     before = daemon.request("status")["loop"]["ticks"]
     assert daemon.vcmctl("limits", "--axis", "y", "--following-error", "1nm").returncode == 0
+    # at rest the estimate holds the reference to ~0.3 nm, so a move makes the 1 nm limit trip
+    y = daemon.request("status")["axes"]["y"]["reference_m"]
+    daemon.request("move", positions_m={"y": y + 1e-4})
     t0 = time.monotonic()
     while not daemon.request("status")["faults"] and time.monotonic() < t0 + 3.0:
         time.sleep(0.02)
