@@ -34,22 +34,26 @@ def test_ready_watchdog_period_stall_and_stopping(tmp_path):
         assert period == pytest.approx(WATCHDOG_USEC / 2e6, rel=0.1)
         assert steady.max() < 0.18                   # well inside WatchdogSec while the loop runs
         # stall the loop for 1 s: the server still answers, the pings stop
-        before = len(listener.times("WATCHDOG=1"))
+        t_before = time.monotonic()
         out = d.vcmctl("stall", "1s")
-        t_stall = time.monotonic()
         assert out.returncode == 0, out.stderr
-        time.sleep(0.5)
+        time.sleep(0.3)
         s = d.request("status")                      # answered by the server thread mid-stall
-        assert s["loop"]["last_tick_age_s"] > 0.3
-        time.sleep(1.0)
+        t_mid = time.monotonic()
+        age = s["loop"]["last_tick_age_s"]
+        assert age > 0.2, "the loop was not stalled"
+        time.sleep(1.2)
         pings = np.array(listener.times("WATCHDOG=1"))
-        during = pings[(pings > t_stall + 0.05) & (pings < t_stall + 0.95)]
-        assert len(during) == 0, f"{len(during)} pings while the loop was stalled"
-        after = pings[pings > t_stall + 1.0]
-        assert len(after) >= 3, "pings did not resume after the stall"
-        gap = float(np.max(np.diff(pings[before - 1:])))
+        # from the last tick before the stall to the status reply, the loop did not tick: no ping
+        quiet = pings[(pings > t_mid - age + 0.005) & (pings < t_mid)]
+        assert len(quiet) == 0, f"{len(quiet)} pings while the loop was stalled"
+        around = pings[pings > t_before - 0.2]
+        gaps = np.diff(around)
+        gap = float(gaps.max())
         print(f"gap in pings across a 1 s stall: {gap:.3f} s")
-        assert gap > 0.9
+        assert 0.95 < gap < 1.3
+        resumed = around[int(np.argmax(gaps)) + 1]
+        assert resumed > t_mid and (around >= resumed).sum() >= 3, "pings did not resume after the stall"
         code, seconds = d.terminate()
         assert code == 0 and seconds < 2.0
         assert listener.has("STOPPING=1")
