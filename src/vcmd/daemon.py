@@ -44,7 +44,7 @@ from .errors import VcmdError
 from .job import DevicePacedClock
 from .motion import blend_to
 from .notify import Notifier
-from .telemetry import Telemetry
+from .telemetry_process import ProcessTelemetry
 from .trajectory import AxisTrajectory
 
 COMMANDS_PER_TICK = 2
@@ -96,8 +96,8 @@ class Daemon:
         self.recordings_dir = recordings_dir or config.daemon.recordings_dir
         self.dt = config.dt
         self.devices = build_devices(config)
-        self.telemetry = Telemetry(list(config.axes), int(config.telemetry.ring_s / self.dt), lossless=False)
-        self.telemetry.chunk_rows = 64        # short GIL holds for the writer
+        # the writer in its own process: off the loop's interpreter lock (benchmarks/bench_gil.py)
+        self.telemetry = ProcessTelemetry(list(config.axes), int(config.telemetry.ring_s / self.dt))
         self.controller = Controller(config, self.devices, self.telemetry)
         self.controller.on_fault = self._on_fault
         self.axis_names = list(config.axes)
