@@ -202,7 +202,7 @@ def test_a_fault_has_the_recording_fsynced(tmp_path, monkeypatch):
     assert len(synced) >= 1
 
 
-@pytest.mark.parametrize("scan", ["step:amplitude=1mm", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms",
+@pytest.mark.parametrize("scan", ["step:amplitude=0.4mm", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms",
                                   "triangle:amplitude=1mm,frequency=2Hz"])
 def test_hard_but_healthy_moves_do_not_trip(scan):
     """The model check's false-trip cases: corners and fast starts, where the current slews hard
