@@ -92,4 +92,4 @@ def test_default_step_starts_after_its_blend_in():
     scan = parse_scan("step:amplitude=1mm,at=0.3s", AXES)
     assert scan.ramp_s <= 0.3
     tr = scan.start(0.0, {"x": 0.0, "y": 0.0})["x"]
-    assert tr.at(0.3 + 0.02 + 1e-9)[0] == pytest.approx(1e-3, rel=1e-6)   # full height after the rise
+    assert tr.at(0.3 + 0.1 + 1e-9)[0] == pytest.approx(1e-3, rel=1e-6)    # full height after the rise

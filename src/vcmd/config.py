@@ -179,8 +179,10 @@ class LoopConfig:
     settle_s: float = bounds(ge=0, le=60, default=0.05,
                              doc="time held disabled at start, for offset zeroing, before a job enables")
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
-    max_consecutive_overruns: int = bounds(ge=1, le=1_000_000, default=20,
-                                           doc="this many ticks in a row over a period late is a fault")
+    max_consecutive_overruns: int = bounds(ge=1, le=1_000_000, default=200,
+                                           doc="this many ticks in a row over a period late is a fault "
+                                               "(200: 20 ms at 10 kHz; a board's frames arrive in bursts "
+                                               "after a link hiccup)")
 
 
 @dataclass(frozen=True)

@@ -56,8 +56,6 @@ GOOD_TICK_LATENESS_S = 0.02
 #: rate either, and which the overrun rule below would take for a loop that lost its rate. A
 #: loop that is really too slow never gets back on time, so that rule still trips.
 RESYNC_PERIODS = 50
-#: see Daemon.monitor
-LOST_RATE_FACTOR = 10
 #: after the shutdown ramp: ticks held disabled, so the recording's last ticks show zero current
 TAIL_TICKS = 20
 RATE_WINDOW_S = 0.5
@@ -105,15 +103,13 @@ class Daemon:
         self.activity = {a: "disabled" for a in self.axis_names}
         self._timers: dict[str, tuple[float, Callable[[], None]]] = {}   # axis -> (t, action)
         self.stats = LoopStats()
-        #: vcmd run's rule, here too, with a wider run: a run of overruns means the stage is no
-        #: longer controlled at the rate it was tuned for, which latches a fault while an axis is
-        #: enabled. The daemon's loop shares its interpreter with the telemetry writer and the
-        #: server, which cost it a few hundred microseconds every 10 ms or so (measured: runs of
-        #: up to ~20 late ticks on a loaded 2-CPU VM, so loop.max_consecutive_overruns = 20 tripped
-        #: within seconds of an enable). A run of LOST_RATE_FACTOR times that still trips within
-        #: 20 ms at 10 kHz when the loop really is too slow; shorter runs are logged.
+        #: vcmd run's rule, here too: a run of loop.max_consecutive_overruns late ticks (200 by
+        #: default, 20 ms at 10 kHz) means the stage is no longer controlled at the rate it was
+        #: tuned for, which latches a fault while an axis is enabled; shorter runs are logged.
+        #: (With the telemetry writer in the loop's interpreter, runs of ~20 late ticks were
+        #: measured on a loaded 2-CPU VM; the writer now has its own process.)
         self.monitor = OverrunMonitor(self.dt, config.loop.max_consecutive_overruns)
-        self.trip_after_overruns = LOST_RATE_FACTOR * config.loop.max_consecutive_overruns
+        self.trip_after_overruns = config.loop.max_consecutive_overruns
         self.inbox: collections.deque = collections.deque()
         self.events: collections.deque = collections.deque()   # loop -> main (identify finished...)
         self.simulated = all(getattr(d.driver_class, "simulated", False) for d in config.devices.values())

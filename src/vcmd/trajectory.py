@@ -153,7 +153,7 @@ _PERIODIC_1D = {"axis": _Key("axis", ""), "amplitude": _Key("length"), "frequenc
 _PATTERNS: dict[str, dict[str, _Key]] = {
     "hold": {"axis": _Key("axis", ""), "position": _Key("length", math.nan), "duration": _Key("time", 1.0)},
     "step": {"axis": _Key("axis", ""), "amplitude": _Key("length"), "at": _Key("time", 0.5),
-             "rise": _Key("time", 0.02, positive=True), "offset": _Key("length", 0.0)},
+             "rise": _Key("time", 0.1, positive=True), "offset": _Key("length", 0.0)},
     "sine": dict(_PERIODIC_1D),
     "triangle": {**_PERIODIC_1D, "corner": _Key("number", 0.05, positive=True)},
     "square": {**_PERIODIC_1D, "edge": _Key("number", 0.05, positive=True)},

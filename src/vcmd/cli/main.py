@@ -33,7 +33,7 @@ examples:
   vcmd estimate config/sim-xy.yaml out.csv --axis x -o x.csv
 
 trajectory specs (units on every value; bare numbers are SI):
-  hold[:position=0.5mm]                    step:amplitude=1mm[,at=0.5s,rise=20ms]
+  hold[:position=0.5mm]                    step:amplitude=1mm[,at=0.5s,rise=100ms]
   sine|triangle|square:amplitude=..,frequency=..[,axis=x,phase=90deg,offset=..]
   circle:diameter=2mm,frequency=0.15Hz[,direction=cw,axes=x/y]
   lissajous:amplitude=1mm,fx=5Hz,fy=4Hz    zigzag:amplitude=1mm,fx=0.15Hz,fy=0.75Hz
