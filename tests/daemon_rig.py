@@ -72,8 +72,16 @@ class NotifyListener:
     def times(self, key: str) -> list[float]:
         return [t for t, m in self.messages if key in m.split("\n")]
 
-    def has(self, prefix: str) -> bool:
-        return any(line.startswith(prefix) for _, m in self.messages for line in m.split("\n"))
+    def has(self, prefix: str, wait_s: float = 2.0) -> bool:
+        """Whether a message line starts with ``prefix``, waiting up to ``wait_s`` for it: the
+        listener thread may not have taken in a datagram the daemon has already sent."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            if any(line.startswith(prefix) for _, m in self.messages for line in m.split("\n")):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
     def close(self) -> None:
         self._stop = True
