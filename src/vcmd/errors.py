@@ -14,6 +14,10 @@ bugs propagate with their traceback::
      |    +-- FrameError    a frame arrived but was malformed
      +-- SafetyTrip         a protection tripped: carries the axis and the reason
 
+Two live beside the code that raises them and still derive from ``VcmdError``:
+``vcmd.protocol.RequestError`` (a malformed control-socket request, answered
+with an error reply) and ``vcmd.plot.PlotUnavailable`` (matplotlib missing).
+
 Errors from other libraries are wrapped with ``raise ... from err`` so that
 the original cause stays attached.
 """
