@@ -174,7 +174,7 @@ def test_dropped_bytes_are_survived_and_counted(board, tmp_path):
 def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_path):
     rate = STALL_RATE_HZ
     for attempt in range(1, 4):
-        emu = board("--stall-after", "0.6")
+        emu = board("--stall-after", "1.5")   # well after the host enables (settle: 1.5 resonance periods)
         # the 10 kHz PID gains are not for 40 Hz: feedforward alone moves the stage (the trip is the point)
         config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=2.0,
                              axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
@@ -204,7 +204,7 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
 
 
 def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(board, tmp_path):
-    emu = board("--disconnect-after", "0.6")
+    emu = board("--disconnect-after", "1.5")   # well after the host enables
     config = make_config(tmp_path, emu.link)
     rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
     rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
