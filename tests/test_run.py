@@ -15,6 +15,19 @@ from .conftest import CONFIG, SMALL_XY, run_cli
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
 
 
+def open_controller(cfg, *, open_devices: bool = True):
+    """A Controller on cfg's own devices, opened, with a ring big enough for a test (no writer)."""
+    from vcmd.controller import Controller, build_devices
+    from vcmd.telemetry import Telemetry
+
+    devices = build_devices(cfg)
+    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    if open_devices:
+        for d in devices.values():
+            d.open()
+    return ctl, devices
+
+
 def test_circle_json_summary_and_accuracy(tmp_path):
     proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", CIRCLE, "--duration", "10", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -134,15 +147,8 @@ def test_estimate_reproduces_the_live_estimate(tmp_path):
 
 def test_open_loop_excitation_drives_the_current(tmp_path):
     """Commissioning hook: an axis driven open loop gets exactly its excitation, clamped."""
-    from vcmd.controller import Controller, build_devices
-    from vcmd.telemetry import Telemetry
-
     cfg = config.load(CONFIG / "sim-xy.yaml")
-    devices = build_devices(cfg)
-    tel = Telemetry(list(cfg.axes), 10000, lossless=False)
-    ctl = Controller(cfg, devices, tel)
-    for d in devices.values():
-        d.open()
+    ctl, devices = open_controller(cfg)
     for _ in range(600):
         ctl.tick()
     ctl.enable(["x"])
@@ -163,13 +169,10 @@ def test_open_loop_excitation_drives_the_current(tmp_path):
 
 def test_enable_refused_without_a_valid_reading():
     """Enabling on a NaN sample (a driver error last tick) would seed the estimator with NaN."""
-    from vcmd.controller import Controller, build_devices
     from vcmd.errors import SafetyTrip
-    from vcmd.telemetry import Telemetry
 
     cfg = config.load(CONFIG / "sim-xy.yaml")
-    devices = build_devices(cfg)
-    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
+    ctl, devices = open_controller(cfg, open_devices=False)
     with pytest.raises(SafetyTrip, match="no valid reading"):
         ctl.enable()                              # before the first tick: nothing read yet
     for d in devices.values():
@@ -181,14 +184,8 @@ def test_enable_refused_without_a_valid_reading():
 
 def test_a_ringing_stage_is_not_taken_for_rest():
     """Offsets are zeroed only from a window where the stage was at rest (no back-EMF)."""
-    from vcmd.controller import Controller, build_devices
-    from vcmd.telemetry import Telemetry
-
     cfg = config.load(CONFIG / "sim-xy.yaml")
-    devices = build_devices(cfg)
-    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
-    for d in devices.values():
-        d.open()
+    ctl, devices = open_controller(cfg)
     devices["plant"].plants[0].s[0] = 1e-3            # x released 1 mm off: it rings at 3.84 Hz
     for _ in range(ctl.settle_ticks + 10):
         ctl.tick()
@@ -202,17 +199,12 @@ def test_a_ringing_stage_is_not_taken_for_rest():
 
 def test_a_failing_drive_only_device_faults_its_axis(write_config):
     """An axis that reads one device and drives another must fault when the drive side fails."""
-    from vcmd.controller import Controller, build_devices
     from vcmd.errors import LinkLost
-    from vcmd.telemetry import Telemetry
 
     text = SMALL_XY.replace("devices:\n  plant:", "devices:\n  amp:\n    driver: sim\n    stage: biflex-xy\n  plant:", 1)
     text = text.replace("drive: {device: plant, channel: x}", "drive: {device: amp, channel: x}", 1)
     cfg = config.load(write_config(text))
-    devices = build_devices(cfg)
-    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
-    for d in devices.values():
-        d.open()
+    ctl, devices = open_controller(cfg)
     for _ in range(ctl.settle_ticks + 1):
         ctl.tick()
     ctl.enable()
@@ -226,14 +218,8 @@ def test_a_failing_drive_only_device_faults_its_axis(write_config):
 
 
 def test_after_a_fault_no_stale_window_says_at_rest():
-    from vcmd.controller import Controller, build_devices
-    from vcmd.telemetry import Telemetry
-
     cfg = config.load(CONFIG / "sim-xy.yaml")
-    devices = build_devices(cfg)
-    ctl = Controller(cfg, devices, Telemetry(list(cfg.axes), 10000, lossless=False))
-    for d in devices.values():
-        d.open()
+    ctl, devices = open_controller(cfg)
     for _ in range(ctl.settle_ticks + 1):
         ctl.tick()
     assert ctl.at_rest()
