@@ -156,9 +156,14 @@ def test_fuzz_ten_thousand_bad_requests(tmp_path):
             except (BrokenPipeError, ConnectionResetError):
                 pass
             f = s.makefile("rb")
-            reply = f.readline()
-            assert not reply or json.loads(reply)["ok"] is False
-            assert f.readline() == b""                  # then the connection is closed
+            try:
+                reply = f.readline()
+                assert not reply or json.loads(reply)["ok"] is False
+                assert f.readline() == b""              # then the connection is closed
+            except ConnectionResetError:
+                # closed with our unread bytes still in its buffer: the kernel resets rather than
+                # ends the stream; closed either way, which is what is asked
+                pass
             closed += 1
             f.close()
             s.close()
