@@ -310,36 +310,31 @@ class Controller:
                 valid = False
                 self._bad_reading(axis, v, i)
             axis.xhat = xhat
-            if axis.enabled and axis.excitation is not None:
-                # open loop: commissioning tests drive the current themselves (no PID, no
-                # following error; every other protection stays armed)
+            if axis.enabled:
                 i_max = axis.i_max
-                u = axis.excitation(t)
-                if not -i_max <= u <= i_max:
-                    if u != u:
-                        u = 0.0
-                        self.trip(axis.name, "command not a number", "excitation")
-                    else:
-                        u = i_max if u > 0.0 else -i_max
-                r = xhat
-                row[base:base + 12] = (v, i, x_true, xhat, r, u, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm, 1.0)
-            elif axis.enabled:
-                r, rd, rdd = axis.trajectory.at(t)
-                i_max = axis.i_max
-                ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
-                pid = axis.pid
-                u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
+                if axis.excitation is not None:
+                    # open loop: commissioning tests drive the current themselves (no PID, no
+                    # following error; every other protection stays armed)
+                    r = xhat
+                    u = axis.excitation(t)
+                    ff = p_term = i_term = d_term = 0.0
+                else:
+                    r, rd, rdd = axis.trajectory.at(t)
+                    ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
+                    pid = axis.pid
+                    u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
+                    p_term, i_term, d_term = pid.p, pid.i, pid.d
+                    if not -axis.follow_max <= r - xhat <= axis.follow_max:
+                        self.trip(axis.name, "following error",
+                                  f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
                 if not -i_max <= u <= i_max:
                     if u != u:                 # NaN passes every clamp: never send it
                         u = 0.0
                         self.trip(axis.name, "command not a number", f"r={r!r}, xhat={xhat!r}")
                     else:
                         u = i_max if u > 0.0 else -i_max
-                if not -axis.follow_max <= r - xhat <= axis.follow_max:
-                    self.trip(axis.name, "following error",
-                              f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
-                row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, pid.p, pid.i, pid.d, est.resistance_ohm,
-                                       1.0)
+                row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, p_term, i_term, d_term,
+                                       est.resistance_ohm, 1.0)
             else:
                 r = xhat
                 u = 0.0
