@@ -1,7 +1,7 @@
 # The paper's biflex XY stage (section 4) behind an ADC/DAC board on a serial link - here the board
 # emulator on a pty, with the same simulated plant as config/sim-xy.yaml behind its converters:
 #
-#   python -m vcmd.hal.serial_board &          # makes /tmp/vcmd-board0 (the url below)
+#   python -m vcmd.hal.serial_board --cpu 1 &  # makes /tmp/vcmd-board0 (the url below), on CPU 1
 #   vcmd run config/serial-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10 --json
 #
 # This runs in real time: the board's sample clock paces the loop (one frame per period).
@@ -14,12 +14,15 @@
 # The protocol is in docs/serial-protocol.md; config/serial-bench.yaml is the real-hardware version.
 
 loop:
-  rate_hz: 2000             # the board streams at this rate. The host needs ~60 us of each 500 us tick.
-                            # Measured on the 2-CPU dev VM (load 3-4 from other jobs): 2, 3, 4, 5 and
-                            # 10 kHz all ran to the end within 1.3 um RMS, none without overruns - those
-                            # come from 5-40 ms machine stalls that the emulator itself suffers too;
-                            # 2 kHz has the fewest and the most headroom.
+  rate_hz: 2000             # the board streams at this rate. The host needs ~70 us of each 500 us tick.
+                            # Measured on the idle 2-CPU dev VM, loop on CPU 0, emulator on CPU 1:
+                            # 2 kHz with no overruns in 4 runs of 6 (10-15 in the others), 2.5 kHz 8-11,
+                            # 3 kHz 3, 4 kHz 54, 5 kHz 2620; all within 0.4 um RMS. A bare 2 kHz loop
+                            # misses 1-17 periods per 10 s there: the overruns are the machine's.
   settle_s: 0.05            # held disabled at start while the converters' offsets are averaged
+  realtime:
+    cpus: [0]               # the loop on CPU 0 and the emulator on CPU 1 (its --cpu 1): sharing
+                            # a CPU, each delays the other's sample by up to a tick
 
 devices:
   board:

@@ -13,6 +13,7 @@ watchdog), not how fast this machine happens to be today.
 from __future__ import annotations
 
 import json
+import os
 import queue
 import signal
 import subprocess
@@ -28,9 +29,15 @@ pytest.importorskip("serial")
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The stall test checks the promise "a stall trips within 3 sample periods" with the deadline at
-#: 2 periods. It runs at a rate whose period is longer than the pty's own delivery stalls on a busy
-#: CI machine (10-50 ms, a kernel worker thread), so that only the injected stall can trip it.
-STALL_RATE_HZ = 40.0
+#: 2.5 periods. It runs at a rate whose deadline (12.5 ms) is above the machine's own silences:
+#: on the 2-CPU dev VM the emulator's frames, pinned to a CPU of their own at SCHED_FIFO, still
+#: pause for up to 4.4 ms (hypervisor steal; a bare 2 kHz loop is 2.7 ms late at worst), so at
+#: 2 kHz a 3-period (1.5 ms) deadline trips on the machine before the injected stall, every time.
+STALL_RATE_HZ = 200.0
+STALL_DEADLINE_PERIODS = 2.5
+#: The emulator on a CPU of its own when there are two, as config/serial-emulated.yaml pins the loop
+#: to CPU 0 (and the README starts the emulator with --cpu 1)
+EMULATOR_CPU = ["--cpu", "1"] if {0, 1} <= os.sched_getaffinity(0) else []
 CONFIG = ROOT / "config" / "serial-emulated.yaml"
 RUN = [sys.executable, "-m", "vcmd.cli.main", "run"]
 
@@ -42,7 +49,8 @@ class Emulator:
         self.link = link
         self.events: list[dict] = []
         self._new: queue.Queue = queue.Queue()
-        self.proc = subprocess.Popen([sys.executable, "-m", "vcmd.hal.serial_board", "--link", str(link), *args],
+        self.proc = subprocess.Popen([sys.executable, "-m", "vcmd.hal.serial_board", "--link", str(link),
+                                      *EMULATOR_CPU, *args],
                                      cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         threading.Thread(target=self._read, daemon=True).start()
         self.wait_for("ready", timeout=20)
@@ -175,8 +183,8 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
     rate = STALL_RATE_HZ
     for attempt in range(1, 4):
         emu = board("--stall-after", "1.5")   # well after the host enables (settle: 1.5 resonance periods)
-        # the 10 kHz PID gains are not for 40 Hz: feedforward alone moves the stage (the trip is the point)
-        config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=2.0,
+        # the 10 kHz PID gains are not for 200 Hz: feedforward alone moves the stage (the trip is the point)
+        config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=STALL_DEADLINE_PERIODS,
                              axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
                                    "limits": {"following_error_m": 0.005}})
         rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
@@ -185,7 +193,7 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
         tripped_at = s["devices"]["board"]["fault_time_monotonic_s"]
         if stalls and tripped_at is not None and tripped_at > stalls[0]["t"]:
             break
-        # the link itself went silent for 2 periods before the stall was injected (a loaded machine):
+        # the link itself went silent for 2.5 periods before the stall was injected (a loaded machine):
         # that trip was right, but it is not the one under test; try again
         print(f"attempt {attempt}: tripped before the injected stall ({s['faults'][:1]})")
         emu.stop()

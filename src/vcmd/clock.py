@@ -128,11 +128,13 @@ class SchedulingReport:
     priority: int = 0
     memory_locked: bool = False
     timer_slack_ns: int | None = None
+    cpus: list[int] | None = None            # the loop thread's CPUs, when the config pinned it
     notes: list[str] = field(default_factory=list)
+    previous_cpus: set[int] | None = field(default=None, repr=False)   # to restore on release
 
     def as_dict(self) -> dict:
         return {"policy": self.policy, "priority": self.priority, "memory_locked": self.memory_locked,
-                "timer_slack_ns": self.timer_slack_ns, "notes": list(self.notes)}
+                "timer_slack_ns": self.timer_slack_ns, "cpus": self.cpus, "notes": list(self.notes)}
 
 
 _PR_SET_TIMERSLACK = 29
@@ -146,12 +148,22 @@ def _libc():
 
 
 def apply_realtime(rt: RealtimeConfig) -> SchedulingReport:
-    """Ask for SCHED_FIFO, mlockall and a small timer slack, for the calling thread.
+    """Ask for the CPUs, SCHED_FIFO, mlockall and a small timer slack, for the calling thread.
 
     Never raises: each refusal becomes a note in the report.
     """
     report = SchedulingReport()
     libc = _libc()
+    if rt.cpus:
+        # Pinned first, so that a refused pin is not left running at SCHED_FIFO on a busy CPU.
+        try:
+            previous = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, set(rt.cpus))
+            report.previous_cpus = previous
+            report.cpus = sorted(os.sched_getaffinity(0))
+        except (OSError, ValueError) as err:
+            report.notes.append(f"CPU affinity {list(rt.cpus)} refused ({getattr(err, 'strerror', None) or err}); "
+                                f"this machine offers CPUs {sorted(os.sched_getaffinity(0))}")
     if rt.priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
@@ -185,3 +197,8 @@ def release_realtime(report: SchedulingReport) -> None:
         libc = _libc()
         if libc is not None:
             libc.munlockall()
+    if report.previous_cpus is not None:
+        try:
+            os.sched_setaffinity(0, report.previous_cpus)
+        except OSError:
+            pass

@@ -167,6 +167,9 @@ class RealtimeConfig:
     priority: int = bounds(ge=0, le=99, default=80, doc="SCHED_FIFO priority; 0 = do not ask")
     lock_memory: bool = True
     timer_slack_ns: int = bounds(ge=1, le=10_000_000, default=1)
+    cpus: tuple[int, ...] = bounds(ge=0, le=4095, default=(),
+                                   doc="CPUs the loop thread may run on, e.g. [3] for one kept free of "
+                                       "other work (isolcpus); empty: any. The telemetry writer keeps off them")
     spin_s: float = bounds(ge=0, le=0.01, default=0.00005,
                            doc="busy-wait before a deadline; keep it well under a period (a SCHED_FIFO "
                                "thread that always spins is throttled by the kernel)")

@@ -175,6 +175,21 @@ class _SharedRing(Telemetry):
             struct.pack_into("q", self._ctl, 8, value)
 
 
+def _keep_off_loop_cpus() -> None:
+    """Move to the CPUs the loop was not pinned to (``loop.realtime.cpus``), if there are any.
+
+    The writer inherits the affinity of the loop thread that started it. Left there, its CSV
+    formatting would share the CPU that was set aside for the loop.
+    """
+    try:
+        loop_cpus = os.sched_getaffinity(0)
+        others = set(range(os.cpu_count() or 1)) - loop_cpus
+        if others:
+            os.sched_setaffinity(0, others)
+    except OSError:                              # a cpuset without the other CPUs: stay
+        pass
+
+
 def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int) -> int:
     """The writer process: drain the shared ring; obey JSON requests on stdin; reply on stdout."""
     import select
@@ -188,6 +203,7 @@ def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int)
     except (KeyError, ValueError, AttributeError):
         pass
     ring = _SharedRing(shm, axes, capacity)
+    _keep_off_loop_cpus()
 
     def reply(obj: dict) -> None:
         sys.stdout.write(json.dumps(obj) + "\n")
