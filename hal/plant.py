@@ -63,13 +63,30 @@ def _as_floats(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
+def _linear_coefficients(phi, gam) -> tuple[float, ...]:
+    """Phi and Gamma of the unclipped step as one flat tuple, in the order step() unpacks it.
+
+    Rows 0-3 in full (five state entries, then i_cmd and force); of row 4 only Phi44 and
+    Gamma40. The DAC filter ``w' = wc (i_cmd - w)`` depends on nothing else, so the rest of
+    that row is exactly zero in the matrix exponential too; leaving out a product with an
+    exact zero does not change a sum, so the step is the full product, bit for bit.
+    """
+    if any(v != 0.0 for v in phi[4][:4]) or gam[4][1] != 0.0:
+        raise ValueError("the DAC-filter row of the plant's transition matrix is not decoupled")
+    out: list[float] = []
+    for row in range(4):
+        out.extend(phi[row])
+        out.extend(gam[row])
+    return tuple(out) + (phi[4][4], gam[4][0])
+
+
 class AxisPlant:
     """State ``[x, x', i, z, w]`` of one axis; ``step()`` advances it by one tick."""
 
     def __init__(self, params: PlantParams, dt: float):
         if params.inductance_h <= 0:
             raise ValueError("the simulated coil needs an inductance > 0")
-        self.p = params
+        self.p = params                         # the property below caches what step() needs
         self.dt = dt
         self.wc = 2.0 * math.pi * params.amplifier_bandwidth_hz
         self.kp = params.inductance_h * self.wc
@@ -103,12 +120,24 @@ class AxisPlant:
         B[4, 0] = self.wc
         return A, B
 
+    @property
+    def p(self) -> PlantParams:
+        return self._p
+
+    @p.setter
+    def p(self, params: PlantParams) -> None:
+        """Replace the parameters (a fault may collapse the supply) and what step() caches of them."""
+        self._p = params
+        self._supply = params.supply_v
+        self._heats = params.thermal_resistance_k_per_w > 0.0
+
     def _rediscretise(self) -> None:
         r = self.resistance
         phi, gam = _discretise(*self.matrices(r, False), self.dt)
         self._lin = (_as_floats(phi), _as_floats(gam))
         phi_c, gam_c = _discretise(*self.matrices(r, True), self.dt)
         self._clip = (_as_floats(phi_c), _as_floats(gam_c))
+        self._coef = _linear_coefficients(*self._lin)
         self._disc_r = r
 
     # -- stepping ----------------------------------------------------------------------------
@@ -123,15 +152,23 @@ class AxisPlant:
         """Advance one tick with ``i_cmd`` and the external ``force_n`` held: ``s = Phi s + Gamma u``."""
         s = self.s
         x, xd, i, z, w = s
-        v = self.kp * (w - i) + self.ki * z
-        vs = self.p.supply_v
+        kp, ki = self.kp, self.ki
+        v = kp * (w - i) + ki * z
+        vs = self._supply
         if -vs <= v <= vs:
-            (p0, p1, p2, p3, p4), (g0, g1, g2, g3, g4) = self._lin
-            s[0] = p0[0] * x + p0[1] * xd + p0[2] * i + p0[3] * z + p0[4] * w + g0[0] * i_cmd + g0[1] * force_n
-            s[1] = p1[0] * x + p1[1] * xd + p1[2] * i + p1[3] * z + p1[4] * w + g1[0] * i_cmd + g1[1] * force_n
-            s[2] = p2[0] * x + p2[1] * xd + p2[2] * i + p2[3] * z + p2[4] * w + g2[0] * i_cmd + g2[1] * force_n
-            s[3] = p3[0] * x + p3[1] * xd + p3[2] * i + p3[3] * z + p3[4] * w + g3[0] * i_cmd + g3[1] * force_n
-            s[4] = p4[0] * x + p4[1] * xd + p4[2] * i + p4[3] * z + p4[4] * w + g4[0] * i_cmd + g4[1] * force_n
+            # the 5x5 product unrolled into locals (the per-tick cost of the simulator). Row 4 is
+            # the DAC filter alone, w(n) = Phi44 w + Gamma40 i_cmd: the other five entries of that
+            # row are exact zeros (checked in _linear_coefficients), so they are left out
+            (p00, p01, p02, p03, p04, g00, g01,
+             p10, p11, p12, p13, p14, g10, g11,
+             p20, p21, p22, p23, p24, g20, g21,
+             p30, p31, p32, p33, p34, g30, g31,
+             p44, g40) = self._coef
+            s[0] = p00 * x + p01 * xd + p02 * i + p03 * z + p04 * w + g00 * i_cmd + g01 * force_n
+            s[1] = p10 * x + p11 * xd + p12 * i + p13 * z + p14 * w + g10 * i_cmd + g11 * force_n
+            s[2] = i_new = p20 * x + p21 * xd + p22 * i + p23 * z + p24 * w + g20 * i_cmd + g21 * force_n
+            s[3] = z = p30 * x + p31 * xd + p32 * i + p33 * z + p34 * w + g30 * i_cmd + g31 * force_n
+            s[4] = w = p44 * w + g40 * i_cmd
         else:
             # the supply clips: v at the rail is the input, the current-loop integrator holds
             rail = vs if v > 0 else -vs
@@ -140,9 +177,10 @@ class AxisPlant:
                 pr, gr = phi[row], gam[row]
                 s[row] = (pr[0] * x + pr[1] * xd + pr[2] * i + pr[3] * z + pr[4] * w
                           + gr[0] * i_cmd + gr[1] * force_n + gr[2] * rail)
-        if self.p.thermal_resistance_k_per_w > 0.0:
-            self._heat(0.5 * (i * i + s[2] * s[2]))
-        v = self.kp * (s[4] - s[2]) + self.ki * s[3]
+            i_new, z, w = s[2], s[3], s[4]
+        if self._heats:
+            self._heat(0.5 * (i * i + i_new * i_new))
+        v = kp * (w - i_new) + ki * z
         self.v = vs if v > vs else (-vs if v < -vs else v)
 
     def _heat(self, i_sq: float) -> None:

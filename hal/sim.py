@@ -234,10 +234,12 @@ class SimDriver(Driver):
         self._rng = np.random.default_rng(options.seed)
         self._noise: list[float] = []
         self._noise_at = 0
+        self._draws = 2 * len(self.bound)      # converter-noise draws per sample (v and i per channel)
         vib = options.vibration
         self._vib_a = math.exp(-2.0 * math.pi * vib.bandwidth_hz * dt)
         self._vib_b = vib.force_rms_n * math.sqrt(1.0 - self._vib_a ** 2)
         self._vib = [0.0] * len(self.bound)
+        self._forces = [0.0] * len(self.bound)   # scratch: this tick's external force per channel
         self._pair = None
         if options.xy_coupling_n_per_m and "x" in self.bound and "y" in self.bound:
             self._pair = (self.bound.index("x"), self.bound.index("y"))
@@ -373,44 +375,71 @@ class SimDriver(Driver):
         # disabled: commands stay zero whatever is asked
 
     def read(self) -> list[float]:
-        plants = self.plants
         if self._next_fault is not None and self.ticks >= self._next_fault:
             self._switch_faults()
+        noise, at = self._noise, self._noise_at
         if self.ticks:
-            cmds = self.commands
-            if self._vib_b or self._pair:
-                forces = self._forces()
-                for k, plant in enumerate(plants):
-                    plant.step(cmds[k], forces[k])
-            else:
-                ext = self.external_force
-                for k, plant in enumerate(plants):
-                    plant.step(cmds[k], ext[k])
+            at = self._step_plants(noise, at)
+            noise = self._noise                # _step_plants may have drawn a new block
             if self._faults:
                 self._during_step()
         self.ticks += 1
         out = self.sample
-        noise = self._noise
-        at = self._noise_at
-        if at + 2 * len(plants) > len(noise):
-            noise = self._refill()
+        if at + self._draws > len(noise):
+            noise = self._refill()             # the rest of the block is left unused
             at = 0
         sv, si, ov, oi = self._v_noise, self._i_noise, self._v_offset, self._i_offset
         lv, li, rv, ri = self._lsb_v, self._lsb_i, self._range_v, self._range_i
-        for k, plant in enumerate(plants):
+        k = 0
+        for plant in self.plants:
             v = plant.v + ov + sv * noise[at]
             i = plant.s[2] + oi + si * noise[at + 1]
             at += 2
             if lv:                              # quantise, then clip at full scale
                 v = round(v / lv) * lv
                 i = round(i / li) * li
-            out[3 * k] = rv if v > rv else (-rv if v < -rv else v)
-            out[3 * k + 1] = ri if i > ri else (-ri if i < -ri else i)
-            out[3 * k + 2] = plant.s[0]
+            out[k] = rv if v > rv else (-rv if v < -rv else v)
+            out[k + 1] = ri if i > ri else (-ri if i < -ri else i)
+            out[k + 2] = plant.s[0]
+            k += 3
         self._noise_at = at
         if self._faults:
             self._on_sample(out)
         return out
+
+    def _step_plants(self, noise: list[float], at: int) -> int:
+        """Advance every plant one tick under its command and external force.
+
+        The force is what tests and faults inject, plus ground vibration (a first-order
+        low-pass of white noise, one draw per channel from the shared block, before the
+        converter noise of the sample) and the XY flexure coupling. Returns the new position
+        in the noise block.
+        """
+        cmds, ext, plants = self.commands, self.external_force, self.plants
+        if not (self._vib_b or self._pair):
+            for k, plant in enumerate(plants):
+                plant.step(cmds[k], ext[k])
+            return at
+        forces = self._forces
+        vib_a, vib_b, vib = self._vib_a, self._vib_b, self._vib
+        for k in range(len(plants)):
+            force = ext[k]
+            if vib_b:
+                if at >= len(noise):
+                    noise = self._refill()
+                    at = 0
+                vib[k] = vib_a * vib[k] + vib_b * noise[at]
+                at += 1
+                force += vib[k]
+            forces[k] = force
+        if self._pair:
+            kx, ky = self._pair
+            kc = self.options.xy_coupling_n_per_m
+            forces[kx] -= kc * plants[ky].s[0]
+            forces[ky] -= kc * plants[kx].s[0]
+        for k, plant in enumerate(plants):
+            plant.step(cmds[k], forces[k])
+        return at
 
     def sense_spec(self, channel: str) -> SenseSpec:
         adc = self.options.adc
@@ -427,24 +456,3 @@ class SimDriver(Driver):
         self._noise = self._rng.standard_normal(8192).tolist()
         self._noise_at = 0
         return self._noise
-
-    def _gauss(self) -> float:
-        if self._noise_at >= len(self._noise):
-            self._refill()
-        self._noise_at += 1
-        return self._noise[self._noise_at - 1]
-
-    def _forces(self) -> list[float]:
-        """External force per channel: what tests inject, ground vibration, XY coupling."""
-        forces = list(self.external_force)
-        if self._vib_b:
-            a, b, vib = self._vib_a, self._vib_b, self._vib
-            for k in range(len(forces)):
-                vib[k] = a * vib[k] + b * self._gauss()
-                forces[k] += vib[k]
-        if self._pair:
-            kx, ky = self._pair
-            kc = self.options.xy_coupling_n_per_m
-            forces[kx] -= kc * self.plants[ky].s[0]
-            forces[ky] -= kc * self.plants[kx].s[0]
-        return forces
