@@ -168,6 +168,10 @@ class Can402Driver(Driver):
                 raise ConfigError("must be longer than drive_heartbeat_period_s", path="heartbeat_timeout_s")
             if self.drive_heartbeat_consumer_s <= self.host_heartbeat_period_s:
                 raise ConfigError("must be longer than host_heartbeat_period_s", path="drive_heartbeat_consumer_s")
+            for k, fault in enumerate(self.emulation.faults):
+                if fault.channel not in self.nodes:
+                    raise ConfigError(f"no channel {fault.channel!r} (channels: {', '.join(self.nodes)})",
+                                      path=f"emulation.faults.{k}.channel")
             if self.emulate:
                 for ch in self.nodes:
                     try:

@@ -106,6 +106,20 @@ class ConverterOptions:
 
 
 @dataclass(frozen=True)
+class DriveFaultOptions:
+    """A fault the emulated drive of ``channel`` injects into itself at a given SYNC.
+
+    ``at_s`` counts SYNCs received while OPERATIONAL, i.e. the host's ticks from the first
+    ``read()`` (tick ``at_s * rate_hz``), so in virtual time the tick is exact.
+    """
+
+    kind: Literal["emcy", "drive_fault", "silent", "bus_off", "error_frame"]
+    channel: str
+    at_s: float = bounds(ge=0, le=1e6, doc="when, from the host's first read()")
+    code: int = bounds(ge=0, le=0xFFFF, default=EMCY_OVERCURRENT, doc="emcy / drive_fault: the error code")
+
+
+@dataclass(frozen=True)
 class EmulationOptions:
     """The true plant behind each emulated drive, in :mod:`vcmd.hal.sim`'s terms."""
 
@@ -115,6 +129,7 @@ class EmulationOptions:
     converters: ConverterOptions = field(default_factory=ConverterOptions)
     heating: HeatingOptions = field(default_factory=HeatingOptions)
     channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
+    faults: tuple[DriveFaultOptions, ...] = ()
 
     def sim_options(self) -> SimDriver.Options:
         return SimDriver.Options(stage=self.stage, amplifier=self.amplifier, heating=self.heating,
@@ -160,6 +175,8 @@ class EmulatedDrive:
         self._sync_rx: list[tuple[int, bytes]] = []
         self._tpdo: list[tuple[int, struct.Struct, list[tuple[int, int]]]] = []
         self._host_hb_cob: int | None = None
+        #: (SYNC number, fault) still to inject, soonest last (see DriveFaultOptions)
+        self.scheduled: list[tuple[int, DriveFaultOptions]] = []
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         # The heartbeat producer is the drive's own timer (service(), joined on stop), not
@@ -338,6 +355,10 @@ class EmulatedDrive:
                 return
             self.last_sync = self.clock()
             self.syncs += 1
+            while self.scheduled and self.scheduled[-1][0] <= self.syncs:
+                self._inject(self.scheduled.pop()[1])
+                if self.silent:
+                    return
             plant = self.plant
             if self.synced:
                 plant.step(self._coil_command(), 0.0)
@@ -419,6 +440,23 @@ class EmulatedDrive:
                 pass                                   # a drive that cannot send keeps its fault
 
     # -- fault injection ---------------------------------------------------------------------
+    def schedule(self, faults: Sequence[DriveFaultOptions]) -> None:
+        """Inject each fault at the SYNC of its ``at_s`` (the first SYNC is number 1, tick 0)."""
+        self.scheduled = sorted(((int(round(f.at_s / self.dt)) + 1, f) for f in faults),
+                                key=lambda item: -item[0])
+
+    def _inject(self, fault: DriveFaultOptions) -> None:
+        if fault.kind == "emcy":
+            self.inject_emcy(fault.code)
+        elif fault.kind == "drive_fault":
+            self.inject_fault(fault.code)
+        elif fault.kind == "silent":
+            self.stop_answering()
+        elif fault.kind == "bus_off":
+            self.bus_off()
+        else:
+            self.error_frame()
+
     def inject_emcy(self, code: int = EMCY_OVERCURRENT, register: int = 0x02) -> None:
         """A fault the drive reports: FAULT state and an EMCY frame (default: overcurrent)."""
         with self.lock:
@@ -486,8 +524,12 @@ class DriveRack:
     @classmethod
     def build(cls, nodes: Mapping[str, int], emulation: EmulationOptions, dt: float, *,
               interface: str, channel: str, bitrate: int | None = None) -> "DriveRack":
-        drives = [EmulatedDrive(node_id, emulation.plant_params(ch), dt, emulation.converters,
-                                emulation.seed + node_id) for ch, node_id in nodes.items()]
+        drives = []
+        for ch, node_id in nodes.items():
+            drive = EmulatedDrive(node_id, emulation.plant_params(ch), dt, emulation.converters,
+                                  emulation.seed + node_id)
+            drive.schedule([f for f in emulation.faults if f.channel == ch])
+            drives.append(drive)
         return cls(drives, interface=interface, channel=channel, bitrate=bitrate)
 
     def by_node(self, node_id: int) -> EmulatedDrive:

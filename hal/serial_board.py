@@ -17,7 +17,8 @@ plant, converter noise and quantisation as ``vcmd run`` on ``sim`` - with the
 bench's linear current amplifier turning DAC volts into coil current.
 
 Faults to inject (for tests and for trying the driver's protections):
-``--corrupt-rate`` and ``--drop-rate`` (per byte sent), ``--stall-after``
+``--corrupt-rate`` and ``--drop-rate`` (per byte sent), ``--garble-after`` (every
+SAMPLE frame fails its CRC from then on), ``--stall-after``
 (stop sending samples but keep obeying commands), ``--disconnect-after``
 (close the pty), ``--protocol-version`` (answer HELLO with another
 version), ``--noise-v`` / ``--noise-i`` (extra converter noise).
@@ -91,6 +92,7 @@ class Faults:
     drop_rate: float = 0.0          # per byte sent to the host
     stall_after_s: float | None = None       # after START
     disconnect_after_s: float | None = None  # after START
+    garble_after_s: float | None = None      # after START: every SAMPLE frame fails its CRC
     protocol_version: int = sp.PROTOCOL_VERSION
     noise_v: float = 0.0
     noise_i: float = 0.0
@@ -127,6 +129,7 @@ class Board:
         self.started_at: float | None = None
         self.last_sample_t: float | None = None
         self.stalled_at: float | None = None
+        self.garbled_at: float | None = None
         self.counts = {"samples_sent": 0, "host_frames": 0, "host_bad_frames": 0, "overruns": 0, "max_late_s": 0.0}
         self.adc_scales, self.v_conv, self.i_conv = self._scales()
         self.dac_scale = sp.DacScale(DAC_RANGE_V / 2 ** (DAC_BITS - 1), -2 ** (DAC_BITS - 1), 2 ** (DAC_BITS - 1) - 1)
@@ -319,7 +322,8 @@ class Board:
         if self.stalled_at is None and self.faults.stall_after_s is not None \
                 and now - self.started_at >= self.faults.stall_after_s:
             self.stalled_at = self.last_sample_t if self.last_sample_t is not None else now
-            self.emit("stall", last_sample_t=self.stalled_at, period_s=self.period)
+            self.emit("stall", last_sample_t=self.stalled_at, period_s=self.period,
+                      samples_sent=self.counts["samples_sent"])
         if self.stalled_at is not None:
             return None
         cfg = self.configured
@@ -353,7 +357,20 @@ class Board:
         self.sample_seq = (seq + 1) & 0xFFFF
         self.last_sample_t = now
         self.counts["samples_sent"] += 1
-        return sp.encode_frame(sp.SAMPLE, seq, body)
+        frame = sp.encode_frame(sp.SAMPLE, seq, body)
+        if self.faults.garble_after_s is not None and now - self.started_at >= self.faults.garble_after_s:
+            if self.garbled_at is None:
+                self.garbled_at = now
+                self.emit("garble", period_s=self.period, first_garbled_sample=self.counts["samples_sent"] - 1)
+            frame = _garbled(frame)
+        return frame
+
+
+def _garbled(frame: bytes) -> bytes:
+    """The frame with one byte of its body changed (never to the 0x00 delimiter): a CRC error."""
+    k = len(frame) // 2
+    b = frame[k] ^ 0x55 or 0xAA
+    return frame[:k] + bytes((b,)) + frame[k + 1:]
 
 
 class PtyLink:
@@ -502,7 +519,8 @@ def run(board: Board, link: PtyLink, emit, *, stop: Callable[[], bool] = lambda:
         if board.started_at is not None and f.disconnect_after_s is not None \
                 and now - board.started_at >= f.disconnect_after_s:
             board.outputs_off(now, "disconnect")
-            emit("disconnect", last_sample_t=board.last_sample_t, period_s=board.period)
+            emit("disconnect", last_sample_t=board.last_sample_t, period_s=board.period,
+                 samples_sent=board.counts["samples_sent"])
             link.close()
             return
 
@@ -541,6 +559,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-rate", type=float, default=0.0, metavar="P", help="drop each byte sent with probability P")
     p.add_argument("--stall-after", type=float, metavar="S", help="stop sending samples S seconds after START")
     p.add_argument("--disconnect-after", type=float, metavar="S", help="close the pty S seconds after START, and exit")
+    p.add_argument("--garble-after", type=float, metavar="S",
+                   help="from S seconds after START, corrupt every SAMPLE frame (an EMI burst that does not end)")
     p.add_argument("--protocol-version", type=int, default=sp.PROTOCOL_VERSION, metavar="N",
                    help="protocol version to claim in IDENTITY (to test refusal)")
     p.add_argument("--noise-v", type=float, default=0.0, metavar="V", help="extra 1-sigma voltage noise")
@@ -563,7 +583,7 @@ def main(argv: list[str] | None = None) -> int:
     except (VcmdError, OSError) as err:
         raise SystemExit(f"serial_board: {err}") from None
     faults = Faults(args.corrupt_rate, args.drop_rate, args.stall_after, args.disconnect_after,
-                    args.protocol_version, args.noise_v, args.noise_i, args.seed)
+                    args.garble_after, args.protocol_version, args.noise_v, args.noise_i, args.seed)
     emit = _emitter(sys.stdout)
     board = Board(plant, wiring, faults, emit)
     try:

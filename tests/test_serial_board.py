@@ -12,126 +12,32 @@ watchdog), not how fast this machine happens to be today.
 
 from __future__ import annotations
 
-import json
-import os
-import queue
 import signal
 import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import pytest
 import yaml
 
 pytest.importorskip("serial")
 
-ROOT = Path(__file__).resolve().parents[1]
+from .serial_rig import CONFIG, ROOT, RUN, board_factory, make_config, report, run_host  # noqa: E402
+
 #: The stall test checks the promise "a stall trips within 3 sample periods" with the deadline at
-#: 2.5 periods. It runs at a rate whose deadline (12.5 ms) is above the machine's own silences:
+#: 2 periods. It runs at a rate whose deadline (10 ms) is above the machine's own silences:
 #: on the 2-CPU dev VM the emulator's frames, pinned to a CPU of their own at SCHED_FIFO, still
 #: pause for up to 4.4 ms (hypervisor steal; a bare 2 kHz loop is 2.7 ms late at worst), so at
 #: 2 kHz a 3-period (1.5 ms) deadline trips on the machine before the injected stall, every time.
 STALL_RATE_HZ = 200.0
-STALL_DEADLINE_PERIODS = 2.5
-#: The emulator on a CPU of its own when there are two, as config/serial-emulated.yaml pins the loop
-#: to CPU 0 (and the README starts the emulator with --cpu 1)
-EMULATOR_CPU = ["--cpu", "1"] if {0, 1} <= os.sched_getaffinity(0) else []
-CONFIG = ROOT / "config" / "serial-emulated.yaml"
-RUN = [sys.executable, "-m", "vcmd.cli.main", "run"]
-
-
-class Emulator:
-    """The board emulator as a subprocess, with its events collected by a reader thread."""
-
-    def __init__(self, link: Path, *args: str):
-        self.link = link
-        self.events: list[dict] = []
-        self._new: queue.Queue = queue.Queue()
-        self.proc = subprocess.Popen([sys.executable, "-m", "vcmd.hal.serial_board", "--link", str(link),
-                                      *EMULATOR_CPU, *args],
-                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        threading.Thread(target=self._read, daemon=True).start()
-        self.wait_for("ready", timeout=20)
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            ev = json.loads(line)
-            self.events.append(ev)
-            self._new.put(ev)
-
-    def wait_for(self, name: str, timeout: float, where=lambda ev: True) -> dict:
-        for ev in self.events:
-            if ev["event"] == name and where(ev):
-                return ev
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"no {name!r} event from the emulator within {timeout} s; "
-                                     f"events: {[e['event'] for e in self.events]}; "
-                                     f"stderr: {self.proc.stderr.read() if self.proc.poll() is not None else ''}")
-            try:
-                ev = self._new.get(timeout=left)
-            except queue.Empty:
-                continue
-            if ev["event"] == name and where(ev):
-                return ev
-
-    def find(self, name: str) -> list[dict]:
-        return [e for e in self.events if e["event"] == name]
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+STALL_DEADLINE_PERIODS = 2.0
 
 
 @pytest.fixture
 def board(tmp_path):
-    started = []
-
-    def start(*args: str) -> Emulator:
-        emu = Emulator(tmp_path / "board0", *args)
-        started.append(emu)
-        return emu
-
+    start = board_factory(tmp_path)
     yield start
-    for emu in started:
+    for emu in start.started:
         emu.stop()
-
-
-def make_config(tmp_path: Path, link: Path, rate_hz: float | None = None, axes: dict | None = None,
-                **board_options) -> Path:
-    """config/serial-emulated.yaml pointed at ``link``, with some keys changed."""
-    cfg = yaml.safe_load(CONFIG.read_text())
-    cfg["devices"]["board"]["url"] = str(link)
-    cfg["devices"]["board"].update(board_options)
-    if rate_hz is not None:
-        cfg["loop"]["rate_hz"] = rate_hz
-    for axis in cfg["axes"].values():
-        for section, keys in (axes or {}).items():
-            axis[section].update(keys)
-    path = tmp_path / "serial.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
-def run_host(config: Path, scan: str, duration: float, timeout: float = 60) -> tuple[int, dict | None, str]:
-    out = subprocess.run(RUN + [str(config), "--scan", scan, "--duration", str(duration), "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    summary = json.loads(out.stdout) if out.stdout.strip() else None
-    return out.returncode, summary, out.stderr
-
-
-def report(name: str, **figures) -> None:
-    """Print the measured figures (pytest -s shows them; -rA keeps them in the summary)."""
-    print(f"\n[{name}] " + ", ".join(f"{k}={v}" for k, v in figures.items()))
 
 
 # -- the tests -----------------------------------------------------------------------------------
@@ -193,7 +99,7 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
         tripped_at = s["devices"]["board"]["fault_time_monotonic_s"]
         if stalls and tripped_at is not None and tripped_at > stalls[0]["t"]:
             break
-        # the link itself went silent for 2.5 periods before the stall was injected (a loaded machine):
+        # the link itself went silent for 2 periods before the stall was injected (a loaded machine):
         # that trip was right, but it is not the one under test; try again
         print(f"attempt {attempt}: tripped before the injected stall ({s['faults'][:1]})")
         emu.stop()
