@@ -109,6 +109,7 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
     est.innovation = float(r[-1])
     est.v_prev, est.i_prev = float(v[-1]), float(i[-1])
     est.position = float(x[-1])
+    est.velocity = est.s[1] + (est.V[1] * est.dr if est.track else 0.0)   # as update() leaves it
     return x
 
 

@@ -137,9 +137,13 @@ class KalmanEstimator:
         self.inductance = coil.inductance_h
         F, B, K = self.d.F, self.d.B, self.d.K
         # plain floats: arithmetic on numpy scalars costs five times more per operation
-        self._phi = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1]))
-        self._b = tuple(float(v) for v in (B[0, 0], B[0, 1], B[1, 0], B[1, 1]))
         self._k = tuple(float(k) for k in K[:, 0])
+        #: what one model step of the nominal period needs, in the order update() unpacks it
+        self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
+                                                 B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt)
+        self._step = self._nominal
+        self._steps: dict[int, tuple[float, ...]] = {}   # other intervals, by whole microseconds
+        self._a, self._b_cont = stage_matrices(stage)
         self.track = est.track_resistance
         self._q_r = float(self.d.q_resistance)
         self._sigma_r = float(self.d.resistance_innovation_var)
@@ -147,6 +151,8 @@ class KalmanEstimator:
         self.v_offset = 0.0
         self.i_offset = 0.0
         self.innovation = 0.0
+        self.velocity = 0.0
+        self.resistance_ohm = self.r0
         self.started = False
 
     # -- state ---------------------------------------------------------------------------------
@@ -158,24 +164,39 @@ class KalmanEstimator:
         self.s = [x, 0.0, x, 0.0]               # x, x', x_prev, e  (bias-free)
         self.V = [0.0, 0.0, 0.0, 0.0]           # d s / d dR
         self.dr = 0.0
+        self.resistance_ohm = self.r0
         self.p_dr = self.d.p_resistance0
         self._acc_n = 0
         self._acc_ss = self._acc_sr = 0.0
         self.v_prev, self.i_prev = v, i
         self.position = x
+        self.velocity = 0.0
         self.started = True
 
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
         self.v_offset, self.i_offset = voltage_v, current_a
 
-    @property
-    def resistance_ohm(self) -> float:
-        return self.r0 + self.dr
+    def set_interval(self, h: float) -> None:
+        """Make the next updates step the model over ``h`` seconds instead of the nominal dt.
 
-    @property
-    def velocity(self) -> float:
-        return self.s[1] + self.V[1] * self.dr
+        For a host-paced loop whose tick started late: its sample was taken late, so the time
+        since the previous sample is not dt (and the tick after it is correspondingly short).
+        Phi and Gamma for ``h`` come from the same first-order-hold discretisation as the
+        design, rounded to whole microseconds and cached; the steady-state gain K stays (it
+        changes little over such an interval; what drifts with a wrong dt is the state).
+        ``h`` within half a microsecond of dt is the nominal step itself.
+        """
+        key = int(round(h * 1e6))
+        if key == int(round(self.dt * 1e6)) or key <= 0:
+            self._step = self._nominal
+            return
+        step = self._steps.get(key)
+        if step is None:
+            if len(self._steps) >= _MAX_CACHED_INTERVALS:
+                self._steps.clear()
+            step = self._steps[key] = _model_step(self._a, self._b_cont, key * 1e-6)
+        self._step = step
 
     def _update_resistance(self) -> None:
         """Fold a block's innovations into dR (information form; exact for a one-tick block).
@@ -189,6 +210,7 @@ class KalmanEstimator:
             p = 1.0 / (1.0 / m + self._acc_ss / self._sigma_r)            # P = (M^-1 + S'S/R)^-1
             self.dr += p * (self._acc_sr - self.dr * self._acc_ss) / self._sigma_r
             self.p_dr = p
+            self.resistance_ohm = self.r0 + self.dr
         self._acc_n = 0
         self._acc_ss = self._acc_sr = 0.0
 
@@ -200,23 +222,23 @@ class KalmanEstimator:
             return self.position
         v -= self.v_offset
         i -= self.i_offset
-        dt, alpha = self.dt, self.alpha
-        p00, p01, p10, p11 = self._phi
-        b00, b01, b10, b11 = self._b
+        v_prev, i_prev = self.v_prev, self.i_prev
+        alpha = self.alpha
+        p00, p01, p10, p11, b00, b01, b10, b11, dt, half_dt = self._step
         k0, k1, k2, k3 = self._k
         x, xd, xp, e = self.s
-        u_prev = alpha * self.i_prev
+        u_prev = alpha * i_prev
         u = alpha * i
         # predict: s- = F s + B [u(n-1), u(n)]
         xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u
         xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u
         xpm = x
         # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
-        c = 0.5 * dt * (i + self.i_prev) / alpha
-        z = (0.5 * dt * (v + self.v_prev) - self.inductance * (i - self.i_prev)) / alpha - self.r0 * c
+        c = half_dt * (i + i_prev) / alpha
+        z = (half_dt * (v + v_prev) - self.inductance * (i - i_prev)) / alpha - self.r0 * c
         r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
         # update: s = s- + K y
-        self.s = [xm + k0 * r, xdm + k1 * r, xpm + k2 * r, e + k3 * r]
+        self.s = s = [xm + k0 * r, xdm + k1 * r, xpm + k2 * r, e + k3 * r]
         if self.track:
             V0, V1, V2, V3 = self.V
             # sensitivity to dR: U = F V;  S = H U + c;  V = U - K S
@@ -224,19 +246,37 @@ class KalmanEstimator:
             U1 = p10 * V0 + p11 * V1
             U2 = V0
             S = U0 - U2 + V3 * dt + c
-            self.V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
+            self.V = V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
             # the scalar filter for dR, in information form over a block of ticks
             self._acc_ss += S * S
             self._acc_sr += S * r
             self._acc_n += 1
             if self._acc_n >= self._block:
                 self._update_resistance()
-            self.position = self.s[0] + self.V[0] * self.dr
+            dr = self.dr
+            self.position = position = s[0] + V[0] * dr     # x = s + V dR
+            self.velocity = s[1] + V[1] * dr
         else:
-            self.position = self.s[0]
+            self.position = position = s[0]
+            self.velocity = s[1]
         self.innovation = r
         self.v_prev, self.i_prev = v, i
-        return self.position
+        return position
+
+
+#: distinct off-nominal intervals kept (a late tick and the short one after it make two)
+_MAX_CACHED_INTERVALS = 4096
+
+
+def _model_step(a: np.ndarray, b: np.ndarray, h: float) -> tuple[float, ...]:
+    """Phi and B of the bias-free filter for a step of ``h`` seconds, as update() unpacks them.
+
+    ``B = [G0 - G1, G1]`` for the control vector ``[u(n-1), u(n)]``, as in :func:`design`.
+    """
+    phi, g0, g1 = discretise_foh(a, b, h)
+    b0, b1 = (g0 - g1)[:, 0], g1[:, 0]
+    return tuple(float(v) for v in (phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1],
+                                    b0[0], b1[0], b0[1], b1[1])) + (h, 0.5 * h)
 
 
 def reference_filter(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
