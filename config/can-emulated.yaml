@@ -33,8 +33,10 @@ devices:
     # In lockstep the host waits for the drive, not for a deadline: a generous TPDO wait keeps a
     # busy machine from looking like a late drive. The watchdogs (wall clock) are ten times
     # looser than on the bench for the same reason: a CI machine may stall the loop for 50 ms.
+    # A silent drive holds the host for max_missed_tpdo + 1 TPDO waits (0.2 s); the other drives'
+    # SYNC watchdog must outlast that, or it fires first and hides which drive went quiet.
     tpdo_timeout_s: 0.1
-    sync_timeout_s: 0.1
+    sync_timeout_s: 0.3
     drive_heartbeat_consumer_s: 0.2
     heartbeat_timeout_s: 0.2
     emulate: true

@@ -112,6 +112,10 @@ def _target_default() -> CurrentObject:
     return CurrentObject(index=0x2102, type="int32", scale_a_per_count=1e-6)
 
 
+#: how long the first cycle after open() waits for the drives' TPDOs
+FIRST_TPDO_TIMEOUT_S = 0.05
+
+
 class Can402Driver(Driver):
     name = "can402"
     simulated = False
@@ -254,8 +258,13 @@ class Can402Driver(Driver):
             node.outstanding += 1
         self._send(self._sync_msg, "SYNC")
         self.counters["syncs"] += 1
-        deadline = time.perf_counter() + self.options.tpdo_timeout_s
-        pending = sum(1 for n in nodes if n.outstanding > 0)
+        # The first SYNC after start-up may wait longer: the drives' first TPDO comes after their
+        # own start-up work (and nothing is enabled yet); a missed one would be a NaN reading.
+        wait = self.options.tpdo_timeout_s if self.tick > 1 else max(self.options.tpdo_timeout_s, FIRST_TPDO_TIMEOUT_S)
+        deadline = time.perf_counter() + wait
+        # a drive already found silent (past max_missed_tpdo) is not waited for again: after the
+        # fault the loop keeps its rate for the recording, rather than a timeout per tick
+        pending = sum(1 for n in nodes if n.outstanding > 0 and n.missed <= n.max_missed)
         recv = bus.recv
         dispatch = self._dispatch
         try:

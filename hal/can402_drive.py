@@ -51,6 +51,7 @@ SocketCAN raises when the host controller is bus-off.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import threading
@@ -566,3 +567,95 @@ class DriveRack:
         if self.network is not None:
             self.network.disconnect()
             self.network = None
+
+
+# -- the drives as a process of their own (python -m vcmd.hal.can402_drive) ---------------------
+def _emitter(stream):
+    lock = threading.Lock()
+
+    def emit(event: str, **info) -> None:
+        with lock:
+            stream.write(json.dumps({"event": event, "t": time.monotonic(), **info}) + "\n")
+            stream.flush()
+    return emit
+
+
+def watch(rack: DriveRack, emit, stop: threading.Event, period_s: float = 0.0005) -> None:
+    """Report what reaches each coil: enabled, and the moment its command goes back to zero (and why).
+
+    The coil command is what the drive's bridge is told (zero unless OPERATION ENABLED), so
+    a test can see a drive stop its coil by itself when the host is gone.
+    """
+    driving = {d.node_id: False for d in rack.drives}
+    while not stop.wait(period_s):
+        for d in rack.drives:
+            with d.lock:
+                command, state, faults = d.coil_command_a, d.state, list(d.faults)
+            if command != 0.0 and not driving[d.node_id]:
+                driving[d.node_id] = True
+                emit("coil_driven", node_id=d.node_id, state=state)
+            elif command == 0.0 and driving[d.node_id]:
+                driving[d.node_id] = False
+                emit("coil_zero", node_id=d.node_id, state=state,
+                     reason=faults[-1] if faults else "target zero or disabled by the host",
+                     since_last_sync_s=None if d.last_sync is None else time.monotonic() - d.last_sync)
+
+
+def _parser():
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="python -m vcmd.hal.can402_drive",
+        description="Emulated CiA 402 current amplifiers (canopen LocalNodes with the sim plant) on a CAN bus "
+                    "other processes can reach, e.g. python-can's udp_multicast: the drives of a vcmd "
+                    "config's can402 device, outliving the host. Events are JSON lines on stdout.")
+    p.add_argument("--config", required=True, metavar="CONFIG", help="a vcmd config with a can402 device")
+    p.add_argument("--device", metavar="NAME", help="which can402 device (default: the only one)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import signal
+    import sys
+
+    from vcmd.config import load
+    from vcmd.errors import VcmdError
+
+    args = _parser().parse_args(argv)
+    try:
+        cfg = load(args.config)
+    except (VcmdError, OSError) as err:
+        raise SystemExit(f"can402_drive: {err}") from None
+    devices = {name: d for name, d in cfg.devices.items() if d.driver == "can402"}
+    if args.device:
+        devices = {n: d for n, d in devices.items() if n == args.device}
+    if len(devices) != 1:
+        raise SystemExit(f"can402_drive: {args.config} needs exactly one can402 device "
+                         f"{'named ' + args.device if args.device else '(or give --device)'}")
+    (name, dev), = devices.items()
+    o = dev.options
+    if o.interface == "virtual":
+        raise SystemExit("can402_drive: a virtual bus lives inside one process; give the device an "
+                         "inter-process interface (udp_multicast, socketcan)")
+    rack = DriveRack.build(dict(o.nodes), o.emulation, cfg.dt, interface=o.interface, channel=o.channel,
+                           bitrate=o.bitrate)
+    emit = _emitter(sys.stdout)
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    try:
+        rack.start()
+    except (can.CanError, OSError, ValueError, ImportError) as err:
+        raise SystemExit(f"can402_drive: cannot open CAN bus {o.interface}:{o.channel}: {err}") from None
+    emit("ready", device=name, interface=o.interface, channel=o.channel, nodes=dict(o.nodes),
+         sync_timeout_s=o.sync_timeout_s, heartbeat_consumer_s=o.drive_heartbeat_consumer_s)
+    try:
+        watch(rack, emit, stopping)
+    finally:
+        rack.stop()
+        emit("exit", syncs={d.node_id: d.syncs for d in rack.drives}, faults={d.node_id: d.faults for d in rack.drives})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -17,6 +17,8 @@ from vcmd.controller import Controller, build_devices
 from vcmd.telemetry import Telemetry
 from vcmd.trajectory import parse_scan
 
+from .event_process import EventProcess
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "config" / "can-emulated.yaml"
 
@@ -74,3 +76,10 @@ class Rig:
             if self.ctl.faults:
                 return k
         raise AssertionError(f"no fault within {limit} ticks")
+
+
+class DriveRackProcess(EventProcess):
+    """The emulated drives of ``config``'s can402 device as ``python -m vcmd.hal.can402_drive``."""
+
+    def __init__(self, config: Path):
+        super().__init__(["-m", "vcmd.hal.can402_drive", "--config", str(config)])

@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import queue
-import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import yaml
+
+from .event_process import EventProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The emulator on a CPU of its own when there are two, as config/serial-emulated.yaml pins the loop
@@ -26,54 +24,12 @@ CONFIG = ROOT / "config" / "serial-emulated.yaml"
 RUN = [sys.executable, "-m", "vcmd.cli.main", "run"]
 
 
-class Emulator:
-    """The board emulator as a subprocess, with its events collected by a reader thread."""
+class Emulator(EventProcess):
+    """The board emulator (``python -m vcmd.hal.serial_board``) on ``link``."""
 
     def __init__(self, link: Path, *args: str):
         self.link = link
-        self.events: list[dict] = []
-        self._new: queue.Queue = queue.Queue()
-        self.proc = subprocess.Popen([sys.executable, "-m", "vcmd.hal.serial_board", "--link", str(link),
-                                      *EMULATOR_CPU, *args],
-                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        threading.Thread(target=self._read, daemon=True).start()
-        self.wait_for("ready", timeout=20)
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            ev = json.loads(line)
-            self.events.append(ev)
-            self._new.put(ev)
-
-    def wait_for(self, name: str, timeout: float, where=lambda ev: True) -> dict:
-        for ev in self.events:
-            if ev["event"] == name and where(ev):
-                return ev
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"no {name!r} event from the emulator within {timeout} s; "
-                                     f"events: {[e['event'] for e in self.events]}; "
-                                     f"stderr: {self.proc.stderr.read() if self.proc.poll() is not None else ''}")
-            try:
-                ev = self._new.get(timeout=left)
-            except queue.Empty:
-                continue
-            if ev["event"] == name and where(ev):
-                return ev
-
-    def find(self, name: str) -> list[dict]:
-        return [e for e in self.events if e["event"] == name]
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        super().__init__(["-m", "vcmd.hal.serial_board", "--link", str(link), *EMULATOR_CPU, *args])
 
 
 def board_factory(tmp_path):

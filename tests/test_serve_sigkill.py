@@ -1,0 +1,152 @@
+"""SIGKILL of ``vcmd serve`` in the middle of a scan, on real links to emulators in other processes.
+
+Nothing of vcmd runs after a SIGKILL: no ``finally``, no disable. What makes the bench
+safe is then the hardware's own watchdog, configured by vcmd at start-up: the serial
+board's command timeout, and the CAN drives' SYNC timeout and host-heartbeat consumer.
+What keeps the data is the telemetry writer, a process of its own that drains what the
+loop had pushed when it sees its parent gone. Both are checked here, in real time, with
+wide bounds where the machine's scheduling is involved.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vcmd import recording
+
+from .conftest import CONFIG
+from .daemon_rig import Daemon
+
+SCAN = "circle:diameter=2mm,frequency=0.15Hz"
+
+
+def wait_until_written(path: Path, timeout: float = 5.0) -> None:
+    """The orphaned writer drains the ring and closes the file: wait until the size settles."""
+    deadline = time.monotonic() + timeout
+    last = -1
+    while time.monotonic() < deadline:
+        size = path.stat().st_size if path.exists() else -1
+        if size == last and size > 0:
+            return
+        last = size
+        time.sleep(0.3)
+
+
+def scan_then_sigkill(daemon: Daemon, rec: Path, started) -> tuple[float, dict]:
+    """Record, scan, wait until ``started()`` says the coils are driven, SIGKILL; (kill time, last status)."""
+    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    out = daemon.vcmctl("enable")                           # it started disabled
+    assert out.returncode == 0, out.stderr
+    deadline = time.monotonic() + 5.0                      # CiA 402 drives take a few cycles to enable
+    while not all(a["enabled"] for a in daemon.request("status")["axes"].values()):
+        assert time.monotonic() < deadline, daemon.request("status")
+        time.sleep(0.05)
+    out = daemon.vcmctl("scan", SCAN, "--duration", "0")
+    assert out.returncode == 0, out.stderr
+    started()
+    time.sleep(1.0)                                         # into the scan: currents flowing
+    status = daemon.request("status")
+    assert not status["faults"], status["faults"]
+    assert max(abs(a["current_a"]) for a in status["axes"].values()) > 1e-3
+    daemon.proc.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    daemon.proc.wait(5)
+    return killed, status
+
+
+def assert_recording_up_to(rec: Path, status: dict, rate_hz: float) -> float:
+    """Readable, no gap, and reaching the loop time of the last status (at most 1 s lost); the loss [s]."""
+    wait_until_written(rec)
+    r = recording.read(rec)
+    t = r.find("t", None)
+    assert len(t) > rate_hz                                 # more than a second of scan
+    assert np.allclose(np.diff(t), 1.0 / rate_hz, rtol=1e-6), "a gap or a repeat in the recording"
+    lost = status["loop"]["t_s"] - t[-1]
+    assert lost < 1.0, f"the recording ends {lost:.3f} s before the last status"
+    return lost
+
+
+def test_serial_board_zeroes_its_dacs_and_the_recording_survives(tmp_path):
+    pytest.importorskip("serial")
+    from .serial_rig import board_factory, make_config, report
+
+    board = board_factory(tmp_path)
+    emu = board()
+    config = make_config(tmp_path, emu.link, command_timeout_s=0.3)
+    limit = yaml.safe_load(config.read_text())["devices"]["board"]["command_timeout_s"]
+    rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
+    daemon = Daemon(tmp_path, config)
+    rec = tmp_path / "scan.csv"
+    try:
+        killed, status = scan_then_sigkill(
+            daemon, rec, lambda: emu.wait_for("outputs", timeout=20, where=lambda e: e["enabled"]))
+        trip = emu.wait_for("command_timeout", timeout=3)
+        zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["reason"] == "command timeout")
+    finally:
+        daemon.kill()
+        for e in board.started:
+            e.stop()
+    lost = assert_recording_up_to(rec, status, rate)
+    report("serve SIGKILL, serial", command_timeout_s=limit, kill_to_zero_s=round(zero["t"] - killed, 4),
+           quiet_s=round(trip["quiet_s"], 4), recording_lost_s=round(lost, 4), codes_before=zero["codes_before"])
+    assert any(zero["codes_before"].values())               # the DACs were driving until then
+    assert zero["t"] - killed < limit + 0.1
+
+
+def can_udp_config(tmp_path: Path) -> Path:
+    """config/can-emulated.yaml on python-can's udp_multicast bus, so the drives can live in a
+    process of their own: 250 Hz (what a Python drive emulator in another process answers in
+    time over UDP on a 2-CPU machine), the drives' own watchdogs at their emulated defaults."""
+    cfg = yaml.safe_load((CONFIG / "can-emulated.yaml").read_text())
+    cfg["loop"].update(clock="real", rate_hz=250)
+    group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
+    cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False, tpdo_timeout_s=0.003)
+    for axis in cfg["axes"].values():
+        # 250 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
+        # moves the stage (the point here is what happens to a driven coil when the host dies)
+        axis["pid"].update(kp=0.0, ki=0.0, kd=0.0)
+        axis["limits"]["following_error_m"] = 0.005
+        # and at 250 Hz one held TPDO (max_missed_tpdo) repeats a sample for 2 ticks: the 10 ms
+        # default frozen-reading window is 2.5 ticks here
+        axis["protection"] = {"unsafe_disable_model_check": True, "frozen_reading_s": 0.1}
+    path = tmp_path / "can-udp.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_can_drives_stop_their_coils_and_the_recording_survives(tmp_path):
+    pytest.importorskip("can")
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast bus needs msgpack")
+    from .serial_rig import report
+    from .can402_rig import DriveRackProcess
+
+    config = can_udp_config(tmp_path)
+    cfg = yaml.safe_load(config.read_text())
+    sync_timeout = cfg["devices"]["amps"]["sync_timeout_s"]
+    drives = DriveRackProcess(config)
+    rec = tmp_path / "scan.csv"
+    try:
+        daemon = Daemon(tmp_path, config)
+        try:
+            killed, status = scan_then_sigkill(daemon, rec, lambda: [
+                drives.wait_for("coil_driven", timeout=20, where=lambda e, n=n: e["node_id"] == n) for n in (5, 6)])
+        finally:
+            daemon.kill()
+        zeros = [drives.wait_for("coil_zero", timeout=3, where=lambda e, n=n: e["node_id"] == n and e["t"] > killed)
+                 for n in (5, 6)]
+    finally:
+        drives.stop()
+    lost = assert_recording_up_to(rec, status, 250.0)
+    report("serve SIGKILL, CAN", sync_timeout_s=sync_timeout,
+           kill_to_zero_s=[round(z["t"] - killed, 4) for z in zeros], reasons=[z["reason"] for z in zeros],
+           recording_lost_s=round(lost, 4))
+    for z in zeros:
+        assert z["reason"].startswith("SYNC timeout") and z["state"] == "FAULT"
+        assert z["t"] - killed < sync_timeout + 0.1
