@@ -50,7 +50,8 @@ def smoothstep(s: float) -> tuple[float, float, float]:
 
 def _sine(ph: float) -> tuple[float, float, float]:
     a = TAU * ph
-    return math.sin(a), TAU * math.cos(a), -TAU * TAU * math.sin(a)
+    s = math.sin(a)
+    return s, TAU * math.cos(a), -TAU * TAU * s
 
 
 def _triangle(ph: float, corner: float) -> tuple[float, float, float]:
@@ -86,9 +87,34 @@ def _square(ph: float, edge: float) -> tuple[float, float, float]:
 
 def periodic(unit: Callable[[float], tuple[float, float, float]], amplitude: float, frequency: float,
              phase_rad: float = 0.0, offset: float = 0.0) -> Shape:
+    if unit is _sine:
+        return _sinusoid(amplitude, frequency, phase_rad, offset)
+    phase = phase_rad / TAU
+    af = amplitude * frequency
+    aff = af * frequency
+
     def shape(t: float) -> tuple[float, float, float]:
-        p, v, a = unit(frequency * t + phase_rad / TAU)
-        return offset + amplitude * p, amplitude * frequency * v, amplitude * frequency * frequency * a
+        p, v, a = unit(frequency * t + phase)
+        return offset + amplitude * p, af * v, aff * a
+    return shape
+
+
+def _sinusoid(amplitude: float, frequency: float, phase_rad: float, offset: float) -> Shape:
+    """``periodic(_sine, ...)`` in one function, for the shape most scans are made of.
+
+    The same operations in the same order as the general form, so the same floats: only
+    constants are computed once (float products do not reassociate, so none is merged).
+    """
+    phase = phase_rad / TAU
+    af = amplitude * frequency
+    aff = af * frequency
+    tau2 = -TAU * TAU
+    sin, cos = math.sin, math.cos
+
+    def shape(t: float) -> tuple[float, float, float]:
+        a = TAU * (frequency * t + phase)
+        s = sin(a)
+        return offset + amplitude * s, af * (TAU * cos(a)), aff * (tau2 * s)
     return shape
 
 
