@@ -44,6 +44,11 @@ class Driver(ABC):
     name: ClassVar[str] = ""
     #: True for drivers that need no hardware; a config made only of them runs in virtual time.
     simulated: ClassVar[bool] = False
+    #: True when ``read()`` samples the converters at the moment it is called, so a late tick's
+    #: sample is a late sample (a DAQ polled by the host). False for a device that samples on
+    #: its own clock: the simulator, whose plant advances one period per read whatever the
+    #: wall clock says, and a board streaming frames (``paces_loop``).
+    samples_when_read: ClassVar[bool] = True
 
     @dataclass(frozen=True)
     class Options:

@@ -168,6 +168,7 @@ class _Active:
 class SimDriver(Driver):
     name = "sim"
     simulated = True
+    samples_when_read = False          # the plant advances exactly dt per read(), in any clock
 
     @dataclass(frozen=True)
     class Options:
@@ -370,8 +371,7 @@ class SimDriver(Driver):
 
     def write(self, amps: Sequence[float]) -> None:
         if self.enabled:
-            for k, a in enumerate(amps):
-                self.commands[k] = a
+            self.commands[:len(amps)] = amps
         # disabled: commands stay zero whatever is asked
 
     def read(self) -> list[float]:
@@ -392,15 +392,16 @@ class SimDriver(Driver):
         lv, li, rv, ri = self._lsb_v, self._lsb_i, self._range_v, self._range_i
         k = 0
         for plant in self.plants:
+            s = plant.s
             v = plant.v + ov + sv * noise[at]
-            i = plant.s[2] + oi + si * noise[at + 1]
+            i = s[2] + oi + si * noise[at + 1]
             at += 2
             if lv:                              # quantise, then clip at full scale
                 v = round(v / lv) * lv
                 i = round(i / li) * li
             out[k] = rv if v > rv else (-rv if v < -rv else v)
             out[k + 1] = ri if i > ri else (-ri if i < -ri else i)
-            out[k + 2] = plant.s[0]
+            out[k + 2] = s[0]
             k += 3
         self._noise_at = at
         if self._faults:
@@ -415,30 +416,30 @@ class SimDriver(Driver):
         converter noise of the sample) and the XY flexure coupling. Returns the new position
         in the noise block.
         """
-        cmds, ext, plants = self.commands, self.external_force, self.plants
+        plants, cmds = self.plants, self.commands
         if not (self._vib_b or self._pair):
-            for k, plant in enumerate(plants):
-                plant.step(cmds[k], ext[k])
+            for plant, cmd, force in zip(plants, cmds, self.external_force):
+                plant.step(cmd, force)
             return at
         forces = self._forces
-        vib_a, vib_b, vib = self._vib_a, self._vib_b, self._vib
-        for k in range(len(plants)):
-            force = ext[k]
-            if vib_b:
+        forces[:] = self.external_force
+        vib_b = self._vib_b
+        if vib_b:
+            vib_a, vib = self._vib_a, self._vib
+            for k in range(len(plants)):
                 if at >= len(noise):
                     noise = self._refill()
                     at = 0
                 vib[k] = vib_a * vib[k] + vib_b * noise[at]
                 at += 1
-                force += vib[k]
-            forces[k] = force
+                forces[k] += vib[k]
         if self._pair:
             kx, ky = self._pair
             kc = self.options.xy_coupling_n_per_m
             forces[kx] -= kc * plants[ky].s[0]
             forces[ky] -= kc * plants[kx].s[0]
-        for k, plant in enumerate(plants):
-            plant.step(cmds[k], forces[k])
+        for plant, cmd, force in zip(plants, cmds, forces):
+            plant.step(cmd, force)
         return at
 
     def sense_spec(self, channel: str) -> SenseSpec:

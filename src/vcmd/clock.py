@@ -50,6 +50,8 @@ class RealClock:
         self.dt = dt
         self.spin_s = spin_s
         self.t0 = time.monotonic()
+        #: CLOCK_MONOTONIC when the last wait() returned: when that tick's sample is taken
+        self.woke_at = self.t0
 
     def start(self) -> None:
         self.t0 = time.monotonic()
@@ -64,6 +66,7 @@ class RealClock:
         while True:
             now = time.monotonic()
             if now >= deadline:
+                self.woke_at = now
                 return now - deadline
 
 

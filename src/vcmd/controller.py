@@ -77,6 +77,9 @@ class Axis:
         #: open-loop current command ``f(t) -> A`` replacing PID + feedforward (commissioning)
         self.excitation: Callable[[float], float] | None = None
         self.sense_index = 0                   # set by the Controller
+        self.sense_at = 3 * sense_slot         # where this axis's v, i, x are in its device's sample
+        #: the sense device samples when read (a host-polled DAQ): a late tick is a late sample
+        self.host_sampled = sense.samples_when_read and not getattr(sense, "paces_loop", False)
         self.drive_commands: list[float] = []  # the drive device's command buffer
         # while disabled, readings are summed over windows of loop.settle_s: the latest complete
         # window gives the converters' offsets, and its voltage spread says whether the stage
@@ -165,6 +168,9 @@ class Controller:
         self.settle_ticks = max(a.window_ticks for a in self.axes)
         #: called with each new Fault (the daemon logs them; tests watch them)
         self.on_fault: Callable[[Fault], None] | None = None
+        self._host_sampled = [a for a in self.axes if a.host_sampled]
+        self._sampled_at: float | None = None   # when the previous host-timed sample was taken
+        self._off_nominal = False              # the estimators were last set to an interval != dt
 
     # -- commands (called between ticks, from the loop's thread or under its lock) -------------
     @property
@@ -281,8 +287,16 @@ class Controller:
         return fault
 
     # -- the tick ------------------------------------------------------------------------------
-    def tick(self) -> None:
-        """One control period. Cheap by construction: plain floats, no allocation but the row."""
+    def tick(self, sampled_at: float | None = None) -> None:
+        """One control period. Cheap by construction: plain floats, no allocation but the row.
+
+        ``sampled_at``: in host-paced real time, the monotonic time [s] this tick began, so
+        that the estimators of axes whose device samples when read step their model over the
+        true time since the previous sample (a late tick's sample is late). None in virtual
+        time and for device-paced loops, whose samples are one nominal period apart.
+        """
+        if sampled_at is not None:
+            self._sample_interval(sampled_at)
         t = self.n * self.dt
         faults = self.supervisor.faults
         faults_before = len(faults)
@@ -298,11 +312,12 @@ class Controller:
         base = 1
         for axis in self.axes:
             s = samples[axis.sense_index]
-            k = 3 * axis.sense_slot
+            k = axis.sense_at
             v, i, x_true = s[k], s[k + 1], s[k + 2]
             est = axis.est
             # a NaN fails every comparison, so this one test also catches NaN and inf
-            if -axis.v_range < v < axis.v_range and -axis.i_range < i < axis.i_range:
+            v_range, i_range = axis.v_range, axis.i_range
+            if -v_range < v < v_range and -i_range < i < i_range:
                 xhat = est.update(v, i)
                 valid = True
             else:
@@ -310,7 +325,8 @@ class Controller:
                 valid = False
                 self._bad_reading(axis, v, i)
             axis.xhat = xhat
-            if axis.enabled:
+            enabled = axis.enabled
+            if enabled:
                 i_max = axis.i_max
                 if axis.excitation is not None:
                     # open loop: commissioning tests drive the current themselves (no PID, no
@@ -324,9 +340,10 @@ class Controller:
                     pid = axis.pid
                     u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
                     p_term, i_term, d_term = pid.p, pid.i, pid.d
-                    if not -axis.follow_max <= r - xhat <= axis.follow_max:
+                    follow = axis.follow_max
+                    if not -follow <= r - xhat <= follow:
                         self.trip(axis.name, "following error",
-                                  f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {axis.follow_max * 1e6:.1f} um")
+                                  f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {follow * 1e6:.1f} um")
                 if not -i_max <= u <= i_max:
                     if u != u:                 # NaN passes every clamp: never send it
                         u = 0.0
@@ -339,45 +356,21 @@ class Controller:
                 r = xhat
                 u = 0.0
                 if valid:
-                    axis.off_n += 1
-                    axis.off_v += v
-                    axis.off_i += i
-                    axis.off_v2 += v * v
-                    if axis.off_n >= axis.window_ticks:
-                        axis.window = (axis.off_n, axis.off_v, axis.off_i, axis.off_v2)
-                        axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
+                    self._accumulate_rest(axis, v, i)
                 row[base:base + 12] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
                                        0.0)
             axis.r = r
             axis.u = u
             if valid:
                 # protections (docs/faults.md): plain floats, a few multiply-adds per tick
-                axis.i2t += (i * i - axis.i2t) * axis.i2t_gain
-                if axis.i2t > axis.i2t_limit:
+                i2t = axis.i2t
+                axis.i2t = i2t = i2t + (i * i - i2t) * axis.i2t_gain
+                if i2t > axis.i2t_limit:
                     self._protection_fault(axis, "coil I2t",
                                            f"rms current {math.sqrt(axis.i2t):.3f} A over the rating "
                                            f"{math.sqrt(axis.i2t_limit):.3f} A")
-                if axis.enabled:
-                    inn = est.innovation
-                    di = i - axis.last_i
-                    miss = inn * inn > axis.mc_miss + axis.mc_slew * di * di
-                    axis.mc += ((1.0 if miss else 0.0) - axis.mc) * axis.mc_gain
-                    if axis.mc > axis.mc_limit:
-                        self._protection_fault(axis, "model inconsistent",
-                                               f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
-                                               f"sigma in {axis.mc * 100:.0f} % of recent ticks: "
-                                               "stuck, disconnected or mis-wired")
-                    vel = est.velocity
-                    if not -axis.v_max <= vel <= axis.v_max:
-                        self._protection_fault(axis, "over-speed",
-                                               f"|v| = {abs(vel) * 1e3:.1f} mm/s > {axis.v_max * 1e3:g} mm/s")
-                    if v == axis.last_v and i == axis.last_i:
-                        axis.frozen_n += 1
-                        if axis.frozen_n >= axis.frozen_ticks:
-                            self._protection_fault(axis, "frozen reading",
-                                                   f"v and i unchanged for {axis.frozen_n} ticks")
-                    else:
-                        axis.frozen_n = 0
+                if axis.enabled:               # (not if a trip earlier in this tick disabled it)
+                    self._check_model(axis, est, v, i)
                 axis.last_v, axis.last_i = v, i
             if not axis.x_low <= xhat <= axis.x_high:
                 self._position_fault(axis, xhat)
@@ -396,6 +389,63 @@ class Controller:
             dev.write(commands)
         self.telemetry.push()
         self.n += 1
+
+    def _accumulate_rest(self, axis: Axis, v: float, i: float) -> None:
+        """Disabled: sum the readings over windows (the converters' offsets, and whether the
+        stage is at rest; see :meth:`Axis.at_rest`)."""
+        axis.off_n += 1
+        axis.off_v += v
+        axis.off_i += i
+        axis.off_v2 += v * v
+        if axis.off_n >= axis.window_ticks:
+            axis.window = (axis.off_n, axis.off_v, axis.off_i, axis.off_v2)
+            axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
+
+    def _check_model(self, axis: Axis, est, v: float, i: float) -> None:
+        """The enabled axis's model-consistency, over-speed and frozen-reading checks."""
+        inn = est.innovation
+        di = i - axis.last_i
+        miss = inn * inn > axis.mc_miss + axis.mc_slew * di * di
+        mc = axis.mc
+        axis.mc = mc = mc + ((1.0 if miss else 0.0) - mc) * axis.mc_gain
+        if mc > axis.mc_limit:
+            self._protection_fault(axis, "model inconsistent",
+                                   f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
+                                   f"sigma in {axis.mc * 100:.0f} % of recent ticks: "
+                                   "stuck, disconnected or mis-wired")
+        vel = est.velocity
+        v_max = axis.v_max
+        if not -v_max <= vel <= v_max:
+            self._protection_fault(axis, "over-speed",
+                                   f"|v| = {abs(vel) * 1e3:.1f} mm/s > {v_max * 1e3:g} mm/s")
+        if v == axis.last_v and i == axis.last_i:
+            axis.frozen_n += 1
+            if axis.frozen_n >= axis.frozen_ticks:
+                self._protection_fault(axis, "frozen reading",
+                                       f"v and i unchanged for {axis.frozen_n} ticks")
+        else:
+            axis.frozen_n = 0
+
+    def _sample_interval(self, sampled_at: float) -> None:
+        """Tell the estimators of host-sampled axes how long it has been since the last sample.
+
+        With absolute deadlines a late tick is followed by short ones while the loop catches
+        up; the model must step over the time that really passed, or it drifts (issue 8).
+        Within half a microsecond of dt every estimator is left at (or put back to) its
+        nominal step, so an on-time loop pays one subtraction per tick.
+        """
+        prev, self._sampled_at = self._sampled_at, sampled_at
+        if prev is None:
+            return
+        h = sampled_at - prev
+        nominal = -0.5e-6 < h - self.dt < 0.5e-6
+        if nominal and not self._off_nominal:
+            return
+        self._off_nominal = not nominal
+        for axis in self._host_sampled:
+            setter = getattr(axis.est, "set_interval", None)
+            if setter is not None:
+                setter(self.dt if nominal else h)
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
         cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")

@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
+from .clock import OverrunMonitor, RealClock, SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
 from .telemetry import Telemetry
@@ -41,6 +41,9 @@ DEFAULT_SCAN = "hold"
 
 class DevicePacedClock:
     """Real time paced by a device's own sample clock (a board streaming one frame per tick).
+
+    The samples are taken on the board's clock, one nominal period apart however late the
+    host comes for them, so the estimators keep their nominal dt (no ``woke_at``).
 
     Such a device's ``read()`` blocks until its next frame, so that read *is*
     the wait. Sleeping to host deadlines as well would make two free-running
@@ -135,13 +138,23 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
         telemetry.start()
         clock.start()
+        realtime = clock.realtime
+        # host deadlines: a late tick reads its (host-polled) converters late, and the
+        # estimators are told when (Controller.tick); a device-paced clock's samples are not late
+        host_timed = isinstance(clock, RealClock)
+        supervisor = controller.supervisor
+        sampled_at = None
         n = 0
         while n < stop_at:
-            late = clock.wait(n)
-            lost_rate = monitor.observe(n, late)
-            if lost_rate and not controller.faults:
-                controller.trip("all", "loop overrun", lost_rate)
-            if enabled_at is None and n >= settle and not controller.faults:
+            if realtime:
+                # (virtual time: every tick is on time; nothing to wait for, no overrun to count)
+                late = clock.wait(n)
+                lost_rate = monitor.observe(n, late)
+                if lost_rate and not supervisor.faults:
+                    controller.trip("all", "loop overrun", lost_rate)
+                if host_timed:
+                    sampled_at = clock.woke_at
+            if enabled_at is None and n >= settle and not supervisor.faults:
                 at_rest = controller.at_rest()
                 if at_rest or n >= settle + rest_wait:
                     if not at_rest:
@@ -155,9 +168,9 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                         controller.set_excitation(name, lambda t, f=f, t0=controller.t: f(t - t0))
                     enabled_at = n
                     total = stop_at = n + scan_ticks
-            controller.tick()
+            controller.tick(sampled_at)
             n += 1
-            if controller.faults and not faulted:
+            if supervisor.faults and not faulted:
                 faulted = True
                 stop_at = min(stop_at, n + int(AFTER_FAULT_S / dt)) if enabled_at is not None else n
             if progress is not None and not n & 1023:
