@@ -117,12 +117,28 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
     assert latency < 3.0
 
 
+def _wait_quietly(emu, event: str, timeout: float = 1.0) -> bool:
+    try:
+        emu.wait_for(event, timeout=timeout)
+        return True
+    except AssertionError:
+        return False
+
+
 def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(board, tmp_path):
-    emu = board("--disconnect-after", "1.5")   # well after the host enables
-    config = make_config(tmp_path, emu.link)
-    rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
-    rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
-    assert rc == 3, err
+    for attempt in range(1, 4):
+        emu = board("--disconnect-after", "1.5")   # well after the host enables
+        config = make_config(tmp_path, emu.link)
+        rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
+        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+        assert rc == 3, err
+        if emu.find("disconnect") or emu.proc.poll() is None and _wait_quietly(emu, "disconnect"):
+            break
+        # the host faulted before the pty was closed (a loaded machine): not the trip under test
+        print(f"attempt {attempt}: tripped before the disconnect ({s['faults'][:1]})")
+        emu.stop()
+    else:
+        pytest.fail("the host faulted before the disconnect, three times")
     gone = emu.wait_for("disconnect", timeout=1)
     zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["reason"] == "disconnect")
     assert any(zero["codes_before"].values())

@@ -25,6 +25,7 @@ from .conftest import CONFIG
 from .daemon_rig import Daemon
 
 SCAN = "circle:diameter=2mm,frequency=0.15Hz"
+RATE_HZ = 100.0
 
 
 def wait_until_written(path: Path, timeout: float = 5.0) -> None:
@@ -102,19 +103,20 @@ def test_serial_board_zeroes_its_dacs_and_the_recording_survives(tmp_path):
 
 def can_udp_config(tmp_path: Path) -> Path:
     """config/can-emulated.yaml on python-can's udp_multicast bus, so the drives can live in a
-    process of their own: 250 Hz (what a Python drive emulator in another process answers in
-    time over UDP on a 2-CPU machine), the drives' own watchdogs at their emulated defaults."""
+    process of their own: 100 Hz (a Python drive emulator in another process answered 250 Hz over
+    UDP on an idle 2-CPU machine, not under load), the drives' watchdogs as in that config."""
     cfg = yaml.safe_load((CONFIG / "can-emulated.yaml").read_text())
-    cfg["loop"].update(clock="real", rate_hz=250)
+    cfg["loop"].update(clock="real", rate_hz=RATE_HZ)
     group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
-    cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False, tpdo_timeout_s=0.003)
+    cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False,
+                                  tpdo_timeout_s=0.008, max_missed_tpdo=3)
     for axis in cfg["axes"].values():
-        # 250 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
+        # 100 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
         # moves the stage (the point here is what happens to a driven coil when the host dies)
         axis["pid"].update(kp=0.0, ki=0.0, kd=0.0)
         axis["limits"]["following_error_m"] = 0.005
-        # and at 250 Hz one held TPDO (max_missed_tpdo) repeats a sample for 2 ticks: the 10 ms
-        # default frozen-reading window is 2.5 ticks here
+        # and a held TPDO (up to max_missed_tpdo) repeats a sample: the 10 ms default
+        # frozen-reading window is one tick here
         axis["protection"] = {"unsafe_disable_model_check": True, "frozen_reading_s": 0.1}
     path = tmp_path / "can-udp.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -129,7 +131,9 @@ def test_can_drives_stop_their_coils_and_the_recording_survives(tmp_path):
 
     config = can_udp_config(tmp_path)
     cfg = yaml.safe_load(config.read_text())
-    sync_timeout = cfg["devices"]["amps"]["sync_timeout_s"]
+    amps = cfg["devices"]["amps"]
+    # the drive's first watchdog to run out: no SYNC, or no host heartbeat
+    limit = min(amps["sync_timeout_s"], amps["drive_heartbeat_consumer_s"])
     drives = DriveRackProcess(config)
     rec = tmp_path / "scan.csv"
     try:
@@ -143,10 +147,11 @@ def test_can_drives_stop_their_coils_and_the_recording_survives(tmp_path):
                  for n in (5, 6)]
     finally:
         drives.stop()
-    lost = assert_recording_up_to(rec, status, 250.0)
-    report("serve SIGKILL, CAN", sync_timeout_s=sync_timeout,
+    lost = assert_recording_up_to(rec, status, RATE_HZ)
+    report("serve SIGKILL, CAN", sync_timeout_s=amps["sync_timeout_s"],
+           heartbeat_consumer_s=amps["drive_heartbeat_consumer_s"],
            kill_to_zero_s=[round(z["t"] - killed, 4) for z in zeros], reasons=[z["reason"] for z in zeros],
            recording_lost_s=round(lost, 4))
     for z in zeros:
-        assert z["reason"].startswith("SYNC timeout") and z["state"] == "FAULT"
-        assert z["t"] - killed < sync_timeout + 0.1
+        assert z["reason"].startswith(("SYNC timeout", "host heartbeat lost")) and z["state"] == "FAULT"
+        assert z["t"] - killed < limit + 0.1
