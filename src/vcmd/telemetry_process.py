@@ -31,7 +31,9 @@ import numpy as np
 from .errors import RecordingError
 from .telemetry import AxisStats, Telemetry
 
-_CTL = struct.Struct("qq")          # head, tail: the only words the two processes both touch
+#: the only words the two processes both touch: head (the loop's), tail (the writer's), and
+#: fsync requests (the loop's: a count, so that none is lost between two drains)
+_CTL = struct.Struct("qqq")
 _POLL_S = 0.005
 
 
@@ -45,8 +47,10 @@ class ProcessTelemetry(Telemetry):
         self.buf = self._shm.buf[_CTL.size:]
         self._ctl = self._shm.buf[:_CTL.size]
         self._view = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=self.buf)
-        _CTL.pack_into(self._ctl, 0, 0, 0)
+        _CTL.pack_into(self._ctl, 0, 0, 0, 0)
         self._tail_seen = 0
+        self._fsync_requests = 0
+        self.fsyncs = 0                            # what the writer did, known after stop()
         self._conn = None
         self._proc = None
         self._pending_path: str | None = None
@@ -115,6 +119,11 @@ class ProcessTelemetry(Telemetry):
     def drain(self, max_rows: int | None = None) -> int:
         return 0                                  # the writer process drains
 
+    def flush_soon(self) -> None:
+        """A fault: the writer process fsyncs the recording on its next drain (one store, no wait)."""
+        self._fsync_requests += 1
+        struct.pack_into("q", self._ctl, 16, self._fsync_requests)
+
     def stop(self) -> None:
         """Let the writer drain everything, collect its statistics, release the shared ring."""
         if self._proc is not None:
@@ -122,6 +131,7 @@ class ProcessTelemetry(Telemetry):
                 reply = self._send({"cmd": "stop"})
                 self.rows_recorded = reply["rows"]
                 self.write_error = reply.get("write_error")
+                self.fsyncs = reply.get("fsyncs", 0)
                 for axis, values in reply["stats"].items():
                     st = AxisStats()
                     st.__dict__.update(values)
@@ -156,6 +166,19 @@ class _SharedRing(Telemetry):
         self._ctl = shm.buf[:_CTL.size]
         self.buf = shm.buf[_CTL.size:]
         self._view = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=self.buf)
+        self._fsync_seen = 0
+        self.fsyncs = 0                            # done, reported at stop
+
+    def drain(self, max_rows: int | None = None) -> int:
+        requests = _CTL.unpack_from(self._ctl, 0)[2]
+        if requests != self._fsync_seen:          # the loop latched a fault: fsync what follows
+            self._fsync_seen = requests
+            self._fsync = True
+        pending = self._fsync
+        n = super().drain(max_rows)
+        if pending and not self._fsync:
+            self.fsyncs += 1
+        return n
 
     @property
     def head(self) -> int:
@@ -227,7 +250,7 @@ def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int)
             if request["cmd"] == "stop":
                 ring.record_to(None)
                 reply({"stats": {a: vars(s) for a, s in ring.stats.items()}, "rows": ring.rows_recorded,
-                       "write_error": ring.write_error})
+                       "write_error": ring.write_error, "fsyncs": ring.fsyncs})
                 return 0
             try:
                 ring.record_to(request.get("path"))
