@@ -109,6 +109,10 @@ class LimitsConfig:
         low, high = self.position_m
         if not low < high:
             raise ConfigError(f"lower limit {low:g} must be below upper limit {high:g}", path="position_m")
+        if self.following_error_m >= high - low:
+            # the estimate leaves the position limits before it could trip: off in effect
+            raise ConfigError(f"must be below the width of position_m ({high - low:g} m), or it can never "
+                              f"trip (got {self.following_error_m:g})", path="following_error_m")
 
 
 @dataclass(frozen=True)
