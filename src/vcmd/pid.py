@@ -49,15 +49,17 @@ class PID:
     def update(self, setpoint: float, measurement: float, low: float = -math.inf,
                high: float = math.inf, setpoint_rate: float = 0.0) -> float:
         """One tick. ``low``/``high`` bound the PID's own share of the output."""
+        dt = self.dt
         error = setpoint - measurement
-        self.p = self.kp * error
+        self.p = p = self.kp * error
         lim = self.integral_limit
-        integral = self.i + self.ki * error * self.dt
+        integral = self.i + self.ki * error * dt
         integral = lim if integral > lim else (-lim if integral < -lim else integral)
         integral = high if integral > high else (low if integral < low else integral)
         self.i = integral
-        d_raw = self.kd * (setpoint_rate - (measurement - self._last) / self.dt)
-        self.d += self._beta * (d_raw - self.d)
+        d_raw = self.kd * (setpoint_rate - (measurement - self._last) / dt)
+        d = self.d
+        self.d = d = d + self._beta * (d_raw - d)
         self._last = measurement
-        out = self.p + self.i + self.d
+        out = p + integral + d
         return high if out > high else (low if out < low else out)

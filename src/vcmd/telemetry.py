@@ -116,6 +116,7 @@ class Telemetry:
         #: rows per drain: small in real time, so the writer holds the GIL only briefly
         self.chunk_rows = 4096
         self._pack = struct.Struct(f"{self.width}d").pack_into
+        self._row_bytes = 8 * self.width
         self._fsync = False                # set by flush_soon(): the next drain fsyncs the file
 
     # -- recording -----------------------------------------------------------------------------
@@ -151,7 +152,7 @@ class Telemetry:
                 return
             while head - self.tail >= self.capacity:
                 time.sleep(0.0005)
-        self._pack(self.buf, (head % self.capacity) * self.width * 8, *self.row)
+        self._pack(self.buf, (head % self.capacity) * self._row_bytes, *self.row)
         self.head = head + 1
 
     # -- consumer side (the writer thread) -----------------------------------------------------

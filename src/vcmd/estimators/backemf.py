@@ -36,6 +36,11 @@ class BackEmfEstimator:
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         self.v_offset, self.i_offset = voltage_v, current_a
 
+    def set_interval(self, h: float) -> None:
+        """Integrate the next samples over ``h`` s instead of dt (a late tick's sample is late;
+        see :meth:`KalmanEstimator.set_interval`)."""
+        self.dt = h
+
     def update(self, v: float, i: float) -> float:
         if not self.started:
             self.reset(v, i)
