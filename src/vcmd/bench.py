@@ -174,7 +174,7 @@ def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
         clock.start()
         for k in range(n):
             late[k] = clock.wait(k)
-            controller.tick()
+            controller.tick(clock.woke_at)         # as vcmd run does on host deadlines
         bare_clock = RealClock(dt, config.loop.realtime.spin_s)
         bare = np.empty(n)
         bare_clock.start()
