@@ -105,19 +105,26 @@ def test_on_time_sample_times_change_nothing(write_config):
 
 
 def test_late_ticks_are_estimated_over_their_true_interval(write_config):
-    """15 ms of ticks 30 us late each, then the catch-up: the estimate stays within a few um
-    when the estimator is told the sample times; on the nominal dt it is off by far more."""
+    """15 ms of ticks 30 us late each, then the catch-up 20 us apart: told the sample times, the
+    estimate stays within a fraction of a micrometre; on the nominal dt it is off by tens.
+
+    Afterwards both settle back within a few um: the reference is still evaluated on the
+    nominal grid (t = n dt), so the catch-up is a stretch of reference played 5 times too
+    fast, which the loop follows with a fast current swing.
+    """
     cfg = _config(write_config)
     intervals = _overload(150, 30e-6, 20e-6)
     assert sum(intervals) == pytest.approx(len(intervals) * DT, abs=1e-9)   # back on the grid
-    baseline, _ = _run(cfg, [], tell_estimator=True)
     told, ctl = _run(cfg, intervals, tell_estimator=True)
     nominal, _ = _run(cfg, intervals, tell_estimator=False)
     assert not ctl.faults
-    print(f"max |xhat - x|: on time {baseline.max() * 1e6:.2f} um, late ticks told "
-          f"{told.max() * 1e6:.2f} um, late ticks on the nominal dt {nominal.max() * 1e6:.2f} um")
-    assert told.max() < 2.0 * baseline.max() + 1e-6
-    assert nominal.max() > 5.0 * told.max()
+    during = len(intervals)
+    print(f"max |xhat - x| during the overload and catch-up: told {told[:during].max() * 1e6:.2f} um, "
+          f"nominal dt {nominal[:during].max() * 1e6:.2f} um; after it: told "
+          f"{told[during:].max() * 1e6:.2f} um, nominal dt {nominal[during:].max() * 1e6:.2f} um")
+    assert told[:during].max() < 0.5e-6
+    assert nominal[:during].max() > 10e-6
+    assert told[during:].max() < 3e-6
     # the off-nominal steps are cached by the microsecond: a late step, a catch-up step, the last
     assert len(ctl.by_name["x"].est._steps) <= 3
 
