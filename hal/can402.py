@@ -204,6 +204,9 @@ class Can402Driver(Driver):
         self._sync_msg = can.Message(arbitration_id=_SYNC_COB, data=b"", is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=0x700 + o.host_node_id, data=b"\x05", is_extended_id=False)
         self._enable_cycles = max(1, int(math.ceil(o.enable_timeout_s / dt)))
+        # A real drive samples when our SYNC reaches it, so a late tick is a late sample; the
+        # emulated drives advance their plant exactly one period per SYNC, whenever it comes.
+        self.samples_when_read = not o.emulate
         self.counters = {"syncs": 0, "late_tpdo": 0, "error_frames": 0, "send_failures": 0}
 
     # -- the driver contract ---------------------------------------------------------------------
