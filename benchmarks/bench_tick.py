@@ -23,7 +23,6 @@ import numpy as np
 
 from vcmd import config
 from vcmd.controller import Controller, build_devices
-from vcmd.estimators.kalman import design
 from vcmd.telemetry import Telemetry
 from vcmd.trajectory import parse_scan
 

@@ -505,7 +505,6 @@ def step(x: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stage
     starts = [(stage.natural_frequency_rad_s, stage.damping_ratio)]
     if ld:
         starts.insert(0, (ld["natural_frequency_rad_s"], ld["damping_ratio"]))
-    k_gain = dx_guess / di_step
 
     def columns_for(drv):
         def columns(theta):
