@@ -129,10 +129,17 @@ class ProtectionConfig:
                                   doc="time constant of the exponential average of misses")
     model_check_fraction: float = bounds(ge=0.2, le=0.95, default=0.6,
                                          doc="trip when that average exceeds this fraction of ticks")
-    model_check_inductance_error: float = bounds(ge=0, le=1, default=0.25,
-                                                 doc="allowance, as a fraction of the L di term, for what "
-                                                     "the sampled model misses while the current slews "
-                                                     "(measured: 12-16 % on the simulator)")
+    model_check_inductance_error: float | None = bounds(
+        ge=0, le=1, default=None,
+        doc="allowance, as a fraction of the L di term, for what the sampled model misses while the "
+            "current slews; default 0.25 at 5 kHz and above (measured 12-16 % at 10 kHz), 0.5 below "
+            "(hard starts at 1 and 2 kHz tripped 0.25)")
+
+    def inductance_error(self, rate_hz: float) -> float:
+        """``model_check_inductance_error``, or its default for this loop rate."""
+        if self.model_check_inductance_error is not None:
+            return self.model_check_inductance_error
+        return 0.25 if rate_hz >= 5000.0 else 0.5
     rated_current_a: float | None = bounds(gt=0, le=1e3, default=None,
                                            doc="the coil's continuous rating, for I2t; default: limits.current_a")
     thermal_time_constant_s: float = bounds(gt=0, le=3600, default=30.0,

@@ -110,7 +110,7 @@ class Axis:
         self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
         # while the current slews the innovation carries a fixed share of the L di term (12-16 %
         # on the simulator, step and Lissajous starts): widen the miss threshold by that much
-        slew = pr.model_check_sigma * pr.model_check_inductance_error * cfg.coil.inductance_h \
+        slew = pr.model_check_sigma * pr.inductance_error(1.0 / dt) * cfg.coil.inductance_h \
             / cfg.coil.force_constant_n_per_a
         self.mc_slew = slew * slew
         self.mc_limit = inf if pr.unsafe_disable_model_check or not var else pr.model_check_fraction
