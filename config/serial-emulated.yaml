@@ -16,9 +16,9 @@
 loop:
   rate_hz: 2000             # the board streams at this rate. The host needs ~70 us of each 500 us tick.
                             # Measured on the idle 2-CPU dev VM, loop on CPU 0, emulator on CPU 1:
-                            # 2 kHz with no overruns in 4 runs of 6 (10-15 in the others), 2.5 kHz 8-11,
-                            # 3 kHz 3, 4 kHz 54, 5 kHz 2620; all within 0.4 um RMS. A bare 2 kHz loop
-                            # misses 1-17 periods per 10 s there: the overruns are the machine's.
+                            # 2 kHz with no overruns in 6 runs of 20 (most 1-15, worst 178), 2.5 kHz
+                            # 8-11, 3 kHz 3, 4 kHz 54, 5 kHz 2620; all within 0.4 um RMS. A bare 2 kHz
+                            # loop misses 0-17 periods per 10 s there: the overruns are the machine's.
   settle_s: 0.05            # held disabled at start while the converters' offsets are averaged
   realtime:
     cpus: [0]               # the loop on CPU 0 and the emulator on CPU 1 (its --cpu 1): sharing
