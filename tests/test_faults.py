@@ -189,17 +189,13 @@ def test_a_driver_timeout_is_one_fault_per_axis_it_serves(tmp_path):
     assert_safe_from(result.faults[0].tick, rec, result)
 
 
-def test_a_fault_has_the_recording_fsynced(tmp_path, monkeypatch):
-    """Nothing lost: the writer fsyncs the recording once a fault is latched (not before)."""
-    import vcmd.telemetry as telemetry
-
-    synced = []
-    monkeypatch.setattr(telemetry.os, "fsync", synced.append)
+def test_a_fault_has_the_recording_fsynced(tmp_path):
+    """Nothing lost: the writer process fsyncs the recording once a fault is latched (not before)."""
     cfg = config.loads(SMALL_XY)
-    run_job(cfg, resolve_scan(cfg, SCAN, 0.3), record=str(tmp_path / "ok.csv"))
-    assert synced == []                           # a healthy run never waits on the disk
-    run_faulted(faulted_config("open_coil", "x"), tmp_path, duration=0.3)
-    assert len(synced) >= 1
+    healthy = run_job(cfg, resolve_scan(cfg, SCAN, 0.3), record=str(tmp_path / "ok.csv"))
+    assert healthy.summary["recording_fsyncs"] == 0          # a healthy run never waits on the disk
+    result, _ = run_faulted(faulted_config("open_coil", "x"), tmp_path, duration=0.3)
+    assert result.summary["recording_fsyncs"] >= 1
 
 
 @pytest.mark.parametrize("scan", ["step:amplitude=0.4mm", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms",

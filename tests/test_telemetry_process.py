@@ -36,3 +36,45 @@ def test_a_fault_has_the_writer_process_fsync_the_recording(tmp_path):
     telemetry, rec = run_writer(tmp_path, "fault.csv", fault=True)
     assert len(rec.data) == 1000
     assert telemetry.fsyncs == 1
+
+
+def test_a_sigkilled_virtual_time_job_keeps_its_recording(tmp_path):
+    """The job is killed mid-run; the orphaned writer still writes what the loop had pushed."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import CONFIG, ROOT
+
+    path = tmp_path / "killed.csv"
+    script = ("import sys\n"
+              "from vcmd import config\n"
+              "from vcmd.job import resolve_scan, run_job\n"
+              f"cfg = config.load({str(CONFIG / 'sim-xy.yaml')!r})\n"
+              "def progress(done, total):\n"
+              "    print(done, flush=True)\n"
+              f"run_job(cfg, resolve_scan(cfg, 'circle:diameter=2mm,frequency=0.15Hz', 60.0), record={str(path)!r},"
+              " progress=progress)\n")
+    job = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    reached = 0.0
+    for line in job.stdout:                      # the loop's own account of how far it got
+        reached = float(line)
+        if reached > 3.0:
+            break
+    job.send_signal(signal.SIGKILL)
+    job.wait(5)
+    deadline = time.monotonic() + 10
+    size = -1
+    while time.monotonic() < deadline:           # the writer drains the ring, closes, exits
+        time.sleep(0.3)
+        if path.stat().st_size == size:
+            break
+        size = path.stat().st_size
+    rec = recording.read(path)
+    t = rec.find("t", None)
+    print(f"\nSIGKILL at loop time >= {reached:.3f} s: recording ends at {t[-1]:.4f} s, {len(t)} rows")
+    assert t[0] == 0.0 and (abs(t[1:] - t[:-1] - 1e-4) < 1e-9).all()   # no gap, no repeat
+    # nothing the loop had pushed is lost (the promise is "at most the last second"): every tick
+    # before the progress call that printed ``reached`` is in the file
+    assert t[-1] >= reached - 2e-4

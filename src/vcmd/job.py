@@ -105,8 +105,16 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     dt = config.dt
     devices = build_devices(config)
     rows = int(config.telemetry.ring_s / dt)
-    # real time: the writer in its own process, off the loop's interpreter lock
-    telemetry = Telemetry(list(config.axes), rows, lossless=True) if virtual else ProcessTelemetry(list(config.axes), rows)
+    # A recording is written by a process of its own, off the loop's interpreter lock, which
+    # outlives a SIGKILLed job and drains what the loop had pushed. In virtual time it is
+    # lossless (the loop waits for it); without a recording a thread keeps the statistics.
+    axes = list(config.axes)
+    if not virtual:
+        telemetry = ProcessTelemetry(axes, rows)
+    elif record is not None:
+        telemetry = ProcessTelemetry(axes, rows, lossless=True)
+    else:
+        telemetry = Telemetry(axes, rows, lossless=True)
     controller = Controller(config, devices, telemetry)
     paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
     clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
@@ -212,6 +220,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         "telemetry_dropped_rows": telemetry.dropped,
         "recording": record,
         "recorded_rows": telemetry.rows_recorded,
+        "recording_fsyncs": getattr(telemetry, "fsyncs", 0),   # one after each fault: kept on disk
         "recording_error": telemetry.write_error,
         "faults": [f.as_dict() for f in controller.faults],
         "devices": {name: dev.status() for name, dev in devices.items()},

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 from multiprocessing import shared_memory
 from typing import Sequence
 
@@ -40,8 +41,10 @@ _POLL_S = 0.005
 class ProcessTelemetry(Telemetry):
     """A :class:`Telemetry` whose ring is shared memory and whose writer is a child process."""
 
-    def __init__(self, axes: Sequence[str], capacity_rows: int):
-        super().__init__(axes, capacity_rows, lossless=False)
+    def __init__(self, axes: Sequence[str], capacity_rows: int, *, lossless: bool = False):
+        # lossless (virtual time): a full ring makes the loop wait for the writer, as the
+        # thread writer's does; otherwise (real time) a row that finds it full is counted lost
+        super().__init__(axes, capacity_rows, lossless=lossless)
         size = _CTL.size + 8 * self.width * self.capacity
         self._shm = shared_memory.SharedMemory(create=True, size=size)
         self.buf = self._shm.buf[_CTL.size:]
@@ -65,16 +68,32 @@ class ProcessTelemetry(Telemetry):
         pass
 
     def push(self) -> None:
-        """Copy ``self.row`` into the shared ring and publish the new head. Never blocks."""
+        """Copy ``self.row`` into the shared ring and publish the new head.
+
+        Never blocks unless ``lossless``; then it waits for the writer, and stops waiting
+        (counting the row lost) only if the writer process is gone.
+        """
         head = self.head
         if head - self._tail_seen >= self.capacity:
             self._tail_seen = self.tail
-            if head - self._tail_seen >= self.capacity:
+            if head - self._tail_seen >= self.capacity and not self._wait_for_room(head):
                 self.dropped += 1
                 return
         self._pack(self.buf, (head % self.capacity) * self.width * 8, *self.row)
         self.head = head + 1
         struct.pack_into("q", self._ctl, 0, head + 1)
+
+    def _wait_for_room(self, head: int) -> bool:
+        if not self.lossless:
+            return False
+        while True:
+            time.sleep(0.0002)
+            self._tail_seen = self.tail
+            if head - self._tail_seen < self.capacity:
+                return True
+            if self._proc is None or self._proc.poll() is not None:
+                self.lossless = False            # nobody drains any more: do not wait for ever
+                return False
 
     # -- the writer process --------------------------------------------------------------------
     def start(self) -> None:
