@@ -12,8 +12,8 @@ import math
 from datetime import datetime, timezone
 
 from ..errors import VcmdError
+from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable
 
-EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 3, 130
 TESTS = ("electrical", "step", "sweep")
 
 
@@ -55,14 +55,6 @@ def _check_mass(test: str, mass_kg: float | None) -> None:
         raise VcmdError(f"--mass-kg must be a positive number of kilograms, got {mass_kg}")
 
 
-def _check_writable(path: str, what: str) -> None:
-    try:
-        with open(path, "a", encoding="utf-8"):
-            pass
-    except OSError as err:
-        raise VcmdError(f"cannot write {what} {path}: {err.strerror}") from None
-
-
 def cmd_identify(args) -> int:
     from .. import config as cfgmod
     from .. import identify, recording
@@ -71,7 +63,7 @@ def cmd_identify(args) -> int:
     _check_mass(args.test, args.mass_kg)
     rec = recording.read(args.recording)
     axis = _axis_name(cfg, rec.axes(), args.axis)
-    _check_writable(args.output, "the result")
+    check_writable(args.output, "the result")
     result = identify.from_recording(rec, axis if rec.axes() else None, args.test, cfg.axes[axis],
                                      mass_kg=args.mass_kg)
     write_result(args.output, result, axis=axis, source=args.recording)
@@ -100,8 +92,8 @@ def run_live(args, cfg) -> int:
         raise VcmdError(f"--duration must be a positive number of seconds, got {duration}")
     record = args.record or f"identify-{axis}-{test}.csv"
     output = args.output or f"identify-{axis}-{test}.yaml"
-    _check_writable(record, "the recording")
-    _check_writable(output, "the result")
+    check_writable(record, "the recording")
+    check_writable(output, "the result")
     print(f"vcmd run --identify {test}: axis {axis} open loop, {plan.description}, {duration:.3g} s")
     bar = Progress("vcmd run", unit="s")
     try:

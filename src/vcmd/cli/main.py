@@ -17,8 +17,8 @@ import signal
 import sys
 
 from ..errors import VcmdError
+from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable
 
-EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
 #: ``add_parser(subparsers)`` that sets ``func`` through ``set_defaults``
@@ -142,7 +142,7 @@ def cmd_run(args) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise VcmdError(f"--duration must be a positive number of seconds, got {args.duration}")
     scan = resolve_scan(cfg, args.scan, args.duration)
-    _check_writable(args.record)
+    check_writable(args.record, "the recording")
     bar = Progress("vcmd run", unit="s")
     # SIGTERM and SIGHUP end the job the way Ctrl-C does: outputs zeroed, recording flushed
     previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
@@ -165,16 +165,6 @@ def cmd_run(args) -> int:
 
 def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
-
-
-def _check_writable(path: str | None) -> None:
-    if not path:
-        return
-    try:
-        with open(path, "a", encoding="ascii"):
-            pass
-    except OSError as err:
-        raise VcmdError(f"cannot write the recording {path}: {err.strerror}") from None
 
 
 def _finite_or_null(obj):
@@ -245,7 +235,7 @@ def cmd_estimate(args) -> int:
         axis = rec.select_axis(None) or (list(cfg.axes)[0] if len(cfg.axes) == 1 else None)
         if axis is None:
             raise VcmdError(f"the config has axes {', '.join(cfg.axes)}: choose one with --axis")
-    _check_writable(args.output)
+    check_writable(args.output, "the estimate")
     bar = Progress("vcmd estimate", unit="samples")
     try:
         t, x, _ = estimate(cfg, rec, axis, progress=bar)
