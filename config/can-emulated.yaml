@@ -31,10 +31,11 @@ devices:
     target_current: {index: 0x2102, subindex: 0, type: int32, scale_a_per_count: 1.0e-06}
     current_limit_a: 2.0
     # In lockstep the host waits for the drive, not for a deadline: a generous TPDO wait keeps a
-    # busy machine from looking like a late drive. The watchdogs (wall clock) are ten times
-    # looser than on the bench for the same reason: a CI machine may stall the loop for 50 ms.
-    # A silent drive holds the host for max_missed_tpdo + 1 TPDO waits (0.2 s); the other drives'
-    # SYNC watchdog must outlast that, or it fires first and hides which drive went quiet.
+    # busy machine from looking like a late drive. The watchdogs (wall clock) are much looser
+    # than on the bench (config/can-bench.yaml) for the same reason: a CI machine may stall the
+    # loop for 50 ms. While a drive is silent each tick waits tpdo_timeout_s for its TPDO, so the
+    # other drives see a SYNC only every 0.1 s: their SYNC watchdog must stay well above that, or
+    # it fires first and hides which drive went quiet.
     tpdo_timeout_s: 0.1
     sync_timeout_s: 0.3
     drive_heartbeat_consumer_s: 0.2

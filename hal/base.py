@@ -48,7 +48,7 @@ class Driver(ABC):
     #: sample is a late sample (a DAQ polled by the host). False for a device that samples on
     #: its own clock: the simulator, whose plant advances one period per read whatever the
     #: wall clock says, and a board streaming frames (``paces_loop``).
-    samples_when_read: ClassVar[bool] = True
+    samples_when_read: bool = True          # a class default; a driver may set it per instance
 
     @dataclass(frozen=True)
     class Options:

@@ -587,18 +587,25 @@ def watch(rack: DriveRack, emit, stop: threading.Event, period_s: float = 0.0005
     a test can see a drive stop its coil by itself when the host is gone.
     """
     driving = {d.node_id: False for d in rack.drives}
+    faults_before = {d.node_id: 0 for d in rack.drives}     # the drive's faults when its coil was driven
+    last_sync = {d.node_id: None for d in rack.drives}      # kept here: a SYNC timeout clears the drive's
     while not stop.wait(period_s):
         for d in rack.drives:
             with d.lock:
                 command, state, faults = d.coil_command_a, d.state, list(d.faults)
+                if d.last_sync is not None:
+                    last_sync[d.node_id] = d.last_sync
             if command != 0.0 and not driving[d.node_id]:
                 driving[d.node_id] = True
+                faults_before[d.node_id] = len(faults)
                 emit("coil_driven", node_id=d.node_id, state=state)
             elif command == 0.0 and driving[d.node_id]:
                 driving[d.node_id] = False
+                new = faults[faults_before[d.node_id]:]
+                synced = last_sync[d.node_id]
                 emit("coil_zero", node_id=d.node_id, state=state,
-                     reason=faults[-1] if faults else "target zero or disabled by the host",
-                     since_last_sync_s=None if d.last_sync is None else time.monotonic() - d.last_sync)
+                     reason="; ".join(new) if new else "target zero or disabled by the host",
+                     since_last_sync_s=None if synced is None else time.monotonic() - synced)
 
 
 def _parser():
@@ -637,6 +644,9 @@ def main(argv: list[str] | None = None) -> int:
     if o.interface == "virtual":
         raise SystemExit("can402_drive: a virtual bus lives inside one process; give the device an "
                          "inter-process interface (udp_multicast, socketcan)")
+    if o.emulate:
+        raise SystemExit(f"can402_drive: {args.config} has emulate: true, so vcmd would start drives of its "
+                         "own with the same node ids on the bus; set emulate: false to use these")
     rack = DriveRack.build(dict(o.nodes), o.emulation, cfg.dt, interface=o.interface, channel=o.channel,
                            bitrate=o.bitrate)
     emit = _emitter(sys.stdout)

@@ -582,8 +582,10 @@ def main(argv: list[str] | None = None) -> int:
         plant, wiring, link_default = _load(args.config)
     except (VcmdError, OSError) as err:
         raise SystemExit(f"serial_board: {err}") from None
-    faults = Faults(args.corrupt_rate, args.drop_rate, args.stall_after, args.disconnect_after,
-                    args.garble_after, args.protocol_version, args.noise_v, args.noise_i, args.seed)
+    faults = Faults(corrupt_rate=args.corrupt_rate, drop_rate=args.drop_rate, stall_after_s=args.stall_after,
+                    disconnect_after_s=args.disconnect_after, garble_after_s=args.garble_after,
+                    protocol_version=args.protocol_version, noise_v=args.noise_v, noise_i=args.noise_i,
+                    seed=args.seed)
     emit = _emitter(sys.stdout)
     board = Board(plant, wiring, faults, emit)
     try:

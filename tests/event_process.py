@@ -11,6 +11,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -24,10 +25,16 @@ class EventProcess:
     def __init__(self, argv: list[str]):
         self.events: list[dict] = []
         self._new: queue.Queue = queue.Queue()
+        # stderr to a file nobody has to drain (a pipe left unread can block a chatty child)
+        self._stderr = tempfile.TemporaryFile(mode="w+")
         self.proc = subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=self._stderr, text=True)
         threading.Thread(target=self._read, daemon=True).start()
-        self.wait_for("ready", timeout=20)
+        try:
+            self.wait_for("ready", timeout=20)
+        except BaseException:
+            self.stop()
+            raise
 
     def _read(self) -> None:
         for line in self.proc.stdout:
@@ -45,13 +52,17 @@ class EventProcess:
             if left <= 0:
                 raise AssertionError(f"no {name!r} event from the emulator within {timeout} s; "
                                      f"events: {[e['event'] for e in self.events]}; "
-                                     f"stderr: {self.proc.stderr.read() if self.proc.poll() is not None else ''}")
+                                     f"stderr: {self.stderr_text()}")
             try:
                 ev = self._new.get(timeout=left)
             except queue.Empty:
                 continue
             if ev["event"] == name and where(ev):
                 return ev
+
+    def stderr_text(self) -> str:
+        self._stderr.seek(0)
+        return self._stderr.read()
 
     def find(self, name: str) -> list[dict]:
         return [e for e in self.events if e["event"] == name]

@@ -209,14 +209,15 @@ def test_hard_but_healthy_moves_do_not_trip(scan):
 
 
 @pytest.mark.parametrize("rate_hz", [1000, 2000])
-def test_at_low_rates_hard_starts_do_not_trip_and_a_stuck_stage_still_does(rate_hz):
+def test_at_low_rates_hard_starts_do_not_trip_and_model_faults_still_do(rate_hz):
     """Below 5 kHz the sampled model misses more of L di while the current slews (a 0.25
     allowance tripped these starts at 1 and 2 kHz): the default allowance is 0.5 there."""
     text = SMALL_XY.replace("rate_hz: 10000 ", f"rate_hz: {rate_hz} ", 1)
     cfg = config.loads(text)
     for scan in ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms"):
         assert run_job(cfg, resolve_scan(cfg, scan, 1.0)).faults == [], scan
-    stuck = config.loads(text.replace("    seed: 1", "    seed: 1\n    faults: [{kind: stuck, channel: x, at_s: 0.6}]", 1))
-    first = run_job(stuck, resolve_scan(stuck, SCAN, 1.0)).faults[0]
-    assert (first.axis, first.cause) == ("x", "model inconsistent")
-    assert 0 <= first.tick - int(0.6 * rate_hz) <= 0.03 * rate_hz          # within 30 ms, as at 10 kHz
+    for kind in ("stuck", "open_coil", "current_sign_flip"):
+        faulted = config.loads(text.replace("    seed: 1", f"    seed: 1\n    faults: [{{kind: {kind}, channel: x, at_s: 0.6}}]", 1))
+        first = run_job(faulted, resolve_scan(faulted, SCAN, 1.0)).faults[0]
+        assert (first.axis, first.cause) == ("x", "model inconsistent"), kind
+        assert 0 <= first.tick - int(0.6 * rate_hz) <= 0.03 * rate_hz, kind     # within 30 ms, as at 10 kHz

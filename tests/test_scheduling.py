@@ -45,13 +45,50 @@ def test_the_telemetry_writer_keeps_off_the_loop_cpu():
     cpu = min(before)
     report = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpus=(cpu,)))
     telemetry = ProcessTelemetry(["x"], 1000)
+    telemetry.writer_cpus = report.other_cpus
     try:
         telemetry.start()                 # returns after the writer has answered its first request
         writer_cpus = os.sched_getaffinity(telemetry._proc.pid)
     finally:
         telemetry.stop()
         release_realtime(report)
-    assert cpu not in writer_cpus and writer_cpus
+    assert writer_cpus == before - {cpu}
+
+
+def test_an_unpinned_loop_leaves_the_writer_where_it_is_started():
+    """Only loop.realtime.cpus moves the writer: an affinity given from outside (taskset,
+    systemd's CPUAffinity=) is the whole process's, and the writer stays inside it."""
+    report = apply_realtime(RealtimeConfig(priority=0, lock_memory=False))
+    assert report.other_cpus is None
+    telemetry = ProcessTelemetry(["x"], 1000)
+    telemetry.writer_cpus = report.other_cpus
+    try:
+        telemetry.start()
+        writer_cpus = os.sched_getaffinity(telemetry._proc.pid)
+    finally:
+        telemetry.stop()
+        release_realtime(report)
+    assert writer_cpus == os.sched_getaffinity(0)
+
+
+def test_the_writer_survives_a_ctrl_c_to_the_process_group_and_drains(tmp_path):
+    """Ctrl-C reaches every process of the terminal's group; the writer must finish its file."""
+    import signal
+
+    telemetry = ProcessTelemetry(["x"], 1000)
+    telemetry.record_to(str(tmp_path / "r.csv"))
+    telemetry.start()                     # returns once the writer has answered: its handlers are set
+    proc = telemetry._proc
+    try:
+        for k in range(100):
+            telemetry.row[0] = k * 1e-4
+            telemetry.push()
+        os.kill(proc.pid, signal.SIGINT)
+        os.kill(proc.pid, signal.SIGTERM)
+    finally:
+        telemetry.stop()
+    assert telemetry.rows_recorded == 100
+    assert proc.wait(5) == 0
 
 
 @pytest.mark.parametrize("value, words", [("[-1]", "must be >= 0"), ("0", "must be a list"),

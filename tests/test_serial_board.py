@@ -132,7 +132,9 @@ def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(
         rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
         rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
         assert rc == 3, err
-        if emu.find("disconnect") or emu.proc.poll() is None and _wait_quietly(emu, "disconnect"):
+        gone = emu.find("disconnect") or (_wait_quietly(emu, "disconnect") and emu.find("disconnect"))
+        # the trip under test is the one at or after the last sample the board sent
+        if gone and s["faults"][0]["tick"] >= gone[0]["samples_sent"] - 1:
             break
         # the host faulted before the pty was closed (a loaded machine): not the trip under test
         print(f"attempt {attempt}: tripped before the disconnect ({s['faults'][:1]})")

@@ -70,7 +70,9 @@ def assert_recording_up_to(rec: Path, status: dict, rate_hz: float) -> float:
     assert len(t) > rate_hz                                 # more than a second of scan
     assert np.allclose(np.diff(t), 1.0 / rate_hz, rtol=1e-6), "a gap or a repeat in the recording"
     lost = status["loop"]["t_s"] - t[-1]
-    assert lost < 1.0, f"the recording ends {lost:.3f} s before the last status"
+    # the promise is "at most the last second"; what the orphaned writer keeps is all of it: the
+    # status was read just before the kill, so the file reaches it but for a tick or two
+    assert lost < 0.05, f"the recording ends {lost:.3f} s before the last status"
     return lost
 
 
@@ -83,15 +85,18 @@ def test_serial_board_zeroes_its_dacs_and_the_recording_survives(tmp_path):
     config = make_config(tmp_path, emu.link, command_timeout_s=0.3)
     limit = yaml.safe_load(config.read_text())["devices"]["board"]["command_timeout_s"]
     rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
-    daemon = Daemon(tmp_path, config)
     rec = tmp_path / "scan.csv"
+    daemon = None
     try:
+        daemon = Daemon(tmp_path, config)
         killed, status = scan_then_sigkill(
             daemon, rec, lambda: emu.wait_for("outputs", timeout=20, where=lambda e: e["enabled"]))
-        trip = emu.wait_for("command_timeout", timeout=3)
-        zero = emu.wait_for("dacs_zero", timeout=1, where=lambda e: e["reason"] == "command timeout")
+        trip = emu.wait_for("command_timeout", timeout=3, where=lambda e: e["t"] > killed)
+        zero = emu.wait_for("dacs_zero", timeout=1,
+                            where=lambda e: e["reason"] == "command timeout" and e["t"] > killed)
     finally:
-        daemon.kill()
+        if daemon is not None:
+            daemon.kill()
         for e in board.started:
             e.stop()
     lost = assert_recording_up_to(rec, status, rate)
@@ -137,7 +142,7 @@ def test_can_drives_stop_their_coils_and_the_recording_survives(tmp_path):
     drives = DriveRackProcess(config)
     rec = tmp_path / "scan.csv"
     try:
-        daemon = Daemon(tmp_path, config)
+        daemon = Daemon(tmp_path, config)      # inside: a daemon that fails to start still stops the drives
         try:
             killed, status = scan_then_sigkill(daemon, rec, lambda: [
                 drives.wait_for("coil_driven", timeout=20, where=lambda e, n=n: e["node_id"] == n) for n in (5, 6)])

@@ -62,8 +62,9 @@ def test_a_sigkilled_virtual_time_job_keeps_its_recording(tmp_path):
         reached = float(line)
         if reached > 3.0:
             break
+    assert reached > 3.0, "the job ended before it could be killed"
     job.send_signal(signal.SIGKILL)
-    job.wait(5)
+    assert job.wait(5) == -signal.SIGKILL
     deadline = time.monotonic() + 10
     size = -1
     while time.monotonic() < deadline:           # the writer drains the ring, closes, exits

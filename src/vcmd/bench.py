@@ -162,6 +162,7 @@ def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
     n = max(1, int(round(seconds / dt)))
     controller, devices, telemetry = _controller(config, virtual=False, writer_process=writer_process)
     sched = apply_realtime(config.loop.realtime)
+    telemetry.writer_cpus = sched.other_cpus       # a thread writer (writer_process=False) ignores it
     switch = sys.getswitchinterval()
     sys.setswitchinterval(switch_interval_s)
     telemetry.chunk_rows = chunk_rows

@@ -139,6 +139,13 @@ class SchedulingReport:
         return {"policy": self.policy, "priority": self.priority, "memory_locked": self.memory_locked,
                 "timer_slack_ns": self.timer_slack_ns, "cpus": self.cpus, "notes": list(self.notes)}
 
+    @property
+    def other_cpus(self) -> list[int] | None:
+        """The CPUs the process had that the loop was not pinned to (for its helpers), or None."""
+        if self.cpus is None or self.previous_cpus is None:
+            return None
+        return sorted(self.previous_cpus - set(self.cpus)) or None
+
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30

@@ -134,12 +134,6 @@ class ProtectionConfig:
         doc="allowance, as a fraction of the L di term, for what the sampled model misses while the "
             "current slews; default 0.25 at 5 kHz and above (measured 12-16 % at 10 kHz), 0.5 below "
             "(hard starts at 1 and 2 kHz tripped 0.25)")
-
-    def inductance_error(self, rate_hz: float) -> float:
-        """``model_check_inductance_error``, or its default for this loop rate."""
-        if self.model_check_inductance_error is not None:
-            return self.model_check_inductance_error
-        return 0.25 if rate_hz >= 5000.0 else 0.5
     rated_current_a: float | None = bounds(gt=0, le=1e3, default=None,
                                            doc="the coil's continuous rating, for I2t; default: limits.current_a")
     thermal_time_constant_s: float = bounds(gt=0, le=3600, default=30.0,
@@ -151,6 +145,12 @@ class ProtectionConfig:
     unsafe_disable_i2t: bool = False
     unsafe_disable_overspeed: bool = False
     unsafe_disable_frozen_check: bool = False
+
+    def inductance_error(self, rate_hz: float) -> float:
+        """``model_check_inductance_error``, or its default for this loop rate."""
+        if self.model_check_inductance_error is not None:
+            return self.model_check_inductance_error
+        return 0.25 if rate_hz >= 5000.0 else 0.5
 
 
 @dataclass(frozen=True)

@@ -323,6 +323,7 @@ class Daemon:
             # before any thread starts, so all inherit it: a thread left at SCHED_OTHER holding
             # the GIL behind other processes would stall the loop (see vcmd.job)
             self.scheduling = apply_realtime(cfg.loop.realtime)
+            self.telemetry.writer_cpus = self.scheduling.other_cpus
             for note in self.scheduling.notes:
                 journal.write(jl.WARNING, f"scheduling: {note}")
             sys.setswitchinterval(DAEMON_SWITCH_INTERVAL_S)

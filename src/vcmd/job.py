@@ -115,7 +115,11 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         telemetry = ProcessTelemetry(axes, rows, lossless=True)
     else:
         telemetry = Telemetry(axes, rows, lossless=True)
-    controller = Controller(config, devices, telemetry)
+    try:
+        controller = Controller(config, devices, telemetry)
+    except BaseException:
+        telemetry.stop()                          # a shared-memory ring is not left behind
+        raise
     paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
     clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
     sched = SchedulingReport(policy="virtual time")
@@ -138,10 +142,10 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             opened.append(dev)
         telemetry.record_to(record)
         if not virtual:
-            # before the writer thread starts, so it inherits the policy: a writer left at
-            # SCHED_OTHER holding the GIL behind other processes would stall the loop
-            # (priority inversion through the GIL)
+            # before telemetry.start(): the writer process is told which CPUs the loop left it
+            # (it gives up the loop's SCHED_FIFO itself, having no interpreter lock to share)
             sched = apply_realtime(config.loop.realtime)
+            telemetry.writer_cpus = sched.other_cpus
             switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
         telemetry.start()

@@ -53,7 +53,11 @@ class ProcessTelemetry(Telemetry):
         _CTL.pack_into(self._ctl, 0, 0, 0, 0)
         self._tail_seen = 0
         self._fsync_requests = 0
+        self._fsync_pending = False
         self.fsyncs = 0                            # what the writer did, known after stop()
+        #: CPUs for the writer process (set before start(): the CPUs the loop was not pinned to);
+        #: None: wherever it is started
+        self.writer_cpus: list[int] | None = None
         self._conn = None
         self._proc = None
         self._pending_path: str | None = None
@@ -82,6 +86,10 @@ class ProcessTelemetry(Telemetry):
         self._pack(self.buf, (head % self.capacity) * self.width * 8, *self.row)
         self.head = head + 1
         struct.pack_into("q", self._ctl, 0, head + 1)
+        if self._fsync_pending:
+            self._fsync_pending = False
+            self._fsync_requests += 1
+            struct.pack_into("q", self._ctl, 16, self._fsync_requests)
 
     def _wait_for_room(self, head: int) -> bool:
         if not self.lossless:
@@ -107,7 +115,7 @@ class ProcessTelemetry(Telemetry):
 
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "vcmd.telemetry_process", self._shm.name, str(self.capacity),
-             json.dumps(self.axes), str(os.getpid())],
+             json.dumps(self.axes), str(os.getpid()), json.dumps(self.writer_cpus)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
         self._send({"cmd": "record", "path": self._pending_path})
 
@@ -139,9 +147,12 @@ class ProcessTelemetry(Telemetry):
         return 0                                  # the writer process drains
 
     def flush_soon(self) -> None:
-        """A fault: the writer process fsyncs the recording on its next drain (one store, no wait)."""
-        self._fsync_requests += 1
-        struct.pack_into("q", self._ctl, 16, self._fsync_requests)
+        """A fault: the writer process fsyncs the recording once the fault's row is in the ring.
+
+        The fault is latched mid-tick and its row pushed at the tick's end, so the request is
+        published by the next push(), after that row: a drain in between cannot fsync without it.
+        """
+        self._fsync_pending = True
 
     def stop(self) -> None:
         """Let the writer drain everything, collect its statistics, release the shared ring."""
@@ -217,27 +228,39 @@ class _SharedRing(Telemetry):
             struct.pack_into("q", self._ctl, 8, value)
 
 
-def _keep_off_loop_cpus() -> None:
-    """Move to the CPUs the loop was not pinned to (``loop.realtime.cpus``), if there are any.
+def _become_a_writer(cpus: list[int] | None) -> None:
+    """Leave the loop's signals, priority and CPU to the loop.
 
-    The writer inherits the affinity of the loop thread that started it. Left there, its CSV
-    formatting would share the CPU that was set aside for the loop.
+    The writer is started by the loop's thread and inherits all three. Signals: a Ctrl-C (to
+    the terminal's process group) or systemd's SIGTERM (to the unit's cgroup) must not kill it
+    before it has drained the ring; it ends when the loop's pipe closes, on every exit path.
+    Priority: CSV formatting at the loop's SCHED_FIFO would compete with the loop for a CPU,
+    and no interpreter lock is shared any more. CPU: ``cpus`` are the ones the loop was not
+    pinned to (``loop.realtime.cpus``), so the formatting keeps off the CPU set aside for it.
     """
+    import signal
+
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_IGN)
     try:
-        loop_cpus = os.sched_getaffinity(0)
-        others = set(range(os.cpu_count() or 1)) - loop_cpus
-        if others:
-            os.sched_setaffinity(0, others)
-    except OSError:                              # a cpuset without the other CPUs: stay
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
         pass
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except OSError:                          # not in this cpuset: stay where it is
+            pass
 
 
-def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int) -> int:
+def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int,
+                 cpus: list[int] | None = None) -> int:
     """The writer process: drain the shared ring; obey JSON requests on stdin; reply on stdout."""
     import select
     import sys
     from multiprocessing import resource_tracker
 
+    _become_a_writer(cpus)
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
         # the parent owns the segment and unlinks it; the child must not count it as its own
@@ -245,7 +268,6 @@ def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int)
     except (KeyError, ValueError, AttributeError):
         pass
     ring = _SharedRing(shm, axes, capacity)
-    _keep_off_loop_cpus()
 
     def reply(obj: dict) -> None:
         sys.stdout.write(json.dumps(obj) + "\n")
@@ -289,4 +311,5 @@ def _writer_main(shm_name: str, capacity: int, axes: list[str], parent_pid: int)
 if __name__ == "__main__":
     import sys
 
-    sys.exit(_writer_main(sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3]), int(sys.argv[4])))
+    sys.exit(_writer_main(sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3]), int(sys.argv[4]),
+                          json.loads(sys.argv[5]) if len(sys.argv) > 5 else None))
