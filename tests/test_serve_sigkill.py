@@ -44,7 +44,7 @@ def scan_then_sigkill(daemon: Daemon, rec: Path, started) -> tuple[float, dict]:
     """Record, scan, wait until ``started()`` says the coils are driven, SIGKILL; (kill time, last status)."""
     assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
     out = daemon.vcmctl("enable")                           # it started disabled
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 0, (out.stderr, daemon.request("status")["faults"])
     deadline = time.monotonic() + 5.0                      # CiA 402 drives take a few cycles to enable
     while not all(a["enabled"] for a in daemon.request("status")["axes"].values()):
         assert time.monotonic() < deadline, daemon.request("status")
@@ -113,8 +113,11 @@ def can_udp_config(tmp_path: Path) -> Path:
     cfg = yaml.safe_load((CONFIG / "can-emulated.yaml").read_text())
     cfg["loop"].update(clock="real", rate_hz=RATE_HZ)
     group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
+    # the drives' watchdogs at 0.5 s: with 0.2 s, one full CI run latched a driver error during
+    # the daemon's start-up (likely a watchdog, while the loop's first ticks came late)
     cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False,
-                                  tpdo_timeout_s=0.008, max_missed_tpdo=3)
+                                  tpdo_timeout_s=0.008, max_missed_tpdo=3,
+                                  sync_timeout_s=0.5, drive_heartbeat_consumer_s=0.5, heartbeat_timeout_s=0.5)
     for axis in cfg["axes"].values():
         # 100 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
         # moves the stage (the point here is what happens to a driven coil when the host dies)
