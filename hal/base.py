@@ -49,6 +49,9 @@ class Driver(ABC):
     #: its own clock: the simulator, whose plant advances one period per read whatever the
     #: wall clock says, and a board streaming frames (``paces_loop``).
     samples_when_read: bool = True          # a class default; a driver may set it per instance
+    #: how many ticks in a row read() may return the same sample again, exactly, when the device
+    #: missed one (can402 holds a missed TPDO): the frozen-reading check allows that many
+    max_held_samples: int = 0
 
     @dataclass(frozen=True)
     class Options:

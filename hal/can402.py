@@ -207,6 +207,7 @@ class Can402Driver(Driver):
         # A real drive samples when our SYNC reaches it, so a late tick is a late sample; the
         # emulated drives advance their plant exactly one period per SYNC, whenever it comes.
         self.samples_when_read = not o.emulate
+        self.max_held_samples = o.max_missed_tpdo           # a missed TPDO repeats the last reading
         self.counters = {"syncs": 0, "late_tpdo": 0, "error_frames": 0, "send_failures": 0}
 
     # -- the driver contract ---------------------------------------------------------------------

@@ -91,9 +91,9 @@ class Axis:
         self.off_v2 = 0.0
         self.window: tuple[int, float, float, float] | None = None   # (n, sum v, sum i, sum v^2)
         self.window_ticks = 1                  # set by the Controller
-        self._arm_protections(cfg, dt)
+        self._arm_protections(cfg, dt, sense.max_held_samples)
 
-    def _arm_protections(self, cfg: AxisConfig, dt: float) -> None:
+    def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0) -> None:
         """Per-axis protection state, as plain floats (docs/faults.md).
 
         A protection switched off (``unsafe_disable_*``) gets an infinite threshold rather
@@ -122,7 +122,9 @@ class Axis:
         self.i2t_limit = inf if pr.unsafe_disable_i2t else rated * rated
         self.i2t = 0.0
         self.v_max = inf if pr.unsafe_disable_overspeed else pr.max_velocity_m_per_s
-        self.frozen_ticks = max(2, int(round(pr.frozen_reading_s / dt)))
+        # a driver that repeats a sample it missed (``held`` times at most) repeats it exactly:
+        # that is counted by the driver, not a frozen converter
+        self.frozen_ticks = max(2, held + 2, int(round(pr.frozen_reading_s / dt)))
         if pr.unsafe_disable_frozen_check:
             self.frozen_ticks = 1 << 62
         self.frozen_n = 0
