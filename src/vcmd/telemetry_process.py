@@ -1,4 +1,4 @@
-"""Telemetry with its writer in another process, for real time.
+"""Telemetry with its writer in another process: in real time, and for every recording.
 
 A writer *thread* shares the interpreter's lock with the control loop: while
 it formats a chunk of CSV or folds statistics, the loop cannot run, and after
@@ -14,8 +14,9 @@ running, ``last_rows``/``rows_since`` for status and watch streams - is
 :class:`~vcmd.telemetry.Telemetry`'s own code, run on the shared ring; the
 writer process is a ``Telemetry`` in consumer mode. It also watches its
 parent: if the controller dies (SIGKILL), the writer drains what the loop
-had pushed, flushes the recording and exits, so a crash loses at most the
-rows of the last drain period.
+had pushed, flushes the recording and exits, so a crash loses nothing the
+loop had pushed. In virtual time the ring is lossless: a full ring makes
+the loop wait for the writer.
 """
 
 from __future__ import annotations
