@@ -12,6 +12,10 @@ writer only advances ``tail``; CPython makes each int store atomic, so no
 lock is taken per tick. When the ring is full the loop either waits (virtual
 time: nothing may be lost, time is free) or counts the row as dropped (real
 time: the deadline matters more, and the count is reported).
+
+This thread version serves virtual-time jobs without a recording (the statistics only) and
+the tests; recordings and real time use :mod:`vcmd.telemetry_process`, the same code with
+the writer in a process of its own.
 """
 
 from __future__ import annotations
