@@ -31,3 +31,18 @@ def run_cli(*args: str, cwd: Path = ROOT, timeout: float = 300) -> subprocess.Co
 
 
 SMALL_XY = (CONFIG / "sim-xy.yaml").read_text(encoding="utf-8")
+
+
+def assert_outputs_zero_from(fault_tick: int, rec, summary: dict) -> None:
+    """The fault promise on a recording: every tick recorded and none cut, ``u`` and ``enabled``
+    exactly zero on every axis from the fault tick on, and the rows past the fault there too."""
+    import numpy as np
+
+    assert len(rec.data) == summary["ticks"] == summary["recorded_rows"]
+    assert not rec.dropped_partial_line
+    t = rec.find("t", None)
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0)
+    assert len(t) > fault_tick
+    for axis in rec.axes():
+        assert np.all(rec.find("u", axis)[fault_tick:] == 0.0), axis
+        assert np.all(rec.find("enabled", axis)[fault_tick:] == 0.0), axis

@@ -20,7 +20,7 @@ import pytest
 
 from vcmd import recording
 
-from .conftest import CONFIG, run_cli
+from .conftest import CONFIG, assert_outputs_zero_from, run_cli
 
 CAN_CONFIG = (CONFIG / "can-emulated.yaml").read_text(encoding="utf-8")
 CAN_RATE_HZ = 1000.0
@@ -35,18 +35,6 @@ CAN_CASES = [
     ("bus_off", "link lost", "bus-off", 0),
     ("error_frame", "frame error", "error frame", 0),
 ]
-
-
-def assert_recording_safe_from(fault_tick: int, rec, summary: dict) -> None:
-    """Every tick recorded, none cut; u and enabled exactly zero from the fault tick on."""
-    assert len(rec.data) == summary["ticks"] == summary["recorded_rows"]
-    assert not rec.dropped_partial_line
-    t = rec.find("t", None)
-    assert t[0] == 0.0 and np.all(np.diff(t) > 0)
-    assert len(t) > fault_tick                                # the rows past the fault are there too
-    for axis in ("x", "y"):
-        assert np.all(rec.find("u", axis)[fault_tick:] == 0.0), axis
-        assert np.all(rec.find("enabled", axis)[fault_tick:] == 0.0), axis
 
 
 @pytest.mark.parametrize("kind,cause,words,budget", CAN_CASES, ids=[c[0] for c in CAN_CASES])
@@ -68,7 +56,7 @@ def test_can_drive_fault_latches_in_budget_with_outputs_zero(kind, cause, words,
     assert 0 <= ticks <= budget
     rec = recording.read(rec_path)
     assert np.any(rec.find("u", "y")[:first["tick"]] != 0.0)      # the coil was driven before
-    assert_recording_safe_from(first["tick"], rec, summary)
+    assert_outputs_zero_from(first["tick"], rec, summary)
 
 
 def test_a_fault_for_a_channel_the_bus_does_not_have_is_a_config_error(write_config):
@@ -134,5 +122,5 @@ def test_serial_board_fault_latches_in_budget_with_outputs_zero(option, event, s
     assert 0 <= ticks <= budget
     rec = recording.read(rec_path)
     assert np.any(rec.find("u", "x")[:first["tick"]] != 0.0)
-    assert_recording_safe_from(first["tick"], rec, summary)
+    assert_outputs_zero_from(first["tick"], rec, summary)
     emu.wait_for("dacs_zero", timeout=2)                  # and the board's DACs went to zero

@@ -15,7 +15,7 @@ from vcmd import config, recording
 from vcmd.errors import ConfigError
 from vcmd.job import resolve_scan, run_job
 
-from .conftest import SMALL_XY, run_cli
+from .conftest import SMALL_XY, assert_outputs_zero_from, run_cli
 
 SCAN = "circle:diameter=2mm,frequency=1Hz,ramp=0.1s"   # both axes move: a fault on either shows
 AT_S = 0.6                                      # after settle (0.39 s) and the scan's ramp-in
@@ -53,17 +53,6 @@ def run_faulted(text: str, tmp_path, scan: str = SCAN, duration: float = 1.0):
     return result, recording.read(out)
 
 
-def assert_safe_from(fault_tick: int, rec, result) -> None:
-    """Outputs exactly zero and disabled from the fault tick on; every tick recorded."""
-    assert len(rec.data) == result.summary["ticks"] == result.summary["recorded_rows"]
-    assert not rec.dropped_partial_line
-    for axis in ("x", "y"):
-        assert np.all(rec.find("u", axis)[fault_tick:] == 0.0)
-        assert np.all(rec.find("enabled", axis)[fault_tick:] == 0.0)
-    t = rec.find("t", None)
-    assert np.all(np.diff(t) > 0) and t[0] == 0.0           # complete up to (and past) the fault
-
-
 @pytest.mark.parametrize("kind,axis,extra,cause,budget", CASES, ids=[c[0] for c in CASES])
 def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, cause, budget, tmp_path):
     result, rec = run_faulted(faulted_config(kind, axis, extra), tmp_path)
@@ -75,7 +64,7 @@ def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, c
     start = int(round(AT_S / DT))
     assert 0 <= first.tick - start <= budget, f"{kind}: detected after {first.tick - start} ticks"
     assert np.any(rec.find("u", axis)[:first.tick] != 0.0)   # it was driving before
-    assert_safe_from(first.tick, rec, result)
+    assert_outputs_zero_from(first.tick, rec, result.summary)
 
 
 def test_cli_json_shows_a_config_injected_fault(write_config):
@@ -92,7 +81,7 @@ def test_fault_that_ends_leaves_the_axis_latched(tmp_path):
     """A glitch that clears by itself still latches: only an explicit clear resets a fault."""
     result, rec = run_faulted(faulted_config("nan_reading", "x", ", duration_s: 0.0002"), tmp_path)
     assert [f.cause for f in result.faults] == ["reading not a number"]
-    assert_safe_from(result.faults[0].tick, rec, result)
+    assert_outputs_zero_from(result.faults[0].tick, rec, result.summary)
 
 
 def test_i2t_trips_on_a_coil_run_over_its_rating(tmp_path):
@@ -101,7 +90,7 @@ def test_i2t_trips_on_a_coil_run_over_its_rating(tmp_path):
     result, rec = run_faulted(text, tmp_path, scan="sine:axis=x,amplitude=2.5mm,frequency=1Hz")
     first = result.faults[0]
     assert (first.axis, first.cause) == ("x", "coil I2t")
-    assert_safe_from(first.tick, rec, result)
+    assert_outputs_zero_from(first.tick, rec, result.summary)
 
 
 def test_over_speed_trips(tmp_path):
@@ -110,7 +99,7 @@ def test_over_speed_trips(tmp_path):
     result, rec = run_faulted(text, tmp_path, scan="sine:axis=x,amplitude=1mm,frequency=1Hz")
     first = result.faults[0]
     assert (first.axis, first.cause) == ("x", "over-speed")
-    assert_safe_from(first.tick, rec, result)
+    assert_outputs_zero_from(first.tick, rec, result.summary)
 
 
 def test_unsafe_key_switches_the_model_check_off(tmp_path):
@@ -186,7 +175,7 @@ def test_a_driver_timeout_is_one_fault_per_axis_it_serves(tmp_path):
     """The NaN placeholder the controller puts in for a failed read is not a second fault."""
     result, rec = run_faulted(faulted_config("daq_timeout", "y"), tmp_path, duration=0.3)
     assert sorted((f.axis, f.cause) for f in result.faults) == [("x", "daq timeout"), ("y", "daq timeout")]
-    assert_safe_from(result.faults[0].tick, rec, result)
+    assert_outputs_zero_from(result.faults[0].tick, rec, result.summary)
 
 
 def test_a_fault_has_the_recording_fsynced(tmp_path):
