@@ -7,6 +7,7 @@ so a fault is latched, zeroed and disabled exactly as ``vcmd run`` does it.
 
 from __future__ import annotations
 
+import gc
 import uuid
 from pathlib import Path
 
@@ -45,12 +46,22 @@ class Rig:
         self.settle = int(round(self.config.loop.settle_s / self.config.dt))
 
     def __enter__(self) -> "Rig":
+        # The drives' heartbeats and watchdogs run on the wall clock in this process. A full
+        # collection of pytest's heap by the end of the suite holds the interpreter for up to
+        # 184 ms (measured), past the 100 ms heartbeat limit, and no heartbeat is sent meanwhile:
+        # a "link lost" the loop would never see in vcmd run's small heap. So the heap the
+        # suite built is out of the collector's sight while the rig runs, as vcmd serve does
+        # with its own (gc.freeze); given back on exit.
+        gc.freeze()
         self.drv.open()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.ctl.disable()
-        self.drv.close()
+        try:
+            self.ctl.disable()
+            self.drv.close()
+        finally:
+            gc.unfreeze()
 
     def drive(self, channel: str):
         return self.drv.rack.by_node(self.drv.options.nodes[channel])
@@ -65,6 +76,8 @@ class Rig:
     def start(self, ticks: int = 200) -> None:
         """Settle, enable, start the circle and run until both coils carry current."""
         self.run(self.settle)
+        # a fault while settling is the machine's, not the test's: name it whole
+        assert not self.ctl.faults, [(f.axis, f.cause, f.detail, f.tick) for f in self.ctl.faults]
         self.ctl.enable()
         self.ctl.start_scan(parse_scan("circle:diameter=2mm,frequency=0.15Hz", list(self.config.axes)))
         self.run(ticks)
