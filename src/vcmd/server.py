@@ -32,6 +32,7 @@ import selectors
 import socket
 import stat
 import threading
+import time
 from typing import Any
 
 from . import journal as jl
@@ -251,6 +252,10 @@ class Server:
         while conn.lines and not conn.busy and conn.watch is None and not conn.closing \
                 and conn.number in self.conns:
             line = conn.lines.popleft()
+            # hand the interpreter lock to the loop between requests, if it is waiting: a
+            # flood of 11 000 bad requests cost the 10 kHz loop 2 900 late ticks per second
+            # without this, and 500 with it (tests/test_daemon_fuzz.py, -s prints them)
+            time.sleep(0)
             self.requests += 1
             conn.requests += 1
             req = None
