@@ -47,7 +47,7 @@ class Rig:
 
     def __enter__(self) -> "Rig":
         # The drives' heartbeats and watchdogs run on the wall clock in this process. A full
-        # collection of pytest's heap by the end of the suite holds the interpreter for up to
+        # collection of pytest's heap in a full run holds the interpreter for up to
         # 184 ms (measured), past the 100 ms heartbeat limit, and no heartbeat is sent meanwhile:
         # a "link lost" the loop would never see in vcmd run's small heap. So the heap the
         # suite built is out of the collector's sight while the rig runs, as vcmd serve does
