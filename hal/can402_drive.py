@@ -51,7 +51,6 @@ SocketCAN raises when the host controller is bus-off.
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 import threading
@@ -68,6 +67,7 @@ from canopen.sdo import SdoAbortedError
 from vcmd.schema import bounds
 
 from . import can402_states as sm
+from .emulator_process import add_scheduling_arguments, event_emitter, run_like_firmware
 from .plant import AxisPlant, PlantParams
 from .sim import AmplifierOptions, HeatingOptions, SimChannelOptions, SimDriver
 
@@ -570,16 +570,6 @@ class DriveRack:
 
 
 # -- the drives as a process of their own (python -m vcmd.hal.can402_drive) ---------------------
-def _emitter(stream):
-    lock = threading.Lock()
-
-    def emit(event: str, **info) -> None:
-        with lock:
-            stream.write(json.dumps({"event": event, "t": time.monotonic(), **info}) + "\n")
-            stream.flush()
-    return emit
-
-
 def watch(rack: DriveRack, emit, stop: threading.Event, period_s: float = 0.0005) -> None:
     """Report what reaches each coil: enabled, and the moment its command goes back to zero (and why).
 
@@ -618,6 +608,7 @@ def _parser():
                     "config's can402 device, outliving the host. Events are JSON lines on stdout.")
     p.add_argument("--config", required=True, metavar="CONFIG", help="a vcmd config with a can402 device")
     p.add_argument("--device", metavar="NAME", help="which can402 device (default: the only one)")
+    add_scheduling_arguments(p, "a drive")
     return p
 
 
@@ -649,10 +640,11 @@ def main(argv: list[str] | None = None) -> int:
                          "own with the same node ids on the bus; set emulate: false to use these")
     rack = DriveRack.build(dict(o.nodes), o.emulation, cfg.dt, interface=o.interface, channel=o.channel,
                            bitrate=o.bitrate)
-    emit = _emitter(sys.stdout)
+    emit = event_emitter(sys.stdout)
     stopping = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopping.set())
     signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    run_like_firmware("can402_drive", args, emit)      # before the rack's threads, which inherit it
     try:
         rack.start()
     except (can.CanError, OSError, ValueError, ImportError) as err:

@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import gc
-import json
 import math
 import os
 import random
@@ -49,6 +47,7 @@ from vcmd.errors import VcmdError
 
 from . import serial_protocol as sp
 from .amplifier import LinearAmplifier
+from .emulator_process import add_scheduling_arguments, event_emitter, run_like_firmware
 from .sim import AdcOptions, AmplifierOptions, SimDriver, VibrationOptions
 
 DEFAULT_LINK = "/tmp/vcmd-board0"
@@ -469,13 +468,6 @@ class PtyLink:
             pass
 
 
-def _emitter(stream):
-    def emit(event: str, **info) -> None:
-        stream.write(json.dumps({"event": event, "t": time.monotonic(), **info}) + "\n")
-        stream.flush()
-    return emit
-
-
 #: further behind its sample grid than this, the emulator gives up catching up and resynchronises
 GIVE_UP_S = 0.1
 
@@ -566,10 +558,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-v", type=float, default=0.0, metavar="V", help="extra 1-sigma voltage noise")
     p.add_argument("--noise-i", type=float, default=0.0, metavar="A", help="extra 1-sigma current noise")
     p.add_argument("--seed", type=int, default=1, help="seed of the fault injection")
-    p.add_argument("--priority", type=int, default=90, metavar="N",
-                   help="ask for SCHED_FIFO priority N, above the host loop's 80, as a board has its own CPU "
-                        "(0: do not ask; a refusal is reported, not fatal)")
-    p.add_argument("--cpu", type=int, metavar="K", help="pin the emulator to CPU K")
+    add_scheduling_arguments(p, "a board")
     return p
 
 
@@ -586,7 +575,7 @@ def main(argv: list[str] | None = None) -> int:
                     disconnect_after_s=args.disconnect_after, garble_after_s=args.garble_after,
                     protocol_version=args.protocol_version, noise_v=args.noise_v, noise_i=args.noise_i,
                     seed=args.seed)
-    emit = _emitter(sys.stdout)
+    emit = event_emitter(sys.stdout)
     board = Board(plant, wiring, faults, emit)
     try:
         link = PtyLink(args.link or link_default, faults)
@@ -599,19 +588,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    if args.cpu is not None:
-        try:
-            os.sched_setaffinity(0, {args.cpu})
-        except (OSError, ValueError) as err:
-            raise SystemExit(f"serial_board: cannot pin to CPU {args.cpu}: {err}") from None
-    if args.priority:
-        from vcmd.clock import apply_realtime
-        from vcmd.config import RealtimeConfig
-
-        rep = apply_realtime(RealtimeConfig(priority=args.priority, lock_memory=False))
-        emit("scheduling", **rep.as_dict())
-    gc.collect()
-    gc.freeze()                              # no long collector pauses in the sample clock
+    run_like_firmware("serial_board", args, emit)
     emit("ready", link=link.path, pty=link.pty, pid=os.getpid(), protocol_version=faults.protocol_version)
     try:
         run(board, link, emit, stop=lambda: bool(stopping))
