@@ -60,10 +60,10 @@ def test_gains_keep_their_margins_at_1_khz_with_one_period_of_delay():
 
 def test_held_tpdos_are_not_taken_for_a_frozen_converter():
     """A missed TPDO repeats the last reading exactly, up to max_missed_tpdo times: the
-    frozen-reading check (10 ms = 10 ticks here) must allow that many, and only that many."""
+    frozen-reading check (10 ms = 10 ticks here, 20 at least) must allow that many, and only that many."""
     from .can402_rig import Rig
 
     rig = Rig(max_missed_tpdo=20)
     assert all(a.frozen_ticks == 22 for a in rig.ctl.axes)     # held 20, then two more repeats
     default = Rig()
-    assert all(a.frozen_ticks == 10 for a in default.ctl.axes)  # 1 held: the 10 ms window rules
+    assert all(a.frozen_ticks == 20 for a in default.ctl.axes)  # 1 held: the 20-sample floor rules

@@ -197,6 +197,28 @@ def test_hard_but_healthy_moves_do_not_trip(scan):
     assert result.faults == []
 
 
+@pytest.mark.parametrize("rate_hz", [200, 500])
+def test_at_low_rates_a_quiet_stage_is_not_taken_for_a_frozen_converter(rate_hz):
+    """A stage held at rest repeats its (v, i) pair by chance in about 9 % of ticks. The 10 ms
+    window alone was 2 samples at 200 Hz and 5 at 500 Hz, and tripped "frozen reading" on this
+    healthy hold within seconds; the window is now 20 samples at least, and a frozen converter
+    is still caught in it."""
+    from vcmd.controller import FROZEN_MIN_TICKS
+
+    text = SMALL_XY.replace("rate_hz: 10000 ", f"rate_hz: {rate_hz} ", 1)
+    # the 10 kHz PID gains are not for these rates: feedforward holds the stage (the check is the point)
+    text = text.replace("pid: {kp: 10900.0, ki: 270000.0, kd: 126.0,", "pid: {kp: 0.0, ki: 0.0, kd: 0.0,")
+    cfg = config.loads(text)
+    assert all(a.pid.kp == 0.0 for a in cfg.axes.values())
+    result = run_job(cfg, resolve_scan(cfg, "hold", 60.0))
+    assert result.faults == [], result.faults[0]
+    faulted = config.loads(text.replace(
+        "    seed: 1", "    seed: 1\n    faults: [{kind: frozen, channel: x, at_s: 0.6}]", 1))
+    first = run_job(faulted, resolve_scan(faulted, "hold", 1.0)).faults[0]
+    assert (first.axis, first.cause) == ("x", "frozen reading")
+    assert FROZEN_MIN_TICKS - 1 <= first.tick - int(0.6 * rate_hz) <= FROZEN_MIN_TICKS + 1
+
+
 @pytest.mark.parametrize("rate_hz", [1000, 2000])
 def test_at_low_rates_hard_starts_do_not_trip_and_model_faults_still_do(rate_hz):
     """Below 5 kHz the sampled model misses more of L di while the current slews (a 0.25

@@ -140,7 +140,7 @@ class ProtectionConfig:
                                             doc="the coil's thermal time constant, for I2t")
     max_velocity_m_per_s: float = bounds(gt=0, le=10, default=0.5, doc="over-speed on |estimated velocity|")
     frozen_reading_s: float = bounds(gt=0, le=1.0, default=0.01,
-                                     doc="trip when v and i both repeat exactly for this long")
+                                     doc="trip when v and i both repeat exactly for this long (and 20 samples at least)")
     unsafe_disable_model_check: bool = False
     unsafe_disable_i2t: bool = False
     unsafe_disable_overspeed: bool = False

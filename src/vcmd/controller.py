@@ -37,6 +37,11 @@ _DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {"driver error"}
 _WIDTH = len(AXIS_COLUMNS)
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
+#: the fewest identical (v, i) samples in a row that make a frozen reading, at any rate. A quiet
+#: stage held at rest repeats both readings by chance in about 9 % of ticks (sim-xy's 16-bit
+#: converters), 6 in a row at most in 120 000 ticks; 20 in a row by chance is about 0.09**20.
+#: With only the 10 ms window, 200 Hz was 2 samples and tripped a healthy stage in under 1 s.
+FROZEN_MIN_TICKS = 20
 
 
 def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
@@ -123,8 +128,9 @@ class Axis:
         self.i2t = 0.0
         self.v_max = inf if pr.unsafe_disable_overspeed else pr.max_velocity_m_per_s
         # a driver that repeats a sample it missed (``held`` times at most) repeats it exactly:
-        # that is counted by the driver, not a frozen converter
-        self.frozen_ticks = max(2, held + 2, int(round(pr.frozen_reading_s / dt)))
+        # that is counted by the driver, not a frozen converter. And a quiet stage repeats a
+        # (v, i) pair by chance: the window is never shorter than FROZEN_MIN_TICKS samples
+        self.frozen_ticks = max(FROZEN_MIN_TICKS, held + 2, int(round(pr.frozen_reading_s / dt)))
         if pr.unsafe_disable_frozen_check:
             self.frozen_ticks = 1 << 62
         self.frozen_n = 0
