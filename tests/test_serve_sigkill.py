@@ -113,12 +113,12 @@ def can_udp_config(tmp_path: Path) -> Path:
     cfg = yaml.safe_load((CONFIG / "can-emulated.yaml").read_text())
     cfg["loop"].update(clock="real", rate_hz=RATE_HZ)
     group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
-    # the drives' watchdogs at 0.5 s: with 0.2 s, one full CI run latched a driver error during
-    # the daemon's start-up (likely a watchdog, while the loop's first ticks came late).
-    # TPDOs may be held for 20 cycles (0.2 s): with 3, another CI run latched "no TPDO for 4 SYNCs
-    # in a row (3 arrived late)" at tick 3 on both drives. The Python drives in their own process
-    # answered more than one period late while the daemon, its writer and they started up on two
-    # CPUs. A real drive answers within a millisecond; what is tested here is the SIGKILL.
+    # Two CI runs latched a fault during the daemon's start-up: a driver error (watchdogs then at
+    # 0.2 s) and "no TPDO for 4 SYNCs in a row (3 arrived late)" (max_missed_tpdo then 3). The
+    # cause, found with timestamps in both processes: the drives' process, then at SCHED_OTHER,
+    # went unscheduled for up to 49 ms while the daemon started at SCHED_FIFO. can402_drive now
+    # runs at SCHED_FIFO 90 as firmware would (docs/faults.md). The margins stay wide, as a
+    # Python drive is still no drive: watchdogs at 0.5 s, a TPDO may be held 20 cycles (0.2 s).
     cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False,
                                   tpdo_timeout_s=0.008, max_missed_tpdo=20,
                                   sync_timeout_s=0.5, drive_heartbeat_consumer_s=0.5, heartbeat_timeout_s=0.5)
