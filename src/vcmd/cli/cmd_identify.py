@@ -12,7 +12,7 @@ import math
 from datetime import datetime, timezone
 
 from ..errors import VcmdError
-from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable
+from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
 
 TESTS = ("electrical", "step", "sweep")
 
@@ -97,8 +97,9 @@ def run_live(args, cfg) -> int:
     print(f"vcmd run --identify {test}: axis {axis} open loop, {plan.description}, {duration:.3g} s")
     bar = Progress("vcmd run", unit="s")
     try:
-        job = run_job(cfg, resolve_scan(cfg, "hold", duration), record=record, progress=bar,
-                      virtual=False if args.realtime else None, excitations={axis: plan.current})
+        with signals_interrupt():
+            job = run_job(cfg, resolve_scan(cfg, "hold", duration), record=record, progress=bar,
+                          virtual=False if args.realtime else None, excitations={axis: plan.current})
     finally:
         bar.close()
     if job.summary["interrupted"]:

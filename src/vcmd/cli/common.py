@@ -1,6 +1,12 @@
-"""What every ``vcmd`` subcommand shares: its exit codes and the early check of an output path."""
+"""What every ``vcmd`` subcommand shares: its exit codes, the early check of an output path, and
+how a job that drives the stage is stopped by a signal."""
 
 from __future__ import annotations
+
+import contextlib
+import os
+import signal
+from typing import Iterator
 
 from ..errors import VcmdError
 
@@ -9,11 +15,34 @@ EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
 
 
 def check_writable(path: str | None, what: str) -> None:
-    """Fail before the work, not after it: ``path`` must be a file we can write (or None)."""
+    """Fail before the work, not after it: ``path`` must be a file we can write (or None).
+    A file the check had to create is removed again, so a job that ends early leaves no empty
+    result behind."""
     if not path:
         return
+    existed = os.path.lexists(path)
     try:
         with open(path, "a", encoding="utf-8"):
             pass
     except OSError as err:
         raise VcmdError(f"cannot write {what} {path}: {err.strerror}") from None
+    if not existed:
+        os.unlink(path)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def signals_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP end a job the way Ctrl-C does: the job's ``finally`` zeroes the
+    outputs and flushes the recording. Without it, a ``kill`` or a closed terminal ends the
+    process there and then, and only the hardware's own watchdogs are left to stop the coils.
+    Every command that drives the stage (``vcmd run``, ``vcmd run --identify``) runs in it."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -13,11 +13,10 @@ import argparse
 import importlib
 import json
 import math
-import signal
 import sys
 
 from ..errors import VcmdError
-from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable
+from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
 
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
@@ -144,14 +143,11 @@ def cmd_run(args) -> int:
     scan = resolve_scan(cfg, args.scan, args.duration)
     check_writable(args.record, "the recording")
     bar = Progress("vcmd run", unit="s")
-    # SIGTERM and SIGHUP end the job the way Ctrl-C does: outputs zeroed, recording flushed
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        result = run_job(cfg, scan, record=args.record, progress=bar,
-                         virtual=False if args.realtime else None)
+        with signals_interrupt():
+            result = run_job(cfg, scan, record=args.record, progress=bar,
+                             virtual=False if args.realtime else None)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         bar.close()
     s = result.summary
     if args.json:
@@ -161,10 +157,6 @@ def cmd_run(args) -> int:
     if s["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_FAULT if result.faults else EXIT_OK
-
-
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
 
 
 def _finite_or_null(obj):
