@@ -18,6 +18,7 @@ recording shows what the stage did, then stops.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -136,6 +137,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     faulted = False
     wall0 = time.perf_counter()
     switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
+    frozen = False
     try:
         for dev in devices.values():
             dev.open()
@@ -148,6 +150,12 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             telemetry.writer_cpus = sched.other_cpus
             switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+            # everything loaded so far lives for the whole job: out of the collector's sight, so
+            # a full collection in the loop stays short, as in vcmd serve. It matters most where
+            # the heap is big: run_job inside pytest, whose full collections took up to 203 ms
+            # (a 1 kHz loop then trips "loop overrun"); given back in finally
+            gc.freeze()
+            frozen = True
         telemetry.start()
         clock.start()
         realtime = clock.realtime
@@ -202,6 +210,8 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             if not virtual:
                 release_realtime(sched)
                 sys.setswitchinterval(switch_interval)
+            if frozen:
+                gc.unfreeze()
     wall = time.perf_counter() - wall0
     sim_time = controller.n * dt
     summary = {
