@@ -25,7 +25,7 @@ from .conftest import CONFIG
 from .daemon_rig import Daemon
 
 SCAN = "circle:diameter=2mm,frequency=0.15Hz"
-RATE_HZ = 100.0
+RATE_HZ = 50.0
 
 
 def wait_until_written(path: Path, timeout: float = 5.0) -> None:
@@ -72,7 +72,7 @@ def assert_recording_up_to(rec: Path, status: dict, rate_hz: float) -> float:
     lost = status["loop"]["t_s"] - t[-1]
     # the promise is "at most the last second"; what the orphaned writer keeps is all of it: the
     # status was read just before the kill, so the file reaches it but for a tick or two
-    assert lost < 0.05, f"the recording ends {lost:.3f} s before the last status"
+    assert lost < max(0.05, 3.0 / rate_hz), f"the recording ends {lost:.3f} s before the last status"
     return lost
 
 
@@ -108,8 +108,10 @@ def test_serial_board_zeroes_its_dacs_and_the_recording_survives(tmp_path):
 
 def can_udp_config(tmp_path: Path) -> Path:
     """config/can-emulated.yaml on python-can's udp_multicast bus, so the drives can live in a
-    process of their own: 100 Hz (a Python drive emulator in another process answered 250 Hz over
-    UDP on an idle 2-CPU machine, not under load), the drives' watchdogs as in that config."""
+    process of their own, at 50 Hz. A Python drive emulator in another process answered 250 Hz
+    over UDP on an idle 2-CPU machine; at 100 Hz, with two CPU hogs beside the suite, its answers
+    came 8-18 ms late for 20 SYNCs in a row although it ran at SCHED_FIFO (loopback UDP is partly
+    delivered by the kernel's softirq thread, at normal priority: the likely cause)."""
     cfg = yaml.safe_load((CONFIG / "can-emulated.yaml").read_text())
     cfg["loop"].update(clock="real", rate_hz=RATE_HZ)
     group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
@@ -118,18 +120,17 @@ def can_udp_config(tmp_path: Path) -> Path:
     # cause, found with timestamps in both processes: the drives' process, then at SCHED_OTHER,
     # went unscheduled for up to 49 ms while the daemon started at SCHED_FIFO. can402_drive now
     # runs at SCHED_FIFO 90 as firmware would (docs/faults.md). The margins stay wide, as a
-    # Python drive is still no drive: watchdogs at 0.5 s, a TPDO may be held 20 cycles (0.2 s).
+    # Python drive is still no drive: watchdogs at 0.5 s, an 18 ms TPDO window, and a TPDO may be
+    # held 10 cycles (0.2 s).
     cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False,
-                                  tpdo_timeout_s=0.008, max_missed_tpdo=20,
+                                  tpdo_timeout_s=0.018, max_missed_tpdo=10,
                                   sync_timeout_s=0.5, drive_heartbeat_consumer_s=0.5, heartbeat_timeout_s=0.5)
     for axis in cfg["axes"].values():
-        # 100 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
+        # 50 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
         # moves the stage (the point here is what happens to a driven coil when the host dies)
         axis["pid"].update(kp=0.0, ki=0.0, kd=0.0)
         axis["limits"]["following_error_m"] = 0.005
-        # and a held TPDO (up to max_missed_tpdo) repeats a sample: the 10 ms default
-        # frozen-reading window is one tick here
-        axis["protection"] = {"unsafe_disable_model_check": True, "frozen_reading_s": 0.1}
+        axis["protection"] = {"unsafe_disable_model_check": True}
     path = tmp_path / "can-udp.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
