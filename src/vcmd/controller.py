@@ -114,7 +114,8 @@ class Axis:
         self.mc_gain = min(1.0, dt / pr.model_check_s)
         self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
         # while the current slews the innovation carries a fixed share of the L di term (12-16 %
-        # on the simulator, step and Lissajous starts): widen the miss threshold by that much
+        # measured on the simulator, step and Lissajous starts): the miss threshold is widened by
+        # inductance_error() of it, 0.25 from 5 kHz and 0.5 below (docs/faults.md)
         slew = pr.model_check_sigma * pr.inductance_error(1.0 / dt) * cfg.coil.inductance_h \
             / cfg.coil.force_constant_n_per_a
         self.mc_slew = slew * slew

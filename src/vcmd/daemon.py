@@ -105,7 +105,7 @@ class Daemon:
         self.stats = LoopStats()
         #: vcmd run's rule, here too: a run of loop.max_consecutive_overruns late ticks (200 by
         #: default, 20 ms at 10 kHz) means the stage is no longer controlled at the rate it was
-        #: tuned for, which latches a fault while an axis is enabled; shorter runs are logged.
+        #: tuned for: the run is logged, and while an axis is enabled it latches a fault.
         #: (With the telemetry writer in the loop's interpreter, runs of ~20 late ticks were
         #: measured on a loaded 2-CPU VM; the writer now has its own process.)
         self.monitor = OverrunMonitor(self.dt, config.loop.max_consecutive_overruns)
