@@ -36,6 +36,7 @@ from .telemetry import AxisStats, Telemetry
 #: the only words the two processes both touch: head (the loop's), tail (the writer's), and
 #: fsync requests (the loop's: a count, so that none is lost between two drains)
 _CTL = struct.Struct("qqq")
+_put_word = struct.Struct("q").pack_into       # one control word, format compiled once
 _POLL_S = 0.005
 
 
@@ -84,13 +85,13 @@ class ProcessTelemetry(Telemetry):
             if head - self._tail_seen >= self.capacity and not self._wait_for_room(head):
                 self.dropped += 1
                 return
-        self._pack(self.buf, (head % self.capacity) * self.width * 8, *self.row)
+        self._pack(self.buf, (head % self.capacity) * self._row_bytes, *self.row)
         self.head = head + 1
-        struct.pack_into("q", self._ctl, 0, head + 1)
+        _put_word(self._ctl, 0, head + 1)
         if self._fsync_pending:
             self._fsync_pending = False
             self._fsync_requests += 1
-            struct.pack_into("q", self._ctl, 16, self._fsync_requests)
+            _put_word(self._ctl, 16, self._fsync_requests)
 
     def _wait_for_room(self, head: int) -> bool:
         if not self.lossless:
@@ -226,7 +227,7 @@ class _SharedRing(Telemetry):
     @tail.setter
     def tail(self, value: int) -> None:
         if getattr(self, "_ctl", None) is not None:          # not while Telemetry.__init__ runs
-            struct.pack_into("q", self._ctl, 8, value)
+            _put_word(self._ctl, 8, value)
 
 
 def _become_a_writer(cpus: list[int] | None) -> None:
