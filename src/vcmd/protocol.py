@@ -101,7 +101,7 @@ def decode(line: bytes) -> dict:
 
 def encode(obj: Mapping) -> bytes:
     """One reply line. Non-finite floats become null: JSON has no NaN."""
-    return (json.dumps(_finite(obj), allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
+    return (json.dumps(finite_or_null(obj), allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
 
 
 def ok(req: Mapping | None, **fields: Any) -> dict:
@@ -172,11 +172,12 @@ def _short(value: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _finite(obj: Any) -> Any:
+def finite_or_null(obj: Any) -> Any:
+    """JSON has no infinity or NaN: such a number (an unbounded range, no estimate) prints as null."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: finite_or_null(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
+        return [finite_or_null(v) for v in obj]
     return obj

@@ -16,6 +16,7 @@ import math
 import sys
 
 from ..errors import VcmdError
+from ..protocol import finite_or_null
 from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
 
 
@@ -118,7 +119,7 @@ def cmd_check(args) -> int:
     cfg = cfgmod.load(args.config)
     plain = cfgmod.to_plain(cfg)
     if args.json:
-        print(json.dumps(_finite_or_null(plain), indent=2, allow_nan=False))
+        print(json.dumps(finite_or_null(plain), indent=2, allow_nan=False))
     else:
         import yaml
 
@@ -151,29 +152,12 @@ def cmd_run(args) -> int:
         bar.close()
     s = result.summary
     if args.json:
-        print(json.dumps(_finite_or_null(s), allow_nan=False))
+        print(json.dumps(finite_or_null(s), allow_nan=False))
     else:
         print(format_summary(s))
     if s["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_FAULT if result.faults else EXIT_OK
-
-
-def _finite_or_null(obj):
-    """JSON has no infinity: an unbounded range prints as null."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite_or_null(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_null(v) for v in obj]
-    return obj
-
-
-def _json_default(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    raise TypeError(type(obj).__name__)
 
 
 def _um(value) -> str:
