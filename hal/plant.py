@@ -134,20 +134,12 @@ class AxisPlant:
     def _rediscretise(self) -> None:
         r = self.resistance
         phi, gam = _discretise(*self.matrices(r, False), self.dt)
-        self._lin = (_as_floats(phi), _as_floats(gam))
+        self._coef = _linear_coefficients(_as_floats(phi), _as_floats(gam))
         phi_c, gam_c = _discretise(*self.matrices(r, True), self.dt)
         self._clip = (_as_floats(phi_c), _as_floats(gam_c))
-        self._coef = _linear_coefficients(*self._lin)
         self._disc_r = r
 
     # -- stepping ----------------------------------------------------------------------------
-    def amplifier_voltage(self) -> float:
-        """What the amplifier drives now, clipped at the supply."""
-        x, xd, i, z, w = self.s
-        v = self.kp * (w - i) + self.ki * z
-        vs = self.p.supply_v
-        return vs if v > vs else (-vs if v < -vs else v)
-
     def step(self, i_cmd: float, force_n: float) -> None:
         """Advance one tick with ``i_cmd`` and the external ``force_n`` held: ``s = Phi s + Gamma u``."""
         s = self.s
