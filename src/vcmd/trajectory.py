@@ -49,6 +49,8 @@ def smoothstep(s: float) -> tuple[float, float, float]:
 # -- unit shapes: f(phase in cycles) with derivatives per cycle, amplitude 1 ------------------
 
 def _sine(ph: float) -> tuple[float, float, float]:
+    """The unit sine. periodic() does not call it: it builds sines with _sinusoid (the same
+    floats, in one function); this names the shape and says what _sinusoid computes."""
     a = TAU * ph
     s = math.sin(a)
     return s, TAU * math.cos(a), -TAU * TAU * s
