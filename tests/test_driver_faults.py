@@ -82,13 +82,11 @@ def board(tmp_path):
 #: emulator option, its event, the sample the budget counts from (from the event), cause, budget
 #: [ticks], rate, board keys. A tick waits for its frame, so a fault found while waiting is in the
 #: tick of the frame that did not come: bad frames and silence cost time, not ticks.
+#: The stall and the disconnect are in tests/test_serial_board.py, which asserts the same of
+#: their recordings (assert_link_fault_recorded) on top of the board's own side.
 SERIAL_CASES = [
     # every frame fails its CRC from then on: the 8th bad frame in a row (max_bad_frames) is a fault
     ("--garble-after", "garble", lambda e: e["first_garbled_sample"], "frame error", 0, None, {}),
-    # the board stops sending: nothing for frame_deadline_periods; the tick waiting for it trips
-    ("--stall-after", "stall", lambda e: e["samples_sent"], "daq timeout", 0, 200.0, {"frame_deadline_periods": 2.0}),
-    # the pty closes after the last sample: the write of that tick fails, or the next read does
-    ("--disconnect-after", "disconnect", lambda e: e["samples_sent"] - 1, "link lost", 1, None, {}),
 ]
 
 

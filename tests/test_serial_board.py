@@ -16,11 +16,15 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 import yaml
 
 pytest.importorskip("serial")
 
+from vcmd import recording  # noqa: E402
+
+from .conftest import assert_outputs_zero_from  # noqa: E402
 from .serial_rig import CONFIG, ROOT, RUN, board_factory, make_config, report, run_host  # noqa: E402
 
 #: The stall test checks the promise "a stall trips within 3 sample periods" with the deadline at
@@ -38,6 +42,19 @@ def board(tmp_path):
     yield start
     for emu in start.started:
         emu.stop()
+
+
+def assert_link_fault_recorded(s: dict, rec_path, sample: int, budget: int, cause: str) -> None:
+    """What issue 7 asks of a driver fault, on top of the board's side: latched on every axis
+    the link serves, ``budget`` ticks at most after the tick of ``sample``, and the recording
+    complete, with ``u_A`` and ``enabled`` exactly zero from the fault tick on."""
+    first = s["faults"][0]
+    assert first["cause"] == cause, first
+    assert {f["axis"] for f in s["faults"] if f["tick"] == first["tick"]} == {"x", "y"}
+    assert 0 <= first["tick"] - sample <= budget, (first, sample)
+    rec = recording.read(rec_path)
+    assert np.any(rec.find("u", "x")[:first["tick"]] != 0.0)            # it was driving before
+    assert_outputs_zero_from(first["tick"], rec, s)
 
 
 # -- the tests -----------------------------------------------------------------------------------
@@ -93,7 +110,8 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
         config = make_config(tmp_path, emu.link, rate_hz=rate, frame_deadline_periods=STALL_DEADLINE_PERIODS,
                              axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0},
                                    "limits": {"following_error_m": 0.005}})
-        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+        rec_path = tmp_path / f"stall{attempt}.csv"
+        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0, record=rec_path)
         assert rc == 3, err                                 # ran, then a fault latched
         stalls = emu.find("stall")
         tripped_at = s["devices"]["board"]["fault_time_monotonic_s"]
@@ -115,6 +133,8 @@ def test_stall_trips_within_3_sample_periods_and_the_dacs_go_to_zero(board, tmp_
     assert any(zero["codes_before"].values())               # the DACs were driving, then went to zero
     assert zero["reason"] == "host OUTPUTS(0)"
     assert latency < 3.0
+    # a tick waits for its sample: the one waiting for the sample that never came latches
+    assert_link_fault_recorded(s, rec_path, stall["samples_sent"], 0, "daq timeout")
 
 
 def _wait_quietly(emu, event: str, timeout: float = 1.0) -> bool:
@@ -130,7 +150,8 @@ def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(
         emu = board("--disconnect-after", "1.5")   # well after the host enables
         config = make_config(tmp_path, emu.link)
         rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
-        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0)
+        rec_path = tmp_path / f"disconnect{attempt}.csv"
+        rc, s, err = run_host(config, "circle:diameter=2mm,frequency=0.15Hz", 5.0, record=rec_path)
         assert rc == 3, err
         gone = emu.find("disconnect") or (_wait_quietly(emu, "disconnect") and emu.find("disconnect"))
         # the trip under test is the one at or after the last sample the board sent
@@ -149,6 +170,8 @@ def test_disconnect_trips_within_3_sample_periods_and_the_board_zeroes_its_dacs(
     latency = (host_trip - gone["t"]) * rate
     report("disconnect", rate_hz=rate, host_trip_after_close_periods=round(latency, 2))
     assert 0 <= latency < 3.0
+    # the write of the last sample's tick fails, or the next read does
+    assert_link_fault_recorded(s, rec_path, gone["samples_sent"] - 1, 1, "link lost")
 
 
 def test_wrong_protocol_version_is_refused_at_connect(board, tmp_path):
