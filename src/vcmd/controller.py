@@ -177,7 +177,9 @@ class Controller:
         self.settle_ticks = max(a.window_ticks for a in self.axes)
         #: called with each new Fault (the daemon logs them; tests watch them)
         self.on_fault: Callable[[Fault], None] | None = None
-        self._host_sampled = [a for a in self.axes if a.host_sampled]
+        #: the estimators to tell of a late or early sample (axes whose device samples when read)
+        self._interval_setters = [a.est.set_interval for a in self.axes
+                                  if a.host_sampled and hasattr(a.est, "set_interval")]
         self._sampled_at: float | None = None   # when the previous host-timed sample was taken
         self._off_nominal = False              # the estimators were last set to an interval != dt
 
@@ -304,7 +306,7 @@ class Controller:
         true time since the previous sample (a late tick's sample is late). None in virtual
         time and for device-paced loops, whose samples are one nominal period apart.
         """
-        if sampled_at is not None:
+        if sampled_at is not None and self._interval_setters:
             self._sample_interval(sampled_at)
         t = self.n * self.dt
         faults = self.supervisor.faults
@@ -451,10 +453,9 @@ class Controller:
         if nominal and not self._off_nominal:
             return
         self._off_nominal = not nominal
-        for axis in self._host_sampled:
-            setter = getattr(axis.est, "set_interval", None)
-            if setter is not None:
-                setter(self.dt if nominal else h)
+        interval = self.dt if nominal else h
+        for setter in self._interval_setters:
+            setter(interval)
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
         cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
