@@ -115,7 +115,7 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
     inputs = []
     for a in axes:
         s = samples[a.sense_index]
-        inputs.append((s[3 * a.sense_slot], s[3 * a.sense_slot + 1]))
+        inputs.append((s[a.sense_at], s[a.sense_at + 1]))
 
     def estimate():
         for a, (v, i) in zip(axes, inputs):

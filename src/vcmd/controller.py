@@ -274,7 +274,7 @@ class Controller:
 
     def _last_reading(self, axis: Axis) -> tuple[float, float]:
         s = self._samples[axis.sense_index]
-        k = 3 * axis.sense_slot
+        k = axis.sense_at
         return s[k], s[k + 1]
 
     # -- faults --------------------------------------------------------------------------------
