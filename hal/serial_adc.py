@@ -82,6 +82,8 @@ class SerialAdcDriver(Driver):
     simulated = False
     #: read() blocks until the board's next frame: the board's clock paces the loop
     paces_loop = True
+    #: ... and samples on it: a frame read late was still taken on time
+    samples_when_read = False
 
     @dataclass(frozen=True)
     class Options:

@@ -20,7 +20,7 @@ from vcmd.hal.plant import AxisPlant
 from vcmd.hal.sim import SimDriver
 from vcmd.trajectory import parse_scan
 
-from .conftest import SMALL_XY
+from .conftest import CONFIG, SMALL_XY
 from .test_run import open_controller
 
 DT = 1e-4
@@ -156,6 +156,11 @@ def test_simulator_and_paced_devices_keep_the_nominal_dt(write_config):
     ctl.tick(0.0)
     ctl.tick(0.005)                            # "50 periods late"
     assert all(a.est._step is a.est._nominal for a in ctl.axes)
+    # a board streaming frames samples on its own clock too (built, not opened: no board needed)
+    pytest.importorskip("serial")
+    serial_cfg = config.load(CONFIG / "serial-emulated.yaml")
+    board_ctl, _ = open_controller(serial_cfg, open_devices=False)
+    assert not any(a.host_sampled for a in board_ctl.axes)
 
 
 def test_real_clock_says_when_it_woke():

@@ -84,7 +84,7 @@ class Axis:
         self.sense_index = 0                   # set by the Controller
         self.sense_at = 3 * sense_slot         # where this axis's v, i, x are in its device's sample
         #: the sense device samples when read (a host-polled DAQ): a late tick is a late sample
-        self.host_sampled = sense.samples_when_read and not getattr(sense, "paces_loop", False)
+        self.host_sampled = sense.samples_when_read
         self.drive_commands: list[float] = []  # the drive device's command buffer
         # while disabled, readings are summed over windows of loop.settle_s: the latest complete
         # window gives the converters' offsets, and its voltage spread says whether the stage
