@@ -28,6 +28,8 @@ class VirtualClock:
     """Ticks take no time: ``now`` is ``n dt`` and waiting is free."""
 
     realtime = False
+    #: no wall-clock sample times: every sample is one nominal period after the last
+    woke_at = None
 
     def __init__(self, dt: float):
         self.dt = dt

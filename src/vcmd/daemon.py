@@ -146,9 +146,6 @@ class Daemon:
         ping_every = notifier.ping_interval_s
         clock = self._make_clock()
         clock.start()
-        # host deadlines: a late tick is a late sample, and the estimators step over the time
-        # that really passed; a device-paced clock's samples are on the board's clock (nominal)
-        host_timed = isinstance(clock, RealClock)
         mono = time.monotonic
         resync_s = RESYNC_PERIODS * dt
         window_n, window_t = 0, mono()
@@ -170,7 +167,10 @@ class Daemon:
                 missed = int(late / dt)
                 clock.t0 += missed * dt           # give the missed deadlines up, keep the phase
                 stats.missed_ticks += missed
-            ctl.tick(clock.woke_at if host_timed else None)
+            # host deadlines: a late tick is a late sample, and the estimators step over the
+            # time that really passed; a device-paced clock's samples are on the board's clock
+            # (nominal), and it has no woke_at
+            ctl.tick(clock.woke_at)
             n += 1
             now = mono()
             stats.ticks = n

@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from .clock import OverrunMonitor, RealClock, SchedulingReport, apply_realtime, make_clock, release_realtime
+from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
 from .telemetry import Telemetry
@@ -58,6 +58,7 @@ class DevicePacedClock:
     """
 
     realtime = True
+    woke_at = None                        # the samples are the board's, on its clock
 
     def __init__(self, dt: float, devices: list):
         self.dt = dt
@@ -159,9 +160,6 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         telemetry.start()
         clock.start()
         realtime = clock.realtime
-        # host deadlines: a late tick reads its (host-polled) converters late, and the
-        # estimators are told when (Controller.tick); a device-paced clock's samples are not late
-        host_timed = isinstance(clock, RealClock)
         supervisor = controller.supervisor
         sampled_at = None
         n = 0
@@ -172,8 +170,10 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                 lost_rate = monitor.observe(n, late)
                 if lost_rate and not supervisor.faults:
                     controller.trip("all", "loop overrun", lost_rate)
-                if host_timed:
-                    sampled_at = clock.woke_at
+                # host deadlines: a late tick reads its (host-polled) converters late, and the
+                # estimators are told when (Controller.tick); a device-paced clock's samples
+                # are not late, and it has no woke_at
+                sampled_at = clock.woke_at
             if enabled_at is None and n >= settle and not supervisor.faults:
                 at_rest = controller.at_rest()
                 if at_rest or n >= settle + rest_wait:
