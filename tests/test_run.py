@@ -128,6 +128,33 @@ def test_bad_scan_spec_is_one_line(spec, words):
     assert len(lines) == 1 and words in lines[0], proc.stderr
 
 
+@pytest.mark.parametrize("spec,words", [
+    ("circle:diameter=14mm,frequency=0.15Hz", "7 mm is outside axis x's limits"),
+    ("circle:diameter=2,frequency=0.15Hz", "diameter=2: give a unit, e.g. 2mm"),
+    ("sine:axis=x,amplitude=1mm,frequency=200Hz", "above its 2 A limit"),
+    ("sine:axis=x,amplitude=4mm,frequency=0.1Hz,phase=90deg,ramp=5ms", "(blend-in)"),
+])
+def test_a_scan_the_limits_refuse_is_refused_before_any_current_flows(spec, words, tmp_path):
+    rec = tmp_path / "rec.csv"
+    proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", spec, "--record", str(rec))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert not rec.exists()                      # nothing opened, nothing driven, nothing recorded
+
+
+def test_run_job_checks_the_scan_before_opening_a_device(monkeypatch):
+    from vcmd.errors import Refused
+    from vcmd.hal.sim import SimDriver
+
+    opened = []
+    monkeypatch.setattr(SimDriver, "open", lambda self: opened.append(self))
+    cfg = config.load(CONFIG / "sim-xy.yaml")
+    with pytest.raises(Refused, match="outside axis x's limits"):
+        run_job(cfg, resolve_scan(cfg, "circle:diameter=14mm,frequency=0.15Hz", 1.0))
+    assert opened == []
+
+
 def test_estimate_reproduces_the_live_estimate(tmp_path):
     """`vcmd estimate` on a `vcmd run` recording gives back the loop's own xhat, bit for bit."""
     rec_path = tmp_path / "rec.csv"

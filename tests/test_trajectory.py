@@ -75,6 +75,20 @@ def test_bad_specs(spec, words):
     assert words in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize("spec", ["circle:diameter=2,frequency=1Hz", "sine:amplitude=0.001,frequency=1Hz",
+                                  "raster:width=2mm,height=1e-3,frequency=1Hz"])
+def test_a_length_without_a_unit_is_refused(spec):
+    """A bare 2 would be 2 m on a 12 mm stage: lengths name their unit; other bare numbers are SI."""
+    with pytest.raises(SpecError, match="give a unit, e.g. "):
+        parse_scan(spec, AXES)
+
+
+def test_a_bare_zero_length_and_bare_si_for_other_quantities_are_taken():
+    scan = parse_scan("sine:axis=x,amplitude=1mm,frequency=2,offset=0,duration=3", AXES)
+    assert scan.duration_s == 3.0 and scan.shapes["x"](0.0)[0] == 0.0
+    assert scan.shapes["x"](0.125)[0] == pytest.approx(1e-3)        # 2 Hz: a quarter period
+
+
 def test_two_axis_pattern_on_one_axis_config():
     with pytest.raises(SpecError, match="needs two axes"):
         parse_scan("circle:diameter=2mm,frequency=1Hz", ["x"])

@@ -24,9 +24,10 @@ import numpy as np
 
 from . import protocol as pr
 from .config import LimitsConfig, PidConfig, to_plain
-from .errors import ConfigError, VcmdError
+from .errors import ConfigError, Refused, VcmdError
 from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
+from .scan_check import check_current, check_position, check_scan
 from .schema import LineMap, build
 from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
 from .trajectory import AxisTrajectory, parse_scan
@@ -165,17 +166,16 @@ class Commands:
                 raise RequestError("refused", f"axis {a} is moving; stop it first")
 
     def _check_position(self, a: str, p: float, what: str) -> None:
-        ax = self.ctl.by_name[a]
-        if not ax.x_low <= p <= ax.x_high:
-            raise RequestError("refused", f"{what}: {p * 1e3:.4g} mm is outside axis {a}'s limits "
-                                          f"[{ax.x_low * 1e3:g}, {ax.x_high * 1e3:g}] mm (refused, not clamped)")
+        try:
+            check_position(self.ctl.by_name[a], a, p, what)
+        except Refused as err:
+            raise RequestError("refused", str(err)) from None
 
     def _check_current(self, a: str, r: float, rd: float, rdd: float, what: str) -> None:
-        ax = self.ctl.by_name[a]
-        need = abs(ax.ff_m * rdd + ax.ff_c * rd + ax.ff_k * r)
-        if need > ax.i_max:
-            raise RequestError("refused", f"{what}: needs {need:.3g} A on axis {a}, above its "
-                                          f"{ax.i_max:g} A limit (refused)")
+        try:
+            check_current(self.ctl.by_name[a], a, r, rd, rdd, what)
+        except Refused as err:
+            raise RequestError("refused", str(err)) from None
 
     def cmd_move(self, req: dict) -> Deferred:
         targets = req.get("positions_m")
@@ -215,14 +215,11 @@ class Commands:
         scan = parse_scan(spec, self.axes)
         duration = pr.number(req, "duration_s", default=scan.duration_s, ge=0, le=1e6)
         names = list(scan.shapes) or None
-        # the pattern itself must stay inside the limits and the current budget, sampled finely
-        span = scan.duration_s if duration == 0 else min(duration, max(scan.duration_s, 1.0))
-        taus = np.linspace(0.0, span, min(20_000, max(2_000, int(span * 2000))))
-        for a, shape in scan.shapes.items():
-            for tau in taus:
-                r, rd, rdd = shape(float(tau))
-                self._check_position(a, r, f"scan {spec}")
-                self._check_current(a, r, rd, rdd, f"scan {spec}")
+        # the pattern itself must stay inside the limits and the current budget (vcmd run's check)
+        try:
+            check_scan(scan, self.ctl.by_name, duration_s=duration)
+        except Refused as err:
+            raise RequestError("refused", str(err)) from None
 
         def apply() -> dict:
             sel = names or [ax.name for ax in self.ctl.axes if ax.enabled]

@@ -13,6 +13,7 @@ bugs propagate with their traceback::
      |    +-- LinkLost      the link to the device is gone
      |    +-- FrameError    a frame arrived but was malformed
      +-- SafetyTrip         a protection tripped: carries the axis and the reason
+ +-- Refused            a setpoint or scan the limits do not allow (refused before it is driven)
 
 Two live beside the code that raises them and still derive from ``VcmdError``:
 ``vcmd.protocol.RequestError`` (a malformed control-socket request, answered
@@ -86,3 +87,10 @@ class SafetyTrip(VcmdError):
         self.cause = cause
         self.detail = detail
         super().__init__(f"axis {axis}: {cause}" + (f" ({detail})" if detail else ""))
+
+
+class Refused(VcmdError):
+    """A setpoint, move or scan breaks an axis's limits: refused before any current flows.
+
+    Never clamped: the path a user asked for is driven whole or not at all.
+    """

@@ -28,6 +28,7 @@ from typing import Callable, Mapping
 from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
+from .scan_check import check_scan
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
 from .trajectory import Scan, parse_scan
@@ -119,6 +120,10 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         telemetry = Telemetry(axes, rows, lossless=True)
     try:
         controller = Controller(config, devices, telemetry)
+        # refused before any device opens, with the daemon's own check: the stage starts at rest,
+        # at its flexure's rest position (or the nearest limit), and blends in from there
+        check_scan(scan, controller.by_name,
+                   starts={a.name: min(max(0.0, a.x_low), a.x_high) for a in controller.axes})
     except BaseException:
         telemetry.stop()                          # a shared-memory ring is not left behind
         raise

@@ -31,7 +31,8 @@ _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\d
 def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     """Return ``text`` in SI units of ``dimension``.
 
-    A bare number is taken as already SI (``0.002`` for a length is 2 mm).
+    A bare number is taken as already SI (``0.15`` for a frequency is 0.15 Hz), except a
+    length, which must name its unit (``2mm``; a bare ``0`` is allowed).
     Raises :class:`SpecError` naming ``name`` for a malformed number, an
     unknown unit, or a unit of the wrong dimension (``2Hz`` for a length).
     """
@@ -42,6 +43,9 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     unit = match.group(2) or ""
     table = UNITS[dimension]
     if not unit:
+        if dimension == "length" and number != 0.0:
+            # a bare 2 meaning 2 m is a trap on a 12 mm stage: lengths always name their unit
+            raise SpecError(f"{name}={text}: give a unit, e.g. {match.group(1)}mm")
         value = number                      # a bare number is already SI
     elif unit in table:
         value = number * table[unit]

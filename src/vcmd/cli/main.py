@@ -32,7 +32,7 @@ examples:
   vcmd check config/sim-xy.yaml
   vcmd estimate config/sim-xy.yaml out.csv --axis x -o x.csv
 
-trajectory specs (units on every value; bare numbers are SI):
+trajectory specs (units on every value; lengths must name theirs, other bare numbers are SI):
   hold[:position=0.5mm]                    step:amplitude=1mm[,at=0.5s,rise=100ms]
   sine|triangle|square:amplitude=..,frequency=..[,axis=x,phase=90deg,offset=..]
   circle:diameter=2mm,frequency=0.15Hz[,direction=cw,axes=x/y]
