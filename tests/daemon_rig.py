@@ -19,6 +19,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_XY = ROOT / "config" / "sim-xy.yaml"
+#: The daemon tests' rate. They test what the daemon does, not how fast this machine is, so
+#: they run sim-xy (same gains) at a rate any machine of this kind holds with a wide margin:
+#: a 2-core 2 GHz VM took 56 us (p50) and 216 us (p99) a tick, against this 500 us period.
+#: vcmd serve's own rate check (vcmd.preflight) would refuse to enable at 10 kHz there.
+TEST_RATE_HZ = 2000
+DT = 1.0 / TEST_RATE_HZ
+SIM_XY_TEXT = SIM_XY.read_text(encoding="utf-8").replace("rate_hz: 10000 ", f"rate_hz: {TEST_RATE_HZ} ", 1)
+assert f"rate_hz: {TEST_RATE_HZ} " in SIM_XY_TEXT
 START_TIMEOUT_S = 20.0
 
 
@@ -90,9 +98,13 @@ class NotifyListener:
 
 
 class Daemon:
-    def __init__(self, tmp: Path, config: Path = SIM_XY, env: dict | None = None,
+    def __init__(self, tmp: Path, config: Path | None = None, env: dict | None = None,
                  socket_path: Path | None = None):
+        """``config`` defaults to sim-xy at :data:`TEST_RATE_HZ`."""
         self.tmp = tmp
+        if config is None:
+            config = tmp / "sim-xy-test.yaml"
+            config.write_text(SIM_XY_TEXT, encoding="utf-8")
         self.socket = str(socket_path or (tmp / "vcmd.sock"))
         self.log_path = tmp / "serve.log"
         full_env = {**os.environ, "VCMD_LOG_PRIORITY": "1", **(env or {})}

@@ -17,3 +17,16 @@ class StallingSim(SimDriver):
         if self.ticks >= STALL_FROM_TICK:
             time.sleep(STALL_S)
         return super().read()
+
+
+#: what every read of SlowSim takes [s]: five periods at 10 kHz
+SLOW_READ_S = 0.0005
+
+
+class SlowSim(SimDriver):
+    """The simulator on a machine too slow for 10 kHz: every read takes SLOW_READ_S, in virtual
+    time and real time alike, so the rate check measures a tick the period cannot hold."""
+
+    def read(self):
+        time.sleep(SLOW_READ_S)
+        return super().read()

@@ -1,8 +1,11 @@
 """``vcmd serve config/sim-xy.yaml`` as a real subprocess, in real time, driven by socket and vcmctl.
 
-One daemon for the module; the tests run in file order and the last one stops it
-with SIGTERM. The simulator returns the true stage position, which status
-reports beside the estimate, so tracking is scored against the truth.
+One daemon for the module, at the rig's test rate; the last test stops it with
+SIGTERM. Each test puts the daemon in the state it needs (``_ready``), and the
+``daemon`` fixture hands every test a healthy one - started again if it died,
+its faults cleared if a failed test left one latched - so one failing test
+cannot take its neighbours down. The simulator returns the true stage position,
+which status reports beside the estimate, so tracking is scored against the truth.
 """
 
 from __future__ import annotations
@@ -14,20 +17,40 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.daemon_rig import Daemon
+from tests.daemon_rig import DT, Daemon
 from vcmd.telemetry import header
 
 #: the core issue's bound on tracking (reference vs true position) and estimate error
 TRACK_BOUND_M = 5e-6
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
-DT = 1e-4
 
 
 @pytest.fixture(scope="module")
-def daemon(tmp_path_factory):
-    d = Daemon(tmp_path_factory.mktemp("daemon"))
-    yield d
-    d.kill()
+def shared(tmp_path_factory):
+    holder = {"daemon": Daemon(tmp_path_factory.mktemp("daemon"))}
+    yield holder
+    holder["daemon"].kill()
+
+
+@pytest.fixture
+def daemon(shared, tmp_path_factory):
+    """The module's daemon, healthy, whatever the test before it left behind."""
+    d = shared["daemon"]
+    if d.proc.poll() is not None:
+        d.kill()
+        d = shared["daemon"] = Daemon(tmp_path_factory.mktemp("daemon"))
+    elif d.request("status")["faults"]:
+        d.request("clear")                     # a failed test's fault: start from disabled, as after a clear
+    return d
+
+
+def _ready(daemon) -> None:
+    """Both axes enabled, holding, closed loop: the state a motion test starts from."""
+    out = daemon.vcmctl("enable")
+    assert out.returncode == 0, out.stderr
+    daemon.request("stop")
+    for axis in ("x", "y"):
+        _wait_hold(daemon, axis)
 
 
 def test_starts_with_every_axis_disabled(daemon):
@@ -50,6 +73,7 @@ def test_setpoints_beyond_limits_are_refused_not_clamped(daemon):
 
 
 def test_move_is_velocity_limited_and_arrives(daemon):
+    _ready(daemon)
     r = daemon.vcmctl_json("move", "x=1mm", "--velocity", "5mm/s", "--acceleration", "50mm/s2")
     m = r["moves"]["x"]
     dur = m["duration_s"]
@@ -75,6 +99,7 @@ def _wait_hold(daemon, axis: str, timeout: float = 5.0) -> dict:
 
 
 def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_path):
+    _ready(daemon)
     rec = tmp_path / "circle.csv"
     assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
     out = daemon.vcmctl("scan", CIRCLE)
@@ -102,7 +127,7 @@ def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_p
     rows = stop["rows"]
     df = pd.read_csv(rec)
     assert list(df.columns) == header(["x", "y"])
-    assert len(df) == rows and rows > 20_000 and stop["dropped_rows"] == 0
+    assert len(df) == rows and rows * DT > 2.0 and stop["dropped_rows"] == 0
     t = df["t_s"].to_numpy()
     assert np.allclose(np.diff(t), DT, atol=1e-9), "a gap or a repeat in the recording"
     assert not df.isna().to_numpy().any()
@@ -152,9 +177,7 @@ def test_several_clients_at_once_and_a_cap_on_them(daemon):
 
 
 def test_identify_runs_the_excitation_and_records_it(daemon, tmp_path):
-    daemon.vcmctl("stop")
-    _wait_hold(daemon, "x")
-    _wait_hold(daemon, "y")
+    _ready(daemon)
     out = daemon.vcmctl("identify", "x", "nonsense")
     assert out.returncode == 1 and ("unknown test" in out.stderr or "not available" in out.stderr)
     rec = tmp_path / "x-electrical.csv"
@@ -198,6 +221,7 @@ def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
 
 
 def test_sigterm_ramps_to_zero_and_exits_0_within_2s(daemon, tmp_path):
+    _ready(daemon)
     rec = tmp_path / "last.csv"
     assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
     assert daemon.vcmctl("scan", "circle:diameter=2mm,frequency=1Hz", "--duration", "0").returncode == 0

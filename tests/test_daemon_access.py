@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.daemon_rig import ROOT, SIM_XY, Daemon
+from tests.daemon_rig import ROOT, SIM_XY, SIM_XY_TEXT, Daemon
 
 GROUP = "nogroup"
 
@@ -66,7 +66,7 @@ def test_socket_mode_and_group_refuse_other_users(tmp_path):
     except KeyError:
         pytest.skip("needs the Debian users/groups nobody, nogroup and daemon")
     config = tmp_path / "cfg.yaml"
-    config.write_text(SIM_XY.read_text() + f"\ndaemon: {{socket_mode: 0660, socket_group: {GROUP}}}\n")
+    config.write_text(SIM_XY_TEXT + f"\ndaemon: {{socket_mode: 0660, socket_group: {GROUP}}}\n")
     # a directory anyone may traverse (pytest's tmp_path is 0700): only the socket's mode decides
     sock_dir = Path(tempfile.mkdtemp(prefix="vcmd-perm-"))
     sock_dir.chmod(0o755)

@@ -30,6 +30,12 @@ from .telemetry_process import ProcessTelemetry
 from .trajectory import parse_scan
 
 DEFAULT_SCAN = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
+#: the same work on a one-axis config, which has no Lissajous figure
+DEFAULT_SCAN_ONE_AXIS = "sine:amplitude=1mm,frequency=5Hz"
+
+
+def default_scan(config: Config) -> str:
+    return DEFAULT_SCAN if len(config.axes) >= 2 else DEFAULT_SCAN_ONE_AXIS
 
 
 def _pct(samples_s: np.ndarray) -> dict:
@@ -67,7 +73,11 @@ def _start(controller: Controller, spec: str) -> None:
     controller.start_scan(parse_scan(spec, [a.name for a in controller.axes]))
 
 
-def virtual_part(config: Config, ticks: int, spec: str = DEFAULT_SCAN) -> dict:
+def virtual_part(config: Config, ticks: int, spec: str | None = None, *, stages: bool = True,
+                 samples: bool = False) -> dict:
+    """Time ``ticks`` ticks of ``config``'s loop in virtual time; ``stages`` adds the breakdown,
+    ``samples`` the per-tick costs [s] themselves (``tick_s``, ``tick_excluding_read_s``)."""
+    spec = spec or default_scan(config)
     controller, devices, telemetry = _controller(config, virtual=True)
     telemetry.start()
     try:
@@ -96,15 +106,18 @@ def virtual_part(config: Config, ticks: int, spec: str = DEFAULT_SCAN) -> dict:
             total[k] = clock() - t0
         for dev in device_list:
             dev.read = reads[id(dev)]
-        stages = _stages(controller, device_list, telemetry, min(ticks, 20_000))
+        breakdown = _stages(controller, device_list, telemetry, min(ticks, 20_000)) if stages else {}
     finally:
         telemetry.stop()
         for dev in devices.values():
             dev.close()
-    return {"ticks": ticks, "axes": len(controller.axes), "scan": spec,
-            "tick_cost_us": _pct(total), "tick_cost_excluding_read_us": _pct(total - read_time),
-            "read_us": _pct(read_time), "stages_us": stages,
-            "faults": [f.as_dict() for f in controller.faults]}
+    out = {"ticks": ticks, "axes": len(controller.axes), "scan": spec,
+           "tick_cost_us": _pct(total), "tick_cost_excluding_read_us": _pct(total - read_time),
+           "read_us": _pct(read_time), "stages_us": breakdown,
+           "faults": [f.as_dict() for f in controller.faults]}
+    if samples:
+        out["tick_s"], out["tick_excluding_read_s"] = total, total - read_time
+    return out
 
 
 def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int) -> dict:
@@ -150,7 +163,7 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
     return {name: float(np.median(_time_each(fn, n)) * 1e6) for name, fn in parts.items()}
 
 
-def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
+def realtime_part(config: Config, seconds: float, spec: str | None = None, *,
                   switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S, chunk_rows: int = 256,
                   record: str | None = None, writer_process: bool = True) -> dict:
     """``writer_process`` (vcmd's default in real time) moves the telemetry writer off the loop's
@@ -158,6 +171,7 @@ def realtime_part(config: Config, seconds: float, spec: str = DEFAULT_SCAN, *,
     benchmarks/bench_gil.py runs this all three ways."""
     import sys
 
+    spec = spec or default_scan(config)
     dt = config.dt
     n = max(1, int(round(seconds / dt)))
     controller, devices, telemetry = _controller(config, virtual=False, writer_process=writer_process)

@@ -110,7 +110,8 @@ class Commands:
                            "watchdog_pings": st.watchdog_pings,
                            "watchdog_interval_s": d.notifier.watchdog_s,
                            "overrun_detail": d.monitor.as_dict(),
-                           "scheduling": d.scheduling.as_dict() if d.scheduling else None},
+                           "scheduling": d.scheduling.as_dict() if d.scheduling else None,
+                           "rate_check": d.rate_check.as_dict() if d.rate_check else None},
                      faults=[f.as_dict() for f in list(ctl.faults)],
                      axes=axes,
                      recording={"path": tel.path, "rows": tel.rows_recorded - self._record_start_rows
@@ -119,6 +120,8 @@ class Commands:
     # -- enable / disable / clear --------------------------------------------------------------
     def cmd_enable(self, req: dict) -> Deferred:
         names = pr.axes(req, self.axes)
+        if self.d.enable_refusal:
+            raise RequestError("refused", f"enable: {self.d.enable_refusal}")
 
         def apply() -> dict:
             sel = names or self.axes
@@ -158,7 +161,10 @@ class Commands:
         for a in names:
             ax = self.ctl.by_name[a]
             if not ax.enabled:
-                raise RequestError("refused", f"axis {a} is not enabled")
+                if self.ctl.faults:
+                    raise RequestError("refused", f"axis {a} is not enabled: FAULT {self.ctl.faults[0]} is "
+                                                  "latched; `vcmctl clear`, then `vcmctl enable`")
+                raise RequestError("refused", f"axis {a} is not enabled (`vcmctl enable`)")
             if ax.excitation is not None or self.d.activity[a] not in ("hold",):
                 raise RequestError("refused", f"axis {a} is busy ({self.d.activity[a]}); stop it first")
             _, rd, _ = self.d.reference(a)

@@ -197,6 +197,9 @@ class LoopConfig:
                                            doc="this many ticks in a row over a period late is a fault "
                                                "(200: 20 ms at 10 kHz; a board's frames arrive in bursts "
                                                "after a link hiccup)")
+    unsafe_skip_rate_check: bool = bounds(default=False,
+                                          doc="run in real time even when this machine's measured tick "
+                                              "does not fit the period (vcmd.preflight)")
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from .errors import VcmdError
 from .job import DevicePacedClock
 from .motion import blend_to
 from .notify import Notifier
+from .preflight import check_rate
 from .telemetry_process import ProcessTelemetry
 from .trajectory import AxisTrajectory
 
@@ -122,6 +123,9 @@ class Daemon:
         self._stall_s = 0.0
         self._opened: list = []
         self.identify_recording: str | None = None
+        #: the machine's measured tick against the rate (vcmd.preflight), and why enable is refused
+        self.rate_check = None
+        self.enable_refusal: str | None = None
 
     # -- the loop thread -----------------------------------------------------------------------
     def _make_clock(self):
@@ -326,6 +330,7 @@ class Daemon:
             self.telemetry.writer_cpus = self.scheduling.other_cpus
             for note in self.scheduling.notes:
                 journal.write(jl.WARNING, f"scheduling: {note}")
+            self._check_rate()
             sys.setswitchinterval(DAEMON_SWITCH_INTERVAL_S)
             threading.stack_size(4 * 1024 * 1024)  # mlockall(MCL_FUTURE) locks each thread's stack
             # everything loaded so far (numpy, scipy, the config) lives for the whole run: take it
@@ -403,6 +408,19 @@ class Daemon:
             self.state = "stopped"
             self.notifier.close()
         return code
+
+    def _check_rate(self) -> None:
+        """Main thread, at the loop's scheduling, before the loop starts: does this machine hold
+        the rate? If not, the daemon serves (status, recordings) but refuses every enable."""
+        self.rate_check = check_rate(self.config)
+        if self.rate_check.ok:
+            self.journal.write(jl.INFO, f"rate check: {self.rate_check.message()}")
+        elif self.config.loop.unsafe_skip_rate_check:
+            self.journal.write(jl.WARNING, f"rate check: {self.rate_check.message()} "
+                                           "(loop.unsafe_skip_rate_check: enabling anyway)")
+        else:
+            self.enable_refusal = self.rate_check.message()
+            self.journal.write(jl.ERR, f"rate check: every enable will be refused: {self.enable_refusal}")
 
     def _main_events(self) -> None:
         while self.events:

@@ -28,6 +28,8 @@ from typing import Callable, Mapping
 from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
 from .config import Config, RealtimeConfig
 from .controller import Controller, build_devices
+from .errors import VcmdError
+from .preflight import check_rate
 from .scan_check import check_scan
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
@@ -144,6 +146,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     wall0 = time.perf_counter()
     switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
     frozen = False
+    rate_check = None
     try:
         for dev in devices.values():
             dev.open()
@@ -154,6 +157,11 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             # (it gives up the loop's SCHED_FIFO itself, having no interpreter lock to share)
             sched = apply_realtime(config.loop.realtime)
             telemetry.writer_cpus = sched.other_cpus
+            # does this machine hold the rate? measured at the loop's own scheduling, before any
+            # axis is enabled: refused in one line that says what to do, not a fault mid-scan
+            rate_check = check_rate(config)
+            if not rate_check.ok and not config.loop.unsafe_skip_rate_check:
+                raise VcmdError(rate_check.message())
             switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
             # everything loaded so far lives for the whole job: out of the collector's sight, so
@@ -236,6 +244,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         "realtime_factor": sim_time / wall if wall > 0 else None,
         "virtual_time": virtual,
         "scheduling": sched.as_dict(),
+        "rate_check": rate_check.as_dict() if rate_check else None,
         "telemetry_dropped_rows": telemetry.dropped,
         "recording": record,
         "recorded_rows": telemetry.rows_recorded,

@@ -343,13 +343,16 @@ class Server:
             if w["left"] is not None:
                 picked = picked[:w["left"]]
             out = bytearray()
+            faults = self.d.controller.faults
+            fault = str(faults[0]) if faults else None          # latched: every axis is off
             for row in picked:
                 axes = {}
                 for k, name in enumerate(self.d.axis_names):
                     b = 1 + k * _W
                     axes[name] = [float(row[b + XHAT]), float(row[b + R]), float(row[b + U]),
                                   float(row[b + X]), bool(row[b + ENABLED] > 0.5)]
-                out += pr.encode({"version": pr.VERSION, "watch": {"t_s": float(row[0]), "axes": axes}})
+                out += pr.encode({"version": pr.VERSION,
+                                  "watch": {"t_s": float(row[0]), "axes": axes, "fault": fault}})
             if len(conn.outbuf) > WATCH_BUFFER_BYTES:
                 w["dropped"] += len(picked)
             else:

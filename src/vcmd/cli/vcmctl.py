@@ -263,8 +263,10 @@ def _watch(client: Client, args) -> int:
         for name in axes:
             xhat, r, u, x, on = w["axes"][name]
             err = "" if x is None else f" err {(r - x) * 1e6:6.2f} um"
-            parts.append(f"{name}{'*' if on else ' '} {xhat * 1e3:8.4f} mm -> {r * 1e3:8.4f} mm{err} "
+            parts.append(f"{name} {'ON ' if on else 'off'} {xhat * 1e3:8.4f} mm -> {r * 1e3:8.4f} mm{err} "
                          f"{u:7.4f} A")
+        if w.get("fault"):
+            parts.append(f"FAULT {w['fault']}")
         line = "  ".join(parts)
         if tty:
             print("\r" + line, end="", flush=True)
@@ -323,7 +325,11 @@ def _parser() -> argparse.ArgumentParser:
     ident.add_argument("axis")
     ident.add_argument("test", help="electrical, step or sweep (see docs/commissioning.md)")
     ident.add_argument("--record", metavar="FILE", help="record the test to FILE")
-    w = sub.add_parser("watch", help="a live status line from the telemetry stream")
+    w = sub.add_parser("watch", help="a live status line from the telemetry stream",
+                       description="One line per row: per axis ON/off (enabled), the estimate -> the "
+                                   "reference, the tracking error against the true position where the "
+                                   "device knows it (the simulator does), and the current; then "
+                                   "FAULT and its cause while one is latched (every axis is off then).")
     w.add_argument("--decimation", type=int, help="one row every N ticks")
     w.add_argument("--count", type=int, help="stop after N rows")
     st = sub.add_parser("stall", help="test hook: stop the loop for SECONDS (simulator configs only)")
