@@ -52,10 +52,11 @@ def xy_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fault_run(tmp_path_factory):
-    """A run that trips: x's soft position limit (0.8 mm) is inside the 1 mm scan."""
+    """A run that trips mid-scan: x's following-error limit (1 nm) is far inside what the
+    blend-in leaves. (A scan outside the position limits is refused before it starts.)"""
     d = tmp_path_factory.mktemp("fault")
     text = (CONFIG / "sim-xy.yaml").read_text(encoding="utf-8")
-    text = text.replace("position_m: [-0.006, 0.006]", "position_m: [-0.0008, 0.0008]", 1)
+    text = text.replace("following_error_m: 0.0005", "following_error_m: 0.000000001", 1)
     cfg = d / "tight.yaml"
     cfg.write_text(text, encoding="utf-8")
     path = d / "fault.csv"

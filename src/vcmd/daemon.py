@@ -320,6 +320,7 @@ class Daemon:
         switch_interval = sys.getswitchinterval()
         code = EXIT_OK
         try:
+            self._check_rate()                     # before the devices open (vcmd.preflight)
             for dev in self.devices.values():
                 dev.open()
                 self._opened.append(dev)
@@ -330,7 +331,6 @@ class Daemon:
             self.telemetry.writer_cpus = self.scheduling.other_cpus
             for note in self.scheduling.notes:
                 journal.write(jl.WARNING, f"scheduling: {note}")
-            self._check_rate()
             sys.setswitchinterval(DAEMON_SWITCH_INTERVAL_S)
             threading.stack_size(4 * 1024 * 1024)  # mlockall(MCL_FUTURE) locks each thread's stack
             # everything loaded so far (numpy, scipy, the config) lives for the whole run: take it
@@ -410,8 +410,8 @@ class Daemon:
         return code
 
     def _check_rate(self) -> None:
-        """Main thread, at the loop's scheduling, before the loop starts: does this machine hold
-        the rate? If not, the daemon serves (status, recordings) but refuses every enable."""
+        """Main thread, before the loop starts: does this machine hold the rate? If not, the
+        daemon serves (status, recordings) but refuses every enable."""
         self.rate_check = check_rate(self.config)
         if self.rate_check.ok:
             self.journal.write(jl.INFO, f"rate check: {self.rate_check.message()}")

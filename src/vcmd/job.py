@@ -148,6 +148,12 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     frozen = False
     rate_check = None
     try:
+        if not virtual:
+            # does this machine hold the rate? measured before any device opens: refused in one
+            # line that says what to do, rather than a "loop overrun" fault mid-scan
+            rate_check = check_rate(config)
+            if not rate_check.ok and not config.loop.unsafe_skip_rate_check:
+                raise VcmdError(rate_check.message())
         for dev in devices.values():
             dev.open()
             opened.append(dev)
@@ -157,11 +163,6 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             # (it gives up the loop's SCHED_FIFO itself, having no interpreter lock to share)
             sched = apply_realtime(config.loop.realtime)
             telemetry.writer_cpus = sched.other_cpus
-            # does this machine hold the rate? measured at the loop's own scheduling, before any
-            # axis is enabled: refused in one line that says what to do, not a fault mid-scan
-            rate_check = check_rate(config)
-            if not rate_check.ok and not config.loop.unsafe_skip_rate_check:
-                raise VcmdError(rate_check.message())
             switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
             # everything loaded so far lives for the whole job: out of the collector's sight, so

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .clock import RealClock
+from .clock import RealClock, apply_realtime, release_realtime
 from .config import Config, DeviceConfig
 
 #: the share of the period a median tick (plus wake-up jitter) may take
@@ -147,9 +147,18 @@ def measure_jitter(dt: float, seconds: float = JITTER_S, spin_s: float = 0.00005
 
 
 def check_rate(config: Config, ticks: int = TICKS) -> RateCheck:
-    """Measure this machine against ``config``'s rate (about half a second)."""
-    tick, with_io = measure_tick(config, ticks)
-    late = measure_jitter(config.dt, spin_s=config.loop.realtime.spin_s)
+    """Measure this machine against ``config``'s rate (about half a second).
+
+    Measured at the scheduling the loop asks for (``loop.realtime``), given back afterwards.
+    Call it before the devices open: a device with a watchdog (a CAN drive's heartbeat
+    consumer) must not wait out the measurement.
+    """
+    sched = apply_realtime(config.loop.realtime)
+    try:
+        tick, with_io = measure_tick(config, ticks)
+        late = measure_jitter(config.dt, spin_s=config.loop.realtime.spin_s)
+    finally:
+        release_realtime(sched)
     p50, p99 = np.percentile(tick, [50, 99])
     return RateCheck(rate_hz=config.loop.rate_hz, tick_p50_s=float(p50), tick_p99_s=float(p99),
                      jitter_p99_s=float(np.percentile(late, 99)), includes_driver_io=with_io)
