@@ -142,6 +142,7 @@ def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_p
 
 
 def test_watch_streams_at_the_decimation(daemon):
+    _ready(daemon)
     out = daemon.vcmctl("--json", "watch", "--decimation", "100", "--count", "20")
     assert out.returncode == 0, out.stderr
     lines = [json.loads(x) for x in out.stdout.splitlines()]
@@ -151,6 +152,8 @@ def test_watch_streams_at_the_decimation(daemon):
     assert np.allclose(np.diff(t), 100 * DT, atol=1e-9)
     human = daemon.vcmctl("watch", "--decimation", "1000", "--count", "3")
     assert human.returncode == 0 and human.stdout.count("t=") == 3
+    assert human.stdout.count("x ON ") == 3 and "FAULT" not in human.stdout     # enabled, no fault
+    assert all(r["fault"] is None for r in rows)
 
 
 def test_several_clients_at_once_and_a_cap_on_them(daemon):
@@ -213,6 +216,14 @@ def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
     s = daemon.request("status")
     assert all(not a["enabled"] and a["current_a"] == 0.0 for a in s["axes"].values())
     assert daemon.vcmctl("enable").returncode == 1                   # refused while latched
+    # every refusal names the latched fault and the way out; watch shows it on every row
+    out = daemon.vcmctl("scan", CIRCLE)
+    assert out.returncode == 1 and "FAULT axis y: following error" in out.stderr
+    assert "vcmctl clear" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    out = daemon.vcmctl("watch", "--decimation", "100", "--count", "2")
+    rows = out.stdout.strip().splitlines()
+    assert out.returncode == 0 and len(rows) == 2
+    assert all("x off" in r and "y off" in r and "FAULT axis y: following error" in r for r in rows), rows
     assert daemon.vcmctl("clear").returncode == 0
     assert daemon.vcmctl("limits", "--axis", "y", "--following-error", "0.5mm").returncode == 0
     s = daemon.request("status")
