@@ -15,20 +15,25 @@ SLOW_XY = SMALL_XY.replace("driver: sim", "driver: tests.slow_sim:SlowSim", 1)
 
 
 def test_the_rule_and_its_one_line():
-    # the slow VM: 56 us p50, 216 us p99 at 10 kHz, 8 us of wake-up jitter
-    slow = RateCheck(rate_hz=10_000, tick_p50_s=56e-6, tick_p99_s=216e-6, jitter_p99_s=8e-6,
-                     includes_driver_io=True)
+    # the slow VM: 56 us p50, 216 us p99 a tick at 10 kHz
+    slow = RateCheck(rate_hz=10_000, tick_p50_s=56e-6, tick_p90_s=130e-6, tick_p99_s=216e-6,
+                     jitter_p50_s=2e-6, jitter_p90_s=4e-6, includes_driver_io=True)
     assert not slow.ok
-    assert slow.suggested_rate_hz() == 4000          # 216 + 8 us fits 250 us; 56 + 8 fits 150 us
+    assert slow.suggested_rate_hz() == 5000          # 130 + 4 us fits 200 us, 56 + 2 fits 120 us
     line = slow.message()
     assert "\n" not in line
-    assert line.startswith("10 kHz needs a tick under 52 us")
-    assert "this machine takes 56 us (p99 216 us): set loop.rate_hz to 4000 or less, or see `vcmd bench`" in line
-    fast = RateCheck(rate_hz=10_000, tick_p50_s=12e-6, tick_p99_s=40e-6, jitter_p99_s=5e-6,
-                     includes_driver_io=True)
+    assert line.startswith("10 kHz needs a tick under 58 us (60% of the period, less 2 us wake-up), "
+                           "90 % of them under 96 us")
+    assert ("this machine takes 56 us (p90 130 us, p99 216 us): set loop.rate_hz to 5000 or less, "
+            "or see `vcmd bench`") in line
+    fast = RateCheck(rate_hz=10_000, tick_p50_s=12e-6, tick_p90_s=20e-6, tick_p99_s=400e-6,
+                     jitter_p50_s=1e-6, jitter_p90_s=3e-6, includes_driver_io=True)
     assert fast.ok and fast.suggested_rate_hz() is None and "set loop.rate_hz" not in fast.message()
-    hopeless = RateCheck(rate_hz=100, tick_p50_s=0.02, tick_p99_s=0.05, jitter_p99_s=0.0,
-                         includes_driver_io=False)
+    slow_median = RateCheck(rate_hz=10_000, tick_p50_s=59e-6, tick_p90_s=60e-6, tick_p99_s=60e-6,
+                            jitter_p50_s=2e-6, jitter_p90_s=3e-6, includes_driver_io=True)
+    assert not slow_median.ok                        # 59 + 2 us is over 60 % of 100 us
+    hopeless = RateCheck(rate_hz=100, tick_p50_s=0.02, tick_p90_s=0.03, tick_p99_s=0.05,
+                         jitter_p50_s=0.0, jitter_p90_s=0.0, includes_driver_io=False)
     assert "cannot hold a loop" in hopeless.message()
 
 

@@ -320,11 +320,11 @@ class Daemon:
         switch_interval = sys.getswitchinterval()
         code = EXIT_OK
         try:
-            self._check_rate()                     # before the devices open (vcmd.preflight)
+            server = server_factory(self)          # bind the socket before READY (and a bad path
+            self._check_rate()                     # is one line); the rate before the devices open
             for dev in self.devices.values():
                 dev.open()
                 self._opened.append(dev)
-            server = server_factory(self)          # bind the socket before READY
             # before any thread starts, so all inherit it: a thread left at SCHED_OTHER holding
             # the GIL behind other processes would stall the loop (see vcmd.job)
             self.scheduling = apply_realtime(cfg.loop.realtime)

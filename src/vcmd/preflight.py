@@ -8,14 +8,19 @@ machine, and what the machine's wake-up jitter is at that rate, and refuse
 to enable when the two do not fit the period with margin. The refusal is one
 line that says what to do::
 
-    10 kHz needs a tick under 52 us (60 % of the period, less 8 us wake-up jitter);
-    this machine takes 56 us (p99 216 us): set loop.rate_hz to 4000 or less, or see `vcmd bench`
+    10 kHz needs a tick under 58 us (60% of the period, less 2 us wake-up), 90 % of them under
+    96 us; this machine takes 56 us (p90 130 us, p99 216 us): set loop.rate_hz to 5000 or less,
+    or see `vcmd bench` (loop.unsafe_skip_rate_check: true runs anyway)
 
-The rule (docs/daemon.md, "Rate check"): the median tick plus the p99 wake-up
-lateness of a bare loop must fit in :data:`TICK_SHARE` of the period, and the
-p99 tick plus that lateness in the whole period. The rest of the period is
-left to the operating system, the server thread and the recording.
-``loop.unsafe_skip_rate_check: true`` runs anyway.
+The rule (docs/daemon.md, "Rate check"): the median tick plus the median
+wake-up lateness of a bare loop must fit in :data:`TICK_SHARE` of the period,
+and the 90th percentiles of both in the whole period. The rest of the period
+is left to the operating system, the server thread and the recording. The
+tail is judged at p90, not p99: in half a second of measurement the 1 % tail
+is a handful of ticks that one passing preemption decides (an 0.9 ms p99
+wake-up was measured at 2 kHz on a loaded 2-CPU VM, whose loop then held its
+rate), while the loop's own overrun rule tolerates such blemishes and trips
+only on a run of late ticks. ``loop.unsafe_skip_rate_check: true`` runs anyway.
 
 The tick is measured in virtual time on a controller built like the loop's,
 ticking a Lissajous scan (estimator, trajectory, feedforward, PID, every
@@ -51,8 +56,10 @@ class RateCheck:
 
     rate_hz: float
     tick_p50_s: float
+    tick_p90_s: float
     tick_p99_s: float
-    jitter_p99_s: float
+    jitter_p50_s: float
+    jitter_p90_s: float
     includes_driver_io: bool
 
     @property
@@ -61,8 +68,8 @@ class RateCheck:
 
     def fits(self, rate_hz: float | None = None) -> bool:
         period = 1.0 / (rate_hz or self.rate_hz)
-        return (self.tick_p50_s + self.jitter_p99_s <= TICK_SHARE * period
-                and self.tick_p99_s + self.jitter_p99_s <= period)
+        return (self.tick_p50_s + self.jitter_p50_s <= TICK_SHARE * period
+                and self.tick_p90_s + self.jitter_p90_s <= period)
 
     @property
     def ok(self) -> bool:
@@ -80,11 +87,13 @@ class RateCheck:
 
     def message(self) -> str:
         """One line: what the rate needs, what the machine takes, and what to do."""
-        need = TICK_SHARE * self.period_s - self.jitter_p99_s
+        need = TICK_SHARE * self.period_s - self.jitter_p50_s
+        tail = self.period_s - self.jitter_p90_s
         rate = f"{self.rate_hz / 1000:g} kHz" if self.rate_hz >= 1000 else f"{self.rate_hz:g} Hz"
         head = (f"{rate} needs a tick under {max(need, 0) * 1e6:.0f} us ({TICK_SHARE:.0%} of the period, "
-                f"less {self.jitter_p99_s * 1e6:.0f} us wake-up jitter); this machine takes "
-                f"{self.tick_p50_s * 1e6:.0f} us (p99 {self.tick_p99_s * 1e6:.0f} us)")
+                f"less {self.jitter_p50_s * 1e6:.0f} us wake-up), 90 % of them under "
+                f"{max(tail, 0) * 1e6:.0f} us; this machine takes {self.tick_p50_s * 1e6:.0f} us "
+                f"(p90 {self.tick_p90_s * 1e6:.0f} us, p99 {self.tick_p99_s * 1e6:.0f} us)")
         if self.ok:
             return head
         suggest = self.suggested_rate_hz()
@@ -93,7 +102,8 @@ class RateCheck:
 
     def as_dict(self) -> dict:
         return {"rate_hz": self.rate_hz, "ok": self.ok, "tick_p50_s": self.tick_p50_s,
-                "tick_p99_s": self.tick_p99_s, "jitter_p99_s": self.jitter_p99_s,
+                "tick_p90_s": self.tick_p90_s, "tick_p99_s": self.tick_p99_s,
+                "jitter_p50_s": self.jitter_p50_s, "jitter_p90_s": self.jitter_p90_s,
                 "includes_driver_io": self.includes_driver_io,
                 "suggested_rate_hz": None if self.ok else self.suggested_rate_hz(),
                 "message": self.message()}
@@ -159,9 +169,10 @@ def check_rate(config: Config, ticks: int = TICKS) -> RateCheck:
         late = measure_jitter(config.dt, spin_s=config.loop.realtime.spin_s)
     finally:
         release_realtime(sched)
-    p50, p99 = np.percentile(tick, [50, 99])
-    return RateCheck(rate_hz=config.loop.rate_hz, tick_p50_s=float(p50), tick_p99_s=float(p99),
-                     jitter_p99_s=float(np.percentile(late, 99)), includes_driver_io=with_io)
+    p50, p90, p99 = (float(x) for x in np.percentile(tick, [50, 90, 99]))
+    j50, j90 = (float(x) for x in np.percentile(late, [50, 90]))
+    return RateCheck(rate_hz=config.loop.rate_hz, tick_p50_s=p50, tick_p90_s=p90, tick_p99_s=p99,
+                     jitter_p50_s=j50, jitter_p90_s=j90, includes_driver_io=with_io)
 
 
 __all__ = ["RateCheck", "check_rate", "measure_tick", "measure_jitter", "stand_in_config", "TICK_SHARE"]
