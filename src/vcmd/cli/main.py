@@ -15,6 +15,7 @@ import json
 import math
 import sys
 
+from .. import __version__
 from ..errors import VcmdError
 from ..protocol import finite_or_null
 from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
@@ -48,6 +49,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Sensorless position control of voice-coil flexure stages: the stage position is "
                     "estimated from the coil's voltage and current, and a PID loop closes on it.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"vcmd {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 

@@ -23,6 +23,7 @@ import os
 import socket
 import sys
 
+from .. import __version__
 from ..errors import VcmdError
 from ..protocol import VERSION
 from ..units import parse_quantity
@@ -285,6 +286,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vcmctl", description="Command a running vcmd serve through its socket.",
                                 epilog="exit codes: 0 done, 1 refused by the daemon, 2 usage, 3 fault latched "
                                        "(status), 4 no daemon / no permission, 5 connection broke")
+    # the package's version: vcmctl ships with the vcmd it talks to
+    p.add_argument("--version", action="version", version=f"vcmd {__version__}")
     p.add_argument("--socket", metavar="PATH",
                    default=os.environ.get("VCMD_SOCKET", DEFAULT_SOCKET),
                    help=f"the daemon's socket (default: $VCMD_SOCKET or {DEFAULT_SOCKET})")
