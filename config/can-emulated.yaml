@@ -1,6 +1,6 @@
-# The biflex XY stage of config/sim-xy.yaml behind two emulated CiA 402 current amplifiers
-# (nodes 5 and 6) on python-can's `virtual` bus. The can402 driver starts the emulated drives
-# itself (`emulate: true`), so this runs anywhere python-can and canopen are installed:
+# The biflex XY stage of config/sim-xy.yaml behind two emulated CiA 402 current amplifiers.
+# They are nodes 5 and 6 on python-can's `virtual` bus. The can402 driver starts the emulated
+# drives itself (`emulate: true`), so this runs anywhere python-can and canopen are installed:
 #
 #   vcmd run config/can-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10
 #

@@ -1,5 +1,5 @@
-# A real bench: the biflex XY stage, its two linear current amplifiers, and an ADC/DAC board on USB
-# speaking the serial_adc protocol (docs/serial-protocol.md). An EXAMPLE - measure and edit every
+# A real bench: the biflex XY stage, its two linear current amplifiers, and an ADC/DAC board on USB.
+# The board speaks the serial_adc protocol (docs/serial-protocol.md). An EXAMPLE - measure and edit every
 # value marked "measure" before the first run, then `vcmd check config/serial-bench.yaml`.
 #
 #   vcmd run config/serial-bench.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10

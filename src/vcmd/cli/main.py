@@ -23,7 +23,7 @@ from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_wri
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
 #: ``add_parser(subparsers)`` that sets ``func`` through ``set_defaults``
-COMMAND_MODULES = ("identify", "plot", "serve", "bench")
+COMMAND_MODULES = ("identify", "plot", "serve", "bench", "example")
 
 EPILOG = """\
 examples:
@@ -32,6 +32,7 @@ examples:
   vcmd run config/sim-dpf.yaml --scan sine:axis=x,amplitude=2.5mm,frequency=1Hz --json
   vcmd check config/sim-xy.yaml
   vcmd estimate config/sim-xy.yaml out.csv --axis x -o x.csv
+  vcmd example sim-xy > my.yaml          (vcmd example lists the configs that ship with vcmd)
 
 trajectory specs (units on every value; bare numbers are SI):
   hold[:position=0.5mm]                    step:amplitude=1mm[,at=0.5s,rise=100ms]
