@@ -97,7 +97,9 @@ def test_whole_file_problems(write_config, text, words):
 def test_missing_file_is_one_line():
     proc = run_cli("check", "no/such/file.yaml")
     assert proc.returncode == 1
-    assert proc.stderr.strip() == "vcmd: error: no/such/file.yaml: no such file"
+    assert proc.stderr.strip() == ("vcmd: error: no/such/file.yaml: no such file (the example configs ship "
+                                   "with vcmd: `vcmd example` lists them, `vcmd example sim-xy > sim-xy.yaml` "
+                                   "writes one)")
 
 
 def test_configs_are_frozen():

@@ -268,12 +268,23 @@ def load(path: str | Path) -> Config:
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError("no such file", file=path) from None
+        raise ConfigError(f"no such file ({_examples_hint(path)})", file=path) from None
     except OSError as err:
         raise ConfigError(f"cannot read: {err.strerror}", file=path) from err
     except UnicodeDecodeError as err:
         raise ConfigError("not a UTF-8 text file", file=path) from err
     return loads(text, file=path)
+
+
+def _examples_hint(path: str) -> str:
+    """Where to get a config: after ``pip install vcmd`` there is no checkout, so the README's
+    ``config/sim-xy.yaml`` is not there, but the same files ship inside the package. Names the
+    example the missing file is named after, if there is one."""
+    from . import examples
+
+    name = examples.name_of(Path(path).name) or "sim-xy"
+    return (f"the example configs ship with vcmd: `vcmd example` lists them, "
+            f"`vcmd example {name} > {name}.yaml` writes one")
 
 
 def loads(text: str, file: str | None = None) -> Config:
