@@ -68,7 +68,7 @@ def test_version_on_both_commands(module):
     proc = subprocess.run([sys.executable, "-m", module, "--version"], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == f"vcmd {metadata.version('vcmd')}\n" == "vcmd 0.1.0\n"
+    assert proc.stdout == f"vcmd {metadata.version('vcmd')}\n"   # 0.1.0 as pyproject says, below
 
 
 def test_version_fallback_is_pyproject_version():
