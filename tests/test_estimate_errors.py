@@ -37,6 +37,7 @@ def test_plain_t_v_i_recording_works(tmp_path):
     assert proc.returncode == 0, proc.stderr
     lines = out.read_text().splitlines()
     assert lines[0] == "t_s,x_m" and len(lines) == 4
+    assert proc.stdout == f"wrote {out} (3 rows)\n"      # success says so, in one line
 
 
 def test_partial_last_line_is_dropped(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 import subprocess
 import sys
@@ -243,12 +244,21 @@ def test_cli_writes_a_png_of_the_expected_size(tmp_path, xy_run):
     done = run_cli("plot", str(xy_run[0]), "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
+    # one line on stdout: the file, and what it shows (the axes, the XY path, the enabled rows)
+    rec = recording.read(xy_run[0])
+    t_on = rec.find("t", None)[rec.find("enabled", "x") > 0.5]
+    line = re.fullmatch(rf"wrote {re.escape(str(out))} \(axes x, y and the XY path, {len(t_on)} rows "
+                        r"from (\S+) to (\S+) s\)\n", done.stdout)
+    assert line, done.stdout
+    assert [float(g) for g in line.groups()] == pytest.approx([t_on[0], t_on[-1]])
     assert png_size(out) == (1940, 800)        # 19.4 x 8 in at the default 100 dpi
     small = tmp_path / "x.png"
     done = run_cli("plot", str(xy_run[0]), "-o", str(small), "--axis", "x", "--dpi", "50",
                    "--from", "200ms", "--to", "0.4")
     assert done.returncode == 0, done.stderr
     assert png_size(small) == (500, 375)       # one axis: 10 x 7.5 in
+    assert re.fullmatch(rf"wrote {re.escape(str(small))} \(axis x, 2001 rows from 0\.20*0 to 0\.40*0 s\)\n",
+                        done.stdout), done.stdout
 
 
 @pytest.mark.parametrize("ext, magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])

@@ -596,6 +596,13 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
         head += f" · FAULT: disabled at {', '.join(f'{x:.4f}' for x in fl.times_s)} s"
     fig.suptitle(head, fontsize=11, color=C_FAULT if fl.times_s else "black")
     fig.stats = dict(zip([a.label for a in data], stats))     # for callers and tests
+    # what the figure shows in a few words, for the line ``vcmd plot`` prints: the window and the
+    # panels are chosen for the user, who should not have to open the file to learn which
+    what = (f"axis {names[0]}" if len(data) == 1 and names[0] else
+            f"columns {', '.join(data[0].columns)}" if len(data) == 1 else
+            f"axes {', '.join(names)}")
+    fig.shows = (what + (" and the XY path" if xy else "") +
+                 f", {n} rows from {t[rows.start]:.{places}f} to {t[rows.stop - 1]:.{places}f} s")
     return fig
 
 

@@ -79,6 +79,8 @@ def cmd_plot(args) -> int:
     if rec.dropped_partial_line:
         print(f"vcmd: note: {args.recording} ended in a partial line (a crash?); it was ignored",
               file=sys.stderr)
+    # one line on success, so that a script's log (and the user) sees what was drawn, and where
+    print(f"wrote {args.output} ({fig.shows})")
     return 0
 
 

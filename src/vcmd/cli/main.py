@@ -224,6 +224,8 @@ def cmd_estimate(args) -> int:
     if rec.dropped_partial_line:
         print(f"vcmd: note: {args.recording} ended in a partial line (a crash?); it was ignored",
               file=sys.stderr)
+    # a command that succeeds in silence leaves the user to look for the file to know it worked
+    print(f"wrote {args.output} ({len(t)} rows)")
     return EXIT_OK
 
 
