@@ -81,9 +81,11 @@ def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_p
     assert out.returncode == 0, out.stderr
     time.sleep(1.2)                                  # past the 1 s blend-in
     worst_track = worst_est = 0.0
+    live_rows = []
     for _ in range(10):
         s = daemon.request("status")
         assert not s["faults"]
+        live_rows.append(s["recording"]["rows"])
         for a in s["axes"].values():
             assert a["activity"] == "scan"
             worst_track = max(worst_track, abs(a["tracking_error_m"]), a["recent"]["tracking_error_max_m"])
@@ -91,6 +93,8 @@ def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_p
         time.sleep(0.15)
     print(f"circle in the daemon: tracking max {worst_track * 1e6:.2f} um, estimate max {worst_est * 1e6:.2f} um")
     assert worst_track < TRACK_BOUND_M and worst_est < TRACK_BOUND_M
+    # the row count in status is the writer's live count: over a second in, and growing
+    assert live_rows[0] > 0 and live_rows == sorted(live_rows) and live_rows[-1] > live_rows[0], live_rows
     # gains at run time: the P term in the recording is the new kp times the error
     g = daemon.vcmctl_json("gains", "--axis", "x", "--kp", "6000")
     assert set(g["gains"]) == {"x"} and g["gains"]["x"]["kp"] == 6000.0

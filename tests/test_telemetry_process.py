@@ -32,6 +32,26 @@ def test_every_pushed_row_is_written_and_a_healthy_run_never_fsyncs(tmp_path):
     assert telemetry.fsyncs == 0
 
 
+def test_the_recorded_row_count_is_live_while_recording(tmp_path):
+    """What a daemon's status reads mid-recording: the writer's count, not the last reply's 0."""
+    import os
+    import time
+
+    telemetry = ProcessTelemetry(["x"], 10_000)
+    telemetry.start()
+    try:
+        telemetry.record_to(str(tmp_path / "live.csv"))
+        push_rows(telemetry, 700)
+        deadline = time.monotonic() + 10.0         # the writer polls every 5 ms: far inside this
+        while telemetry.rows_recorded < 700 and time.monotonic() < deadline:
+            os.sched_yield()                       # a condition to wait for, not a time to sleep
+        assert telemetry.rows_recorded == 700
+        assert telemetry.path == str(tmp_path / "live.csv")        # still recording
+    finally:
+        telemetry.stop()
+    assert telemetry.rows_recorded == 700                          # and the count outlives the ring
+
+
 def test_a_fault_has_the_writer_process_fsync_the_recording(tmp_path):
     telemetry, rec = run_writer(tmp_path, "fault.csv", fault=True)
     assert len(rec.data) == 1000

@@ -33,9 +33,11 @@ import numpy as np
 from .errors import RecordingError
 from .telemetry import AxisStats, Telemetry
 
-#: the only words the two processes both touch: head (the loop's), tail (the writer's), and
-#: fsync requests (the loop's: a count, so that none is lost between two drains)
-_CTL = struct.Struct("qqq")
+#: the only words the two processes both touch: head (the loop's), tail (the writer's), fsync
+#: requests (the loop's: a count, so that none is lost between two drains) and the rows written
+#: to recordings so far (the writer's: live, so that a status mid-recording has the count)
+_CTL = struct.Struct("qqqq")
+_ROWS_WORD = 24
 _put_word = struct.Struct("q").pack_into       # one control word, format compiled once
 _POLL_S = 0.005
 
@@ -52,7 +54,7 @@ class ProcessTelemetry(Telemetry):
         self.buf = self._shm.buf[_CTL.size:]
         self._ctl = self._shm.buf[:_CTL.size]
         self._view = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=self.buf)
-        _CTL.pack_into(self._ctl, 0, 0, 0, 0)
+        _CTL.pack_into(self._ctl, 0, 0, 0, 0, 0)
         self._tail_seen = 0
         self._fsync_requests = 0
         self._fsync_pending = False
@@ -72,6 +74,19 @@ class ProcessTelemetry(Telemetry):
     @tail.setter
     def tail(self, value: int) -> None:          # Telemetry.__init__ sets it; the child owns it
         pass
+
+    @property
+    def rows_recorded(self) -> int:
+        """Rows the writer has written to recordings so far: its live count while the ring is
+        shared (a reply from the writer comes only at a record request or the stop, and a
+        status ten seconds into a recording must not say 0), its last reply after stop()."""
+        if getattr(self, "_ctl", None) is not None:
+            return _CTL.unpack_from(self._ctl, 0)[3]
+        return self._rows_final
+
+    @rows_recorded.setter
+    def rows_recorded(self, value: int) -> None:   # the writer's replies; kept for after stop()
+        self._rows_final = value
 
     def push(self) -> None:
         """Copy ``self.row`` into the shared ring and publish the new head.
@@ -180,6 +195,8 @@ class ProcessTelemetry(Telemetry):
 
     def _release(self) -> None:
         if self._shm is not None:
+            # the writer's own count survives the ring, even if it ended without a last reply
+            self._rows_final = max(self._rows_final, _CTL.unpack_from(self._ctl, 0)[3])
             self._view = None
             self.buf = self._ctl = None
             try:
@@ -200,6 +217,17 @@ class _SharedRing(Telemetry):
         self._view = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=self.buf)
         self._fsync_seen = 0
         self.fsyncs = 0                            # done, reported at stop
+
+    @property
+    def rows_recorded(self) -> int:
+        return self._rows
+
+    @rows_recorded.setter
+    def rows_recorded(self, value: int) -> None:
+        """Publish every change (one per drained chunk) for the loop's process to read live."""
+        self._rows = value
+        if getattr(self, "_ctl", None) is not None:          # not while Telemetry.__init__ runs
+            _put_word(self._ctl, _ROWS_WORD, value)
 
     def drain(self, max_rows: int | None = None) -> int:
         requests = _CTL.unpack_from(self._ctl, 0)[2]
