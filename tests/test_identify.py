@@ -183,6 +183,21 @@ def test_live_identify_from_vcmd_run(tmp_path):
     assert "excitation" in doc["details"]
 
 
+def test_live_identify_writes_no_recording_unless_asked(tmp_path, monkeypatch):
+    """Without --record the fit's recording is a temporary file, removed: only the result is left."""
+    work, tmp = tmp_path / "work", tmp_path / "tmp"
+    work.mkdir()
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))                  # where the temporary recording goes
+    proc = run_cli("run", str(DPF), "--identify", "step", "--axis", "x", "-o", "r.yaml", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in work.iterdir()) == ["r.yaml"]
+    assert list(tmp.iterdir()) == []
+    assert "recording:" not in proc.stdout and "result: r.yaml" in proc.stdout
+    doc = yaml.safe_load((work / "r.yaml").read_text())
+    assert doc["stage"]["stiffness_n_per_m"] == pytest.approx(630.0, rel=0.02)
+
+
 def _one_line_error(proc, words):
     assert proc.returncode == 1, (proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr

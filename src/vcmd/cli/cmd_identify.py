@@ -9,6 +9,8 @@ has, plus comments; keys a test does not measure are copied from the config and 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from datetime import datetime, timezone
 
 from ..errors import VcmdError
@@ -90,31 +92,52 @@ def run_live(args, cfg) -> int:
     duration = plan.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
         raise VcmdError(f"--duration must be a positive number of seconds, got {duration}")
-    record = args.record or f"identify-{axis}-{test}.csv"
     output = args.output or f"identify-{axis}-{test}.yaml"
-    check_writable(record, "the recording")
+    check_writable(args.record, "the recording")
     check_writable(output, "the result")
-    print(f"vcmd run --identify {test}: axis {axis} open loop, {plan.description}, {duration:.3g} s")
-    bar = Progress("vcmd run", unit="s")
+    # the fit needs the recording, but the user keeps it only by naming it with --record: no file
+    # appears unasked in the working directory; otherwise it goes to a temporary file, removed here
+    record = args.record or _temporary_csv(f"vcmd-identify-{axis}-{test}-")
     try:
-        with signals_interrupt():
-            job = run_job(cfg, resolve_scan(cfg, "hold", duration), record=record, progress=bar,
-                          virtual=False if args.realtime else None, excitations={axis: plan.current})
+        print(f"vcmd run --identify {test}: axis {axis} open loop, {plan.description}, {duration:.3g} s")
+        bar = Progress("vcmd run", unit="s")
+        try:
+            with signals_interrupt():
+                job = run_job(cfg, resolve_scan(cfg, "hold", duration), record=record, progress=bar,
+                              virtual=False if args.realtime else None, excitations={axis: plan.current})
+        finally:
+            bar.close()
+        if not args.record:
+            job.summary["recording"] = None        # the temporary file is no recording of the user's
+        if job.summary["interrupted"]:
+            print(format_summary(job.summary))
+            return EXIT_INTERRUPTED
+        if job.faults:
+            print(format_summary(job.summary))
+            print("identify: not run, the excitation tripped a fault "
+                  + ("(recording kept)" if args.record else "(give --record FILE to keep the recording)"))
+            return EXIT_FAULT
+        rec = recording.read(record)
+        result = identify.from_recording(rec, axis, test, cfg.axes[axis], mass_kg=args.mass_kg)
+        result.details["excitation"] = plan.description
+        write_result(output, result, axis=axis,
+                     source=args.record or f"a live run (vcmd run --identify {test}, not recorded)")
+        print(format_result(result, axis))
+        print((f"recording: {args.record}\n" if args.record else "") + f"result: {output}")
+        return EXIT_OK
     finally:
-        bar.close()
-    if job.summary["interrupted"]:
-        print(format_summary(job.summary))
-        return EXIT_INTERRUPTED
-    if job.faults:
-        print(format_summary(job.summary))
-        print("identify: not run, the excitation tripped a fault (recording kept)")
-        return EXIT_FAULT
-    result = identify.from_recording(recording.read(record), axis, test, cfg.axes[axis], mass_kg=args.mass_kg)
-    result.details["excitation"] = plan.description
-    write_result(output, result, axis=axis, source=record)
-    print(format_result(result, axis))
-    print(f"recording: {record}\nresult: {output}")
-    return EXIT_OK
+        if not args.record:
+            try:
+                os.unlink(record)
+            except FileNotFoundError:
+                pass
+
+
+def _temporary_csv(prefix: str) -> str:
+    """An empty file for a recording that is only read back, in the system's temporary directory."""
+    fd, path = tempfile.mkstemp(prefix=prefix, suffix=".csv")
+    os.close(fd)
+    return path
 
 
 # -- output -------------------------------------------------------------------------------------

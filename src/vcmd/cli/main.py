@@ -66,9 +66,11 @@ def _parser() -> argparse.ArgumentParser:
                      help="run in real time even on the simulator (default: virtual time on sim)")
     run.add_argument("--identify", metavar="TEST", choices=("electrical", "step", "sweep"),
                      help="commissioning: drive --axis open loop with TEST's excitation (electrical, step, "
-                          "sweep), record it and write the identified parameters (see vcmd identify)")
+                          "sweep) and write the identified parameters (see vcmd identify); the recording "
+                          "is kept only if --record names it")
     run.add_argument("--axis", help="the axis --identify drives")
-    run.add_argument("-o", "--output", metavar="OUT.yaml", help="where --identify writes its result")
+    run.add_argument("-o", "--output", metavar="OUT.yaml",
+                     help="where --identify writes its result (default identify-AXIS-TEST.yaml)")
     run.add_argument("--mass-kg", type=float, metavar="M", help="weighed moving mass, for --identify sweep")
 
     check = sub.add_parser("check", help="validate a config and print it resolved, with every default",
