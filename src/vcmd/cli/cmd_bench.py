@@ -20,9 +20,14 @@ deadlines: the machine's own jitter, beside vcmd's.
 """
 
 
+#: the help's own text: the module docstring is written for the source, in reStructuredText
+DESCRIPTION = "The per-tick cost of the loop, and its real-time lateness beside a bare loop."
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="measure the tick cost and the real-time lateness of the loop",
-                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=DESCRIPTION, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config")
     p.add_argument("--ticks", type=int, default=20_000, help="ticks in virtual time (default 20000)")
     p.add_argument("--realtime-seconds", type=float, default=10.0, metavar="S",

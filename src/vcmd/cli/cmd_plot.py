@@ -24,12 +24,12 @@ Draw a recording as the paper's figures (its figures 4-7, 16-19 and 21-24):
                             noise, an ellipse a scale error, a loop a lag.
 
 The titles give rms and max of each error over every enabled row (never over the
-decimated points that are drawn) and the accuracy as `vcmd run` reports it,
+decimated points that are drawn) and the accuracy as vcmd run reports it,
 100 (1 - max|r - x| / amplitude). Only the enabled part of the run is shown unless
 --from/--to say otherwise. A fault (the outputs disabled while the recording goes
 on) is a red line; what the stage did afterwards stays visible in grey.
 
-A recording with fewer columns gets the panels it allows: `vcmd estimate` output
+A recording with fewer columns gets the panels it allows: the output of vcmd estimate
 (t, x) is a position plot; a bench file with t, v, i, x adds voltage and current.
 Needs matplotlib: pip install 'vcmd[plot]'."""
 
