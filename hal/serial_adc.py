@@ -37,6 +37,7 @@ checked on a machine without it.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -54,6 +55,26 @@ _INF = math.inf
 _PORT_ERRORS = (OSError,)
 #: a handshake request with no valid answer after this long is sent again
 RESEND_S = 0.1
+
+#: where ``python -m vcmd.hal.serial_board`` puts its pty by default (its ``DEFAULT_LINK``)
+EMULATOR_LINK = "/tmp/vcmd-board0"
+
+
+def emulator_hint(url: str) -> str:
+    """A hint for a port that is not there and looks like the emulator's pty, not a real board's.
+
+    Without the emulator running, ``vcmd run config/serial-emulated.yaml`` can only say that
+    the port does not exist; the fix (start the emulator) is one line away, so say it. A real
+    board lives under /dev (ttyUSB*, ttyACM*, serial/by-id); a pty link is anywhere else, or a
+    /dev/pts slave.
+    """
+    if "://" in url or os.path.lexists(url):
+        return ""
+    if url != EMULATOR_LINK and url.startswith("/dev/") and not url.startswith("/dev/pts/"):
+        return ""
+    link = "" if url == EMULATOR_LINK else f" --link {url}"
+    return (f"; is the board emulator running? start it with "
+            f"`python -m vcmd.hal.serial_board{link} --cpu 1 &`")
 
 
 @dataclass(frozen=True)
@@ -177,7 +198,9 @@ class SerialAdcDriver(Driver):
             self._ser = serial.serial_for_url(opt.url, baudrate=opt.baudrate, exclusive=True,
                                               timeout=self.dt / 4, write_timeout=opt.write_timeout_s)
         except (OSError, ValueError) as err:
-            raise LinkLost(f"cannot open {opt.url}: {err}") from err
+            hint = emulator_hint(opt.url)
+            # pyserial's text for a missing port names it three times; with the hint, say it once
+            raise LinkLost(f"cannot open {opt.url}: " + (f"no such file{hint}" if hint else str(err))) from err
         try:
             self._ser.write_timeout = opt.connect_timeout_s     # a busy machine may be slow to start
             self._handshake()

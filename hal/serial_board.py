@@ -48,9 +48,10 @@ from vcmd.errors import VcmdError
 from . import serial_protocol as sp
 from .amplifier import LinearAmplifier
 from .emulator_process import add_scheduling_arguments, event_emitter, run_like_firmware
+from .serial_adc import EMULATOR_LINK
 from .sim import AdcOptions, AmplifierOptions, SimDriver, VibrationOptions
 
-DEFAULT_LINK = "/tmp/vcmd-board0"
+DEFAULT_LINK = EMULATOR_LINK          # what serial_adc names in its hint when it is missing
 MODEL = "vcmd-emu"
 FIRMWARE_VERSION = 1
 N_ADC, N_DAC, N_ENCODER = 8, 4, 4

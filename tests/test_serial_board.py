@@ -72,6 +72,30 @@ def test_emulated_config_is_what_the_emulator_assumes_by_default():
             (wire.voltage_adc, wire.current_adc, wire.dac, wire.encoder, wire.encoder_m_per_count, wire.amplifier)
 
 
+def test_without_the_emulator_the_error_says_how_to_start_it(tmp_path):
+    link = tmp_path / "board0"                      # nothing there: no emulator was started
+    code, summary, err = run_host(make_config(tmp_path, link), "hold", 0.1)
+    assert code == 1 and summary is None
+    assert err.splitlines() == [f"vcmd: error: cannot open {link}: no such file; is the board emulator "
+                                f"running? start it with `python -m vcmd.hal.serial_board --link {link} "
+                                f"--cpu 1 &`"]
+
+
+def test_the_emulator_hint_is_for_pty_paths_only(tmp_path, monkeypatch):
+    from vcmd.hal import serial_adc, serial_board
+
+    assert serial_board.DEFAULT_LINK == serial_adc.EMULATOR_LINK
+    monkeypatch.setattr(serial_adc, "EMULATOR_LINK", str(tmp_path / "vcmd-board0"))
+    # the emulator's own default path: the command as the README gives it, with no --link
+    assert serial_adc.emulator_hint(str(tmp_path / "vcmd-board0")).endswith(
+        "start it with `python -m vcmd.hal.serial_board --cpu 1 &`")
+    assert "--link /dev/pts/9999 " in serial_adc.emulator_hint("/dev/pts/9999")
+    assert serial_adc.emulator_hint("/dev/ttyUSB-vcmd-test") == ""      # a real board, unplugged
+    assert serial_adc.emulator_hint("socket://localhost:7777") == ""    # not a path
+    (tmp_path / "there").touch()
+    assert serial_adc.emulator_hint(str(tmp_path / "there")) == ""      # it exists: another problem
+
+
 def test_byte_corruption_is_survived_counted_and_accurate(board, tmp_path):
     emu = board("--corrupt-rate", "1e-3", "--seed", "7")
     rc, s, err = run_host(make_config(tmp_path, emu.link), "circle:diameter=2mm,frequency=0.15Hz", 4.0)
