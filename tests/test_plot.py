@@ -87,6 +87,33 @@ def test_two_axis_figure_has_time_panels_per_axis_and_the_xy_path(xy_run):
     assert len(by["xy.path"].get_lines()) == 3
 
 
+def test_the_xy_panels_use_their_width_and_show_both_errors(xy_run):
+    rec = recording.read(xy_run[0])
+    fig = plot.figure(rec)
+    fig.draw_without_rendering()                 # the constrained layout and the aspect applied
+    by = {ax.get_label(): ax for ax in fig.axes}
+    path, cloud = by["xy.path"], by["xy.error"]
+    assert path.get_title(loc="left").startswith("XY path: y against x")   # y is drawn over x
+    # the path fills its panel: its limits are the data's with 5 % margins, not widened to the box
+    # (they were widened in x and then y, leaving a circle the middle of its panel), and the
+    # panel is as wide as the column (the error panel below fills it)
+    for lim, data in ((path.get_xlim(), path.dataLim.intervalx), (path.get_ylim(), path.dataLim.intervaly)):
+        assert lim[1] - lim[0] <= 1.15 * (data[1] - data[0]) + 1e-9, (lim, data)
+    width_in = fig.get_size_inches()[0]
+    assert path.get_position().width * width_in >= 0.9 * cloud.get_position().width * width_in
+    assert cloud.get_position().width * width_in > 2.5
+    # where the loop makes r = x̂, the two error clouds coincide: tracking is drawn on top, narrower
+    est, trk = (next(ln for ln in cloud.get_lines() if ln.get_label().startswith(w))
+                for w in ("estimate", "tracking"))
+    assert trk.get_zorder() > est.get_zorder() and trk.get_markersize() < est.get_markersize()
+    assert png_size_of(fig) == (1940, 800)
+
+
+def png_size_of(fig) -> tuple[int, int]:
+    w, h = fig.get_size_inches() * fig.dpi
+    return round(w), round(h)
+
+
 def test_titles_carry_the_same_numbers_as_the_run_summary(xy_run):
     path, summary = xy_run
     fig = plot.figure(recording.read(path))

@@ -49,6 +49,18 @@ XY_POINTS = 40_000
 #: error-vector points kept by stride in the "target" panel
 CLOUD_POINTS = 20_000
 
+#: the XY column: the path above the error vectors, in these proportions of the height
+XY_HEIGHTS = (1.2, 1.0)
+#: ... in a figure as wide as two time columns of 6.2 in and this [in]: the time columns take
+#: what the XY column does not need
+XY_WIDTH_IN = 7.0
+#: height [in] of a figure that is not the XY panels' (suptitle, legend, their titles, x labels)
+XY_OVERHEAD_IN = 2.3
+#: width [in] of the XY panels' y tick labels, y label and padding
+XY_LABELS_IN = 0.8
+#: the path's aspect is taken within these bounds
+XY_ASPECT_RANGE = (0.75, 1.6)
+
 # one colour per quantity, the same in every panel
 C_REF, C_TRUE, C_EST = "0.15", "tab:blue", "tab:orange"
 C_EST_ERR, C_TRK_ERR, C_FOLLOW, C_FAULT = "tab:orange", "tab:purple", "tab:green", "tab:red"
@@ -411,9 +423,9 @@ def _time_column(fig, spec, col: int, a: AxisData, t: np.ndarray, rows: slice, s
 
 
 def _xy_column(fig, spec, col: int, ax_a: AxisData, ax_b: AxisData, rows: slice,
-               fl: Faults, stats: list[Stats]) -> list:
+               fl: Faults, stats: list[Stats], limits: tuple[tuple, tuple] | None = None) -> list:
     """The XY path (top) and the error vectors in µm (bottom)."""
-    sub = spec[0, col].subgridspec(2, 1, height_ratios=[1.5, 1.0], hspace=0.1)
+    sub = spec[0, col].subgridspec(2, 1, height_ratios=XY_HEIGHTS, hspace=0.1)
     names = (ax_a.name or "x", ax_b.name or "y")
     on = np.ones(rows.stop - rows.start, dtype=bool)
     for a in (ax_a, ax_b):
@@ -457,13 +469,19 @@ def _xy_column(fig, spec, col: int, ax_a: AxisData, ax_b: AxisData, rows: slice,
             j = k - rows.start
             path.plot(where[0][j] * MM, where[1][j] * MM, marker="X", ms=9, color=C_FAULT,
                       ls="none", zorder=6, label="fault")
-    path.set_aspect("equal", adjustable="datalim")
+    if limits is None:
+        path.set_aspect("equal", adjustable="datalim")
+    else:
+        path.set_xlim(*limits[0])
+        path.set_ylim(*limits[1])
+        path.set_aspect("equal", adjustable="box")
     path.set_xlabel(f"{names[0]} [mm]")
     path.set_ylabel(f"{names[1]} [mm]")
     path.grid(True, lw=0.4, alpha=0.5)
     acc = [s.accuracy_percent for s in stats if s.accuracy_percent is not None]
-    path.set_title(f"XY path\n{names[0]} against {names[1]}"
-                   + (f", accuracy {min(acc):.2f} % (worse axis)" if len(acc) == 2 and min(acc) >= 0
+    # short lines: the panel is only as wide as the path, and a title runs over its right edge
+    path.set_title(f"XY path: {names[1]} against {names[0]}"
+                   + (f"\naccuracy {min(acc):.2f} % (worse axis)" if len(acc) == 2 and min(acc) >= 0
                       else ""),
                    fontsize=9.5, loc="left")
 
@@ -476,26 +494,74 @@ def _xy_column(fig, spec, col: int, ax_a: AxisData, ax_b: AxisData, rows: slice,
     on_rows = np.nonzero(on)[0]
     on_rows = on_rows[stride(len(on_rows), CLOUD_POINTS)]
     drawn = []
-    if true is not None and ref is not None:
-        cloud.plot((ref[0] - true[0])[on_rows] * UM, (ref[1] - true[1])[on_rows] * UM, ".", ms=1.5,
-                   color=C_TRK_ERR, alpha=0.35, rasterized=True, label="tracking r − x")
-        drawn.append("tracking")
+    # a loop that closes on the estimate makes r = x̂, and so the two errors the same points: the
+    # estimate's are drawn wide and pale, the tracking's narrow and dark on top of them, so that
+    # both show where they coincide (a purple trace in an orange band) and where they part
     if true is not None and est is not None:
-        cloud.plot((est[0] - true[0])[on_rows] * UM, (est[1] - true[1])[on_rows] * UM, ".", ms=1.5,
-                   color=C_EST_ERR, alpha=0.35, rasterized=True, label="estimate x̂ − x")
+        cloud.plot((est[0] - true[0])[on_rows] * UM, (est[1] - true[1])[on_rows] * UM, ".", ms=4.5,
+                   color=C_EST_ERR, alpha=0.4, rasterized=True, label="estimate x̂ − x", zorder=2)
         drawn.append("estimate")
-    elif ref is not None and est is not None:
+    if true is not None and ref is not None:
+        cloud.plot((ref[0] - true[0])[on_rows] * UM, (ref[1] - true[1])[on_rows] * UM, ".", ms=1.0,
+                   color=C_TRK_ERR, alpha=0.7, rasterized=True, label="tracking r − x", zorder=3)
+        drawn.append("tracking")
+    if true is None and ref is not None and est is not None:
         cloud.plot((ref[0] - est[0])[on_rows] * UM, (ref[1] - est[1])[on_rows] * UM, ".", ms=1.5,
                    color=C_FOLLOW, alpha=0.35, rasterized=True, label="following r − x̂")
         drawn.append("following")
     cloud.set_xlabel(f"{names[0]} error [µm]")
     cloud.set_ylabel(f"{names[1]} error [µm]")
-    cloud.set_title("error vectors, enabled rows", fontsize=10, loc="left")
+    cloud.set_title("error vectors\nenabled rows", fontsize=9.5, loc="left")
     if drawn:
-        leg = cloud.legend(loc="upper right", fontsize=8, markerscale=6, framealpha=0.85)
+        # beside the title, not over the points: a loop's error reaches every corner of the panel
+        leg = cloud.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False,
+                           borderaxespad=0.2, handletextpad=0.2)
         for handle in leg.legend_handles:
             handle.set_alpha(1.0)
+            handle.set_markersize(8)
     return [path, cloud]
+
+
+def _xy_limits(ax_a: AxisData, ax_b: AxisData, rows: slice) -> tuple[tuple, tuple] | None:
+    """The XY path's limits [mm]: every position drawn plus 5 % margins, widened where needed so
+    that the aspect (x range over y range) stays within ``XY_ASPECT_RANGE``; None if there is no
+    extent (a stage that never moved from an exact zero).
+
+    The limits are set, and the panel's box takes their shape (``adjustable='box'``): with
+    ``'datalim'`` matplotlib widens the limits to the box instead, and under the constrained
+    layout it does so once per layout pass, in x and then in y, so a circle ended up in the
+    middle three quarters of its panel either way.
+    """
+    drawn = [n for n in ("r", "x", "xhat") if ax_a.has(n) and ax_b.has(n)]     # what _xy_column draws
+    bounds = []
+    for a in (ax_a, ax_b):
+        lo = hi = math.nan
+        for name in drawn:
+            c = getattr(a, name)[rows]
+            c = c[np.isfinite(c)]
+            if len(c):
+                lo, hi = float(np.fmin(lo, c.min())), float(np.fmax(hi, c.max()))
+        bounds.append((lo * MM, hi * MM))
+    (x0, x1), (y0, y1) = bounds
+    xr, yr = x1 - x0, y1 - y0
+    if not (math.isfinite(xr) and math.isfinite(yr) and (xr > 0 or yr > 0)):
+        return None
+    lo_aspect, hi_aspect = XY_ASPECT_RANGE
+    xr, yr = max(xr, yr * lo_aspect), max(yr, xr / hi_aspect)     # a line still gets a panel
+    xc, yc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return ((xc - 0.55 * xr, xc + 0.55 * xr), (yc - 0.55 * yr, yc + 0.55 * yr))
+
+
+def _xy_width(limits: tuple[tuple, tuple] | None, height_in: float) -> float:
+    """The XY column's width [in] for a figure ``height_in`` tall: the path panel's height times
+    the path's aspect, plus its tick labels and axis label.
+
+    In a column wider than that, an equal-aspect panel leaves the rest of the width empty (half
+    of it, for a circle, in a column as wide as the time columns); the time columns use it.
+    """
+    aspect = 1.0 if limits is None else (limits[0][1] - limits[0][0]) / (limits[1][1] - limits[1][0])
+    panels_in = height_in - XY_OVERHEAD_IN              # what the two XY panels share of the height
+    return panels_in * XY_HEIGHTS[0] / sum(XY_HEIGHTS) * aspect + XY_LABELS_IN
 
 
 def _legend(fig, data: list[AxisData], fl: Faults, any_disabled: bool) -> None:
@@ -573,15 +639,21 @@ def figure(rec: Recording, *, axis: str | None = None, xy: bool | None = None,
     ncols = len(data) + (1 if xy else 0)
     col_w = 6.2 if len(data) > 1 or xy else 10.0
     height = 7.5 if not xy else 8.0
-    fig = Figure(figsize=(col_w * len(data) + (7.0 if xy else 0.0), height), dpi=dpi,
-                 layout="constrained")
-    widths = [col_w] * len(data) + ([7.0] if xy else [])
+    width = col_w * len(data) + (XY_WIDTH_IN if xy else 0.0)
+    widths = [col_w] * len(data)
+    if xy:
+        # the XY column as wide as its equal-aspect path needs, and the time columns get the rest
+        limits = _xy_limits(data[0], data[1], rows)
+        xy_w = _xy_width(limits, height)
+        col_w = (width - xy_w) / len(data)
+        widths = [col_w] * len(data) + [xy_w]
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
     spec = fig.add_gridspec(1, ncols, width_ratios=widths)
     bins = max(200, int(col_w * dpi * 0.9))
     for k, a in enumerate(data):
         _time_column(fig, spec, k, a, t, rows, stats[k], fl, bins)
     if xy:
-        _xy_column(fig, spec, len(data), data[0], data[1], rows, fl, stats)
+        _xy_column(fig, spec, len(data), data[0], data[1], rows, fl, stats, limits)
     _legend(fig, data, fl, any_disabled=enabled is not None and not enabled[rows].all())
 
     dt = _sample_period(t)
