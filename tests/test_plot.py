@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 import subprocess
 import sys
@@ -85,6 +86,33 @@ def test_two_axis_figure_has_time_panels_per_axis_and_the_xy_path(xy_run):
     # reference, true and estimate on the top panel and on the path
     assert len(by["x.position"].get_lines()) == 3
     assert len(by["xy.path"].get_lines()) == 3
+
+
+def test_the_xy_panels_use_their_width_and_show_both_errors(xy_run):
+    rec = recording.read(xy_run[0])
+    fig = plot.figure(rec)
+    fig.draw_without_rendering()                 # the constrained layout and the aspect applied
+    by = {ax.get_label(): ax for ax in fig.axes}
+    path, cloud = by["xy.path"], by["xy.error"]
+    assert path.get_title(loc="left").startswith("XY path: y against x")   # y is drawn over x
+    # the path fills its panel: its limits are the data's with 5 % margins, not widened to the box
+    # (they were widened in x and then y, leaving a circle the middle of its panel), and the
+    # panel is as wide as the column (the error panel below fills it)
+    for lim, data in ((path.get_xlim(), path.dataLim.intervalx), (path.get_ylim(), path.dataLim.intervaly)):
+        assert lim[1] - lim[0] <= 1.15 * (data[1] - data[0]) + 1e-9, (lim, data)
+    width_in = fig.get_size_inches()[0]
+    assert path.get_position().width * width_in >= 0.9 * cloud.get_position().width * width_in
+    assert cloud.get_position().width * width_in > 2.5
+    # where the loop makes r = x̂, the two error clouds coincide: tracking is drawn on top, narrower
+    est, trk = (next(ln for ln in cloud.get_lines() if ln.get_label().startswith(w))
+                for w in ("estimate", "tracking"))
+    assert trk.get_zorder() > est.get_zorder() and trk.get_markersize() < est.get_markersize()
+    assert png_size_of(fig) == (1940, 800)
+
+
+def png_size_of(fig) -> tuple[int, int]:
+    w, h = fig.get_size_inches() * fig.dpi
+    return round(w), round(h)
 
 
 def test_titles_carry_the_same_numbers_as_the_run_summary(xy_run):
@@ -244,12 +272,21 @@ def test_cli_writes_a_png_of_the_expected_size(tmp_path, xy_run):
     done = run_cli("plot", str(xy_run[0]), "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
+    # one line on stdout: the file, and what it shows (the axes, the XY path, the enabled rows)
+    rec = recording.read(xy_run[0])
+    t_on = rec.find("t", None)[rec.find("enabled", "x") > 0.5]
+    line = re.fullmatch(rf"wrote {re.escape(str(out))} \(axes x, y and the XY path, {len(t_on)} rows "
+                        r"from (\S+) to (\S+) s\)\n", done.stdout)
+    assert line, done.stdout
+    assert [float(g) for g in line.groups()] == pytest.approx([t_on[0], t_on[-1]])
     assert png_size(out) == (1940, 800)        # 19.4 x 8 in at the default 100 dpi
     small = tmp_path / "x.png"
     done = run_cli("plot", str(xy_run[0]), "-o", str(small), "--axis", "x", "--dpi", "50",
                    "--from", "200ms", "--to", "0.4")
     assert done.returncode == 0, done.stderr
     assert png_size(small) == (500, 375)       # one axis: 10 x 7.5 in
+    assert re.fullmatch(rf"wrote {re.escape(str(small))} \(axis x, 2001 rows from 0\.20*0 to 0\.40*0 s\)\n",
+                        done.stdout), done.stdout
 
 
 @pytest.mark.parametrize("ext, magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
