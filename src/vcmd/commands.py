@@ -14,6 +14,7 @@ A handler returns a plain dict (the reply's fields), a Deferred, or raises
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -29,6 +30,7 @@ from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
 from .scan_check import check_current, check_position, check_scan
 from .schema import LineMap, build
+from .stability import unstable_reason
 from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
 from .trajectory import AxisTrajectory, parse_scan
 
@@ -221,9 +223,11 @@ class Commands:
         scan = parse_scan(spec, self.axes)
         duration = pr.number(req, "duration_s", default=scan.duration_s, ge=0, le=1e6)
         names = list(scan.shapes) or None
-        # the pattern itself must stay inside the limits and the current budget (vcmd run's check)
+        # the whole path must stay inside the limits, the current budget and what the loop can
+        # follow (vcmd run's check, exact); the blend-in again below, from where the axes are
+        rate = self.d.config.loop.rate_hz
         try:
-            check_scan(scan, self.ctl.by_name, duration_s=duration)
+            check_scan(scan, self.ctl.by_name, rate_hz=rate)
         except Refused as err:
             raise RequestError("refused", str(err)) from None
 
@@ -234,6 +238,10 @@ class Commands:
             self._at_rest(sel)
             t = self.ctl.t
             starts = {a: self.d.reference(a)[0] for a in sel}
+            try:
+                check_scan(scan, self.ctl.by_name, rate_hz=rate, starts=starts)   # O(1) per axis
+            except Refused as err:
+                raise RequestError("refused", str(err)) from None
             for a, traj in scan.start(t, starts).items():
                 self.ctl.by_name[a].trajectory = traj
                 self.d.activity[a] = "scan"
@@ -271,6 +279,8 @@ class Commands:
 
     # -- run-time gains and limits, validated like the config ----------------------------------
     def cmd_gains(self, req: dict) -> Deferred:
+        """New gains, validated like the config, within ``pid.max_runtime_gain_ratio`` of the
+        commissioned ones, and refused when the axis's model says the loop would be unstable."""
         names = pr.axes(req, self.axes) or self.axes
         given = {k: req[k] for k in ("kp", "ki", "kd") if k in req}
         if not given:
@@ -278,16 +288,30 @@ class Commands:
         new = {}
         for a in names:
             ax = self.ctl.by_name[a]
-            merged = {**to_plain(ax.cfg.pid), "kp": ax.pid.kp, "ki": ax.pid.ki, "kd": ax.pid.kd, **given}
-            new[a] = _validated(PidConfig, merged, ("axes", a, "pid"))
+            commissioned = ax.cfg.pid
+            merged = {**to_plain(commissioned), "kp": ax.pid.kp, "ki": ax.pid.ki, "kd": ax.pid.kd, **given}
+            p = _validated(PidConfig, merged, ("axes", a, "pid"))
+            ratio = commissioned.max_runtime_gain_ratio
+            for key in ("kp", "ki", "kd"):
+                ceiling = ratio * getattr(commissioned, key)
+                if getattr(p, key) > ceiling:
+                    raise RequestError("refused", f"gains: axis {a}'s {key} {getattr(p, key):g} is above "
+                                                  f"{ratio:g} x its commissioned {getattr(commissioned, key):g} "
+                                                  "(pid.max_runtime_gain_ratio; change the config to go further)")
+            reason = unstable_reason(ax.cfg, self.d.dt, p.kp, p.ki, p.kd)
+            if reason:
+                raise RequestError("refused", f"gains: axis {a}: {reason}")
+            new[a] = p
 
         def apply() -> dict:
             for a, p in new.items():
-                self.ctl.by_name[a].pid.set_gains(p.kp, p.ki, p.kd)
+                self.ctl.set_gains(a, p.kp, p.ki, p.kd)
             return pr.ok(req, gains={a: {"kp": p.kp, "ki": p.ki, "kd": p.kd} for a, p in new.items()})
         return Deferred(apply)
 
     def cmd_limits(self, req: dict) -> Deferred:
+        """New limits, validated like the config, and only ever narrower than the config's own:
+        a run-time change may tighten a protection, never widen or switch one off."""
         names = pr.axes(req, self.axes) or self.axes
         given = {k: req[k] for k in ("current_a", "position_m", "following_error_m") if k in req}
         if not given:
@@ -295,9 +319,14 @@ class Commands:
         new = {}
         for a in names:
             ax = self.ctl.by_name[a]
-            merged = {"current_a": ax.i_max, "position_m": [ax.x_low, ax.x_high],
-                      "following_error_m": ax.follow_max, **given}
-            new[a] = _validated(LimitsConfig, merged, ("axes", a, "limits"))
+            merged = {**to_plain(ax.limits), **given}
+            lim = _validated(LimitsConfig, merged, ("axes", a, "limits"))
+            _within_config(a, lim, ax.cfg.limits)
+            try:
+                dataclasses.replace(ax.cfg, limits=lim).validate()     # I2t against the new clamp
+            except ConfigError as err:
+                raise RequestError("refused", f"limits: axes.{a}.{err}") from None
+            new[a] = lim
 
         def apply() -> dict:
             for a, lim in new.items():
@@ -308,11 +337,7 @@ class Commands:
                         raise RequestError("refused", f"limits: axis {a}'s {what} {p * 1e3:.4g} mm is outside "
                                                       f"the new position limits")
             for a, lim in new.items():
-                ax = self.ctl.by_name[a]
-                ax.i_max = lim.current_a
-                ax.x_low, ax.x_high = lim.position_m
-                ax.follow_max = lim.following_error_m
-                ax.pid.integral_limit = ax.cfg.pid.integral_limit_a or lim.current_a
+                self.ctl.set_limits(a, lim)
             return pr.ok(req, limits={a: to_plain(lim) for a, lim in new.items()})
         return Deferred(apply)
 
@@ -420,6 +445,22 @@ class Commands:
             self.d.stall(seconds)
             return pr.ok(req, stalled_s=seconds)
         return Deferred(apply)
+
+
+def _within_config(axis: str, lim: LimitsConfig, config: LimitsConfig) -> None:
+    """Refuse run-time limits wider than the config's: they may only narrow."""
+    low, high = lim.position_m
+    c_low, c_high = config.position_m
+    wider = []
+    if lim.current_a > config.current_a:
+        wider.append(f"current_a {lim.current_a:g} A > {config.current_a:g} A")
+    if low < c_low or high > c_high:
+        wider.append(f"position_m [{low:g}, {high:g}] m outside [{c_low:g}, {c_high:g}] m")
+    if lim.following_error_m > config.following_error_m:
+        wider.append(f"following_error_m {lim.following_error_m:g} m > {config.following_error_m:g} m")
+    if wider:
+        raise RequestError("refused", f"limits: axis {axis}: {'; '.join(wider)}: wider than the config "
+                                      "(run-time limits can only narrow)")
 
 
 def _validated(cls, data: dict, path: tuple):

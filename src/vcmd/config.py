@@ -95,6 +95,9 @@ class PidConfig:
     integral_limit_a: float | None = bounds(gt=0, le=1e3, default=None,
                                             doc="clamp of the integral term; default: limits.current_a")
     feedforward: bool = True
+    max_runtime_gain_ratio: float = bounds(ge=1, le=100, default=4.0,
+                                           doc="run-time gains (vcmctl gains) may be at most this multiple "
+                                               "of the gains above, which commissioning set")
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from typing import Callable, Mapping, Sequence
 
 from vcmd.hal.base import Driver
 
-from .config import AxisConfig, Config
+from .config import AxisConfig, Config, LimitsConfig
 from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
 from .estimators import make_estimator
 from .pid import PID
@@ -64,6 +64,8 @@ class Axis:
         self.v_range, self.i_range = spec.voltage_range_v, spec.current_range_a
         self.est = make_estimator(cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
         lim = cfg.limits
+        #: the limits in force: the config's, or narrower ones set at run time (set_limits)
+        self.limits = lim
         self.i_max = lim.current_a
         self.x_low, self.x_high = lim.position_m
         self.follow_max = lim.following_error_m
@@ -253,6 +255,24 @@ class Controller:
     def at_rest(self) -> bool:
         """Every axis has a complete disabled window that looks like a stage at rest."""
         return all(a.at_rest() for a in self.axes)
+
+    def set_gains(self, name: str, kp: float, ki: float, kd: float) -> None:
+        """New PID gains for axis ``name``, without a bump (vcmd.commands has checked them)."""
+        self.by_name[name].pid.set_gains(kp, ki, kd)
+
+    def set_limits(self, name: str, limits: LimitsConfig) -> None:
+        """New limits for axis ``name``, and everything derived from them: the integral clamp
+        and the I2t rating when the config leaves them to ``limits.current_a``."""
+        axis = self.by_name[name]
+        axis.limits = limits
+        axis.i_max = limits.current_a
+        axis.x_low, axis.x_high = limits.position_m
+        axis.follow_max = limits.following_error_m
+        axis.pid.integral_limit = axis.cfg.pid.integral_limit_a or limits.current_a
+        pr = axis.cfg.protection
+        if not pr.unsafe_disable_i2t:
+            rated = pr.rated_current_a or limits.current_a
+            axis.i2t_limit = rated * rated
 
     def clear_faults(self) -> list[Fault]:
         """Reset latched faults. Every axis stays disabled."""

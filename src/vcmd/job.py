@@ -124,7 +124,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         controller = Controller(config, devices, telemetry)
         # refused before any device opens, with the daemon's own check: the stage starts at rest,
         # at its flexure's rest position (or the nearest limit), and blends in from there
-        check_scan(scan, controller.by_name,
+        check_scan(scan, controller.by_name, rate_hz=config.loop.rate_hz,
                    starts={a.name: min(max(0.0, a.x_low), a.x_high) for a in controller.axes})
     except BaseException:
         telemetry.stop()                          # a shared-memory ring is not left behind

@@ -7,70 +7,146 @@ limit. Refused, never clamped: a clamped reference is a path the user did
 not ask for, and a clamped current is a following-error fault waiting to
 happen a few hundred milliseconds into the scan.
 
-``vcmd run`` and ``vcmd serve`` call the same functions, so a spec the
-daemon refuses is refused by a single job too, with the same words.
+The check holds over the whole path; it never trusts samples alone. A
+sampled check sees only its samples: a 50 mm, 999.5 Hz sine sampled at
+2 kHz looks like a slow one and passed, demanding 15,900 A. Every shape of
+the spec language carries its :class:`~vcmd.trajectory.ShapeBounds`
+(position range, largest speed, acceleration and jerk, from its parameters):
 
-The pattern is sampled over its first period (at least 2 000 points, 2 kHz),
-and so is the blend-in from the start position when the caller knows it.
-Each ``axis`` is anything with the controller's envelope attributes:
-``x_low``, ``x_high`` [m], ``i_max`` [A] and the feedforward coefficients
-``ff_m``, ``ff_c``, ``ff_k`` (:class:`vcmd.controller.Axis` has them).
+* position: the shape's range, and during the blend-in the range spanned by
+  the start position and the shape (the blend is a convex mix of the two);
+* current: for a pure sinusoid the exact maximum ``|k_ff off| + A |k_ff -
+  m_ff w^2 + j c_ff w|`` (a phasor's magnitude). For the other shapes the
+  bound ``k_ff max|r| + c_ff max|r'| + m_ff max|r''|`` first; where that
+  is too loose to pass, and always for the blend-in from the start
+  position, the current is evaluated on a grid over one span of the path (a
+  period, the time to its final value, or the blend) and the largest value
+  is raised by the most the current can change between two grid points,
+  ``L h / 2``, with ``L`` the bound on ``|d i_ff / dt| = |m_ff r''' + c_ff
+  r'' + k_ff r'|`` (during the blend-in, ``r = p0 + w (f - p0)`` and its
+  derivatives bounded with the quintic's largest ``|w'|``, ``|w''|`` and
+  ``|w'''|``). The grid is fine enough for a margin of 1 % of the limit
+  (within :data:`MAX_POINTS` points, a wider margin past that);
+* aliasing: the shape's fastest content (its frequency, or a corner's, an
+  edge's or the blend-in's time scale) must have at least
+  :data:`SAMPLES_PER_PERIOD` loop ticks per period. A faster spec cannot be
+  followed by the loop at all, whatever the limits say.
+
+``vcmd run`` and ``vcmd serve`` call the same functions, so a spec the
+daemon refuses is refused by a single job too, with the same words. Each
+``axis`` is anything with the controller's envelope attributes: ``x_low``,
+``x_high`` [m], ``i_max`` [A] and the feedforward coefficients ``ff_m``,
+``ff_c``, ``ff_k`` (:class:`vcmd.controller.Axis` has them).
 """
 
 from __future__ import annotations
 
-from typing import Mapping
+import math
+from typing import Callable, Mapping
 
 import numpy as np
 
 from .errors import Refused
-from .trajectory import Scan
+from .trajectory import (SMOOTH_W1_MAX, SMOOTH_W2_MAX, SMOOTH_W3_MAX, AxisTrajectory, Scan, ShapeBounds,
+                         bounds_of)
+
+#: the fewest loop ticks per period of a scan's fastest content
+SAMPLES_PER_PERIOD = 20
+#: a sampled current check's grid: fine enough for a margin of this share of the limit ...
+MARGIN_SHARE = 0.01
+#: ... within these many points
+MIN_POINTS, MAX_POINTS = 200, 20_000
 
 
 def check_position(axis, name: str, p: float, what: str) -> None:
     """Refuse a reference ``p`` [m] outside the axis's position limits."""
     if not axis.x_low <= p <= axis.x_high:
-        raise Refused(f"{what}: {p * 1e3:.4g} mm is outside axis {name}'s limits "
+        raise Refused(f"{what}: {_mm(p)} is outside axis {name}'s limits "
                       f"[{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm (refused, not clamped)")
 
 
 def check_current(axis, name: str, r: float, rd: float, rdd: float, what: str) -> None:
-    """Refuse a reference whose feedforward current exceeds the axis's current limit."""
-    need = abs(axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r)
-    if need > axis.i_max:
-        raise Refused(f"{what}: needs {need:.3g} A on axis {name}, above its "
+    """Refuse a reference whose feedforward current bound exceeds the axis's current limit."""
+    _check_need(axis, name, abs(axis.ff_k * r) + abs(axis.ff_c * rd) + abs(axis.ff_m * rdd), what)
+
+
+def _check_need(axis, name: str, need: float, what: str) -> None:
+    if not need <= axis.i_max:
+        raise Refused(f"{what}: needs {need:.3g} A of feedforward on axis {name}, above its "
                       f"{axis.i_max:g} A limit (refused)")
 
 
-def sample_times(scan: Scan, duration_s: float) -> np.ndarray:
-    """Where to look at the pattern: its first period (or the whole scan if shorter)."""
-    span = scan.duration_s if duration_s == 0 else min(duration_s, max(scan.duration_s, 1.0))
-    return np.linspace(0.0, span, min(20_000, max(2_000, int(span * 2000))))
+def _mm(p: float) -> str:
+    return f"{p * 1e3:.4g} mm" if abs(p) < 1e3 else f"{p:.3g} m"
 
 
-def check_scan(scan: Scan, axes: Mapping[str, object], *, duration_s: float | None = None,
-               starts: Mapping[str, float] | None = None) -> None:
-    """Raise :class:`~vcmd.errors.Refused` if ``scan`` breaks any axis's limits.
+def current_bound(axis, b: ShapeBounds) -> float:
+    """The largest feedforward current [A] the shape can ask of ``axis`` (exact for a sinusoid)."""
+    if b.sine is not None:
+        a, w, off = b.sine
+        return abs(axis.ff_k * off) + a * math.hypot(axis.ff_k - axis.ff_m * w * w, axis.ff_c * w)
+    return axis.ff_k * max(abs(b.low), abs(b.high)) + axis.ff_c * b.v_max + axis.ff_m * b.a_max
 
-    ``starts`` (axis -> position [m]) adds the blend-in from where each axis is.
+
+def blend_bounds(b: ShapeBounds, p0: float, ramp_s: float) -> ShapeBounds:
+    """Bounds of ``r = p0 + w g`` (``g = f - p0``, ``0 <= w <= 1``) over a blend-in of ``ramp_s``.
+
+    ``r' = w' g + w f'``, ``r'' = w'' g + 2 w' f' + w f''`` and
+    ``r''' = w''' g + 3 w'' f' + 3 w' f'' + w f'''``; ``r`` stays between ``p0`` and the shape.
     """
-    duration = scan.duration_s if duration_s is None else duration_s
+    gap = max(abs(b.low - p0), abs(b.high - p0))            # the largest |f - p0|
+    w1, w2, w3 = SMOOTH_W1_MAX / ramp_s, SMOOTH_W2_MAX / ramp_s ** 2, SMOOTH_W3_MAX / ramp_s ** 3
+    return ShapeBounds(min(p0, b.low), max(p0, b.high), w1 * gap + b.v_max,
+                       w2 * gap + 2.0 * w1 * b.v_max + b.a_max, max(b.f_max_hz, 1.0 / ramp_s),
+                       j_max=w3 * gap + 3.0 * w2 * b.v_max + 3.0 * w1 * b.a_max + b.j_max, span_s=ramp_s)
+
+
+def sampled_current_bound(axis, at: Callable[[float], tuple[float, float, float]], b: ShapeBounds) -> float:
+    """The largest feedforward current [A] of ``at(t)`` over ``[0, b.span_s]``, on a grid, raised by
+    the most it can change between two grid points (from ``b``'s bounds on r', r'' and r''')."""
+    slope = axis.ff_m * b.j_max + axis.ff_c * b.a_max + axis.ff_k * b.v_max     # bound on |d i_ff / dt|
+    span = b.span_s
+    wanted = math.ceil(slope * span / (2.0 * MARGIN_SHARE * axis.i_max)) + 1
+    points = int(min(max(wanted, MIN_POINTS), MAX_POINTS))
+    h = span / (points - 1)
+    worst = 0.0
+    for t in np.linspace(0.0, span, points):
+        r, rd, rdd = at(float(t))
+        worst = max(worst, abs(axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r))
+    return worst + slope * h / 2.0
+
+
+def check_bounds(axis, name: str, b: ShapeBounds, what: str, rate_hz: float | None,
+                 at: Callable[[float], tuple[float, float, float]] | None = None) -> None:
+    """Position and aliasing from the bounds; the current from them, or from ``at`` on a grid with
+    its margin where the bounds alone are too loose to pass (any shape but a sinusoid)."""
+    check_position(axis, name, b.low, what)
+    check_position(axis, name, b.high, what)
+    if rate_hz is not None and b.f_max_hz * SAMPLES_PER_PERIOD > rate_hz:
+        raise Refused(f"{what}: has content at {b.f_max_hz:.4g} Hz on axis {name}, faster than a "
+                      f"{rate_hz:g} Hz loop can follow ({rate_hz / SAMPLES_PER_PERIOD:g} Hz at most: "
+                      f"{SAMPLES_PER_PERIOD} ticks per period; refused)")
+    need = current_bound(axis, b)
+    if need > axis.i_max and b.sine is None and at is not None and b.span_s > 0:
+        need = sampled_current_bound(axis, at, b)
+    _check_need(axis, name, need, what)
+
+
+def check_scan(scan: Scan, axes: Mapping[str, object], *, rate_hz: float | None = None,
+               starts: Mapping[str, float] | None = None) -> None:
+    """Raise :class:`~vcmd.errors.Refused` if ``scan`` breaks any axis's limits anywhere.
+
+    ``rate_hz`` adds the aliasing check; ``starts`` (axis -> position [m]) the blend-in from
+    where each axis is.
+    """
     what = f"scan {scan.spec}"
-    taus = sample_times(scan, duration)
     for name, shape in scan.shapes.items():
         axis = axes[name]
-        for tau in taus:
-            r, rd, rdd = shape(float(tau))
-            check_position(axis, name, r, what)
-            check_current(axis, name, r, rd, rdd, what)
-    if starts:
-        ramp = scan.ramp_s
-        blend = np.linspace(0.0, ramp, 400) if ramp > 0 else ()
-        for name, traj in scan.start(0.0, dict(starts)).items():
-            if name not in scan.shapes:
-                continue
-            axis = axes[name]
-            for tau in blend:
-                r, rd, rdd = traj.at(float(tau))
-                check_position(axis, name, r, f"{what} (blend-in)")
-                check_current(axis, name, r, rd, rdd, f"{what} (blend-in)")
+        b = bounds_of(shape)
+        if b is None:
+            raise Refused(f"{what}: axis {name}'s shape has no bounds to check (refused)")
+        check_bounds(axis, name, b, what, rate_hz, shape)
+        if starts and name in starts and scan.ramp_s > 0:
+            blend = AxisTrajectory(shape, 0.0, starts[name], scan.ramp_s)
+            check_bounds(axis, name, blend_bounds(b, starts[name], scan.ramp_s), f"{what} (blend-in)",
+                         rate_hz, blend.at)

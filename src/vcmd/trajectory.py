@@ -46,6 +46,47 @@ def smoothstep(s: float) -> tuple[float, float, float]:
             60.0 * s * (1.0 - 3.0 * s + 2.0 * s2))
 
 
+#: the largest first, second and third derivatives of :func:`smoothstep` on [0, 1] (at s = 1/2,
+#: s = 1/2 -+ sqrt(3)/6, and s = 0 and 1)
+SMOOTH_W1_MAX = 1.875
+SMOOTH_W2_MAX = 10.0 / math.sqrt(3.0)
+SMOOTH_W3_MAX = 60.0
+
+
+@dataclass(frozen=True)
+class ShapeBounds:
+    """What a shape can reach over its whole time, for the scan check (vcmd.scan_check).
+
+    ``low``/``high`` bound the position [m], ``v_max``/``a_max`` the speed and acceleration,
+    from the shape's own parameters, never from samples: a sampled check misses whatever
+    happens between its samples (a 999.5 Hz sine sampled at 2 kHz looks like a slow one).
+    ``sine`` = (amplitude, angular frequency, offset) for a pure sinusoid, whose feedforward
+    current has an exact maximum. ``f_max_hz`` is the fastest content the shape has (a corner
+    or an edge is faster than its period): what the loop rate must follow. ``j_max`` bounds the
+    jerk wherever the acceleration is continuous (a triangle's is piecewise constant: 0), and
+    ``span_s`` is a time over which the shape shows every value it will ever take (a period, or
+    the time to its final value), for a check that samples it.
+    """
+
+    low: float
+    high: float
+    v_max: float
+    a_max: float
+    f_max_hz: float
+    j_max: float = 0.0
+    span_s: float = 0.0
+    sine: tuple[float, float, float] | None = None
+
+
+def _bounded(shape: "Shape", bounds: ShapeBounds) -> "Shape":
+    shape.bounds = bounds
+    return shape
+
+
+def bounds_of(shape: "Shape") -> ShapeBounds | None:
+    return getattr(shape, "bounds", None)
+
+
 # -- unit shapes: f(phase in cycles) with derivatives per cycle, amplitude 1 ------------------
 
 def _sine(ph: float) -> tuple[float, float, float]:
@@ -121,7 +162,7 @@ def _sinusoid(amplitude: float, frequency: float, phase_rad: float, offset: floa
 
 
 def constant(value: float) -> Shape:
-    return lambda t: (value, 0.0, 0.0)
+    return _bounded(lambda t: (value, 0.0, 0.0), ShapeBounds(value, value, 0.0, 0.0, 0.0))
 
 
 @dataclass
@@ -284,6 +325,35 @@ def _amplitudes(values, name) -> tuple[float, float]:
     return ax, ay
 
 
+def _sine_bounds(amplitude: float, frequency: float, offset: float) -> ShapeBounds:
+    a, w = abs(amplitude), TAU * frequency
+    return ShapeBounds(offset - a, offset + a, a * w, a * w * w, frequency, j_max=a * w ** 3,
+                       span_s=1.0 / frequency, sine=(a, w, offset))
+
+
+def _triangle_bounds(amplitude: float, frequency: float, corner: float, offset: float = 0.0) -> ShapeBounds:
+    """_triangle's peak is exactly 1 (its gain g puts back what the rounding takes off); its
+    slopes are +-4 g per cycle, and its corners parabolas of curvature 4 g / (corner / 2)."""
+    a, g, h = abs(amplitude), 1.0 / (1.0 - corner), corner / 2.0
+    return ShapeBounds(offset - a, offset + a, a * 4.0 * g * frequency, a * 4.0 * g / h * frequency ** 2,
+                       frequency / corner, span_s=1.0 / frequency)
+
+
+def _square_bounds(amplitude: float, frequency: float, edge: float, offset: float) -> ShapeBounds:
+    """Quintic edges of ``edge`` cycles between -1 and 1."""
+    a = abs(amplitude)
+    return ShapeBounds(offset - a, offset + a, 2.0 * a * SMOOTH_W1_MAX * frequency / edge,
+                       2.0 * a * SMOOTH_W2_MAX * (frequency / edge) ** 2, frequency / edge,
+                       j_max=2.0 * a * SMOOTH_W3_MAX * (frequency / edge) ** 3, span_s=1.0 / frequency)
+
+
+def _step_bounds(amplitude: float, at: float, rise: float, offset: float) -> ShapeBounds:
+    a = abs(amplitude)
+    return ShapeBounds(min(offset, offset + amplitude), max(offset, offset + amplitude),
+                       a * SMOOTH_W1_MAX / rise, a * SMOOTH_W2_MAX / rise ** 2, 1.0 / rise,
+                       j_max=a * SMOOTH_W3_MAX / rise ** 3, span_s=max(at, 0.0) + rise)
+
+
 def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
     shapes: dict[str, Shape] = {}
     slowest = 1.0
@@ -298,40 +368,45 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
         def step_shape(t, amp=amp, at=at, rise=rise, off=off):
             w, w1, w2 = smoothstep((t - at) / rise)
             return off + amp * w, amp * w1 / rise, amp * w2 / rise ** 2
-        shapes[axis] = step_shape
+        shapes[axis] = _bounded(step_shape, _step_bounds(amp, at, rise, off))
         natural = at + rise + 1.0
     elif name in ("sine", "triangle", "square"):
         axis = _axis1(v, axes, name)
+        amp, f, off = v["amplitude"], v["frequency"], v["offset"]
         if name == "sine":
-            unit = _sine
+            unit, bounds = _sine, _sine_bounds(amp, f, off)
         elif name == "triangle":
-            unit = lambda ph, c=min(v["corner"], 0.5): _triangle(ph, c)  # noqa: E731
+            c = min(v["corner"], 0.5)
+            unit, bounds = (lambda ph, c=c: _triangle(ph, c)), _triangle_bounds(amp, f, c, off)
         else:
-            unit = lambda ph, e=min(v["edge"], 0.5): _square(ph, e)  # noqa: E731
-        shapes[axis] = periodic(unit, v["amplitude"], v["frequency"], v["phase"], v["offset"])
-        slowest = 1.0 / v["frequency"]
+            e = min(v["edge"], 0.5)
+            unit, bounds = (lambda ph, e=e: _square(ph, e)), _square_bounds(amp, f, e, off)
+        shapes[axis] = _bounded(periodic(unit, amp, f, v["phase"], off), bounds)
+        slowest = 1.0 / f
         natural = None
     elif name == "circle":
         ax, ay = _axes2(v, axes, name)
         r, f = v["diameter"] / 2.0, v["frequency"]
         sign = -1.0 if v["direction"] == "cw" else 1.0
-        shapes[ax] = periodic(_sine, r, f, math.pi / 2, v["cx"])            # r cos
-        shapes[ay] = periodic(_sine, sign * r, f, 0.0, v["cy"])             # +-r sin
+        shapes[ax] = _bounded(periodic(_sine, r, f, math.pi / 2, v["cx"]), _sine_bounds(r, f, v["cx"]))  # r cos
+        shapes[ay] = _bounded(periodic(_sine, sign * r, f, 0.0, v["cy"]), _sine_bounds(r, f, v["cy"]))  # +-r sin
         slowest = 1.0 / f
         natural = None
     elif name == "lissajous":
         a, b = _axes2(v, axes, name)
         amp_x, amp_y = _amplitudes(v, name)
-        shapes[a] = periodic(_sine, amp_x, v["fx"], v["phase"])
-        shapes[b] = periodic(_sine, amp_y, v["fy"], 0.0)
+        shapes[a] = _bounded(periodic(_sine, amp_x, v["fx"], v["phase"]), _sine_bounds(amp_x, v["fx"], 0.0))
+        shapes[b] = _bounded(periodic(_sine, amp_y, v["fy"], 0.0), _sine_bounds(amp_y, v["fy"], 0.0))
         slowest = _common_period(v["fx"], v["fy"])
         natural = None
     elif name == "zigzag":
         a, b = _axes2(v, axes, name)
         amp_x, amp_y = _amplitudes(v, name)
         c = min(v["corner"], 0.5)
-        shapes[a] = periodic(lambda ph: _triangle(ph, c), amp_x, v["fx"])
-        shapes[b] = periodic(lambda ph: _triangle(ph, c), amp_y, v["fy"])
+        shapes[a] = _bounded(periodic(lambda ph: _triangle(ph, c), amp_x, v["fx"]),
+                             _triangle_bounds(amp_x, v["fx"], c))
+        shapes[b] = _bounded(periodic(lambda ph: _triangle(ph, c), amp_y, v["fy"]),
+                             _triangle_bounds(amp_y, v["fy"], c))
         slowest = 1.0 / min(v["fx"], v["fy"])
         natural = None
     else:  # raster
@@ -340,8 +415,10 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
         if lines < 2:
             raise SpecError("raster: lines must be 2 or more")
         f = v["frequency"]
-        shapes[a] = periodic(lambda ph: _triangle(ph - 0.25, 0.05), v["width"] / 2.0, f)
-        shapes[b] = _raster_lines(v["height"], lines, f, min(v["turn"], 0.5))
+        turn = min(v["turn"], 0.5)
+        shapes[a] = _bounded(periodic(lambda ph: _triangle(ph - 0.25, 0.05), v["width"] / 2.0, f),
+                             _triangle_bounds(v["width"] / 2.0, f, 0.05))
+        shapes[b] = _raster_lines(v["height"], lines, f, turn)
         slowest = (lines - 1) / f
         natural = None
     ramp = v["ramp"] if v["ramp"] >= 0 else min(1.0, max(0.2, slowest))
@@ -367,6 +444,8 @@ def _raster_lines(height: float, lines: int, f: float, turn: float) -> Shape:
     pitch = height / (lines - 1)
     half = 0.5 / f
     tt = turn * half
+    bounds = ShapeBounds(-height / 2, height / 2, pitch * SMOOTH_W1_MAX / tt, pitch * SMOOTH_W2_MAX / tt ** 2,
+                         1.0 / tt, j_max=pitch * SMOOTH_W3_MAX / tt ** 3, span_s=2.0 * (lines - 1) * half)
 
     def shape(t: float) -> tuple[float, float, float]:
         k = t / half
@@ -387,4 +466,4 @@ def _raster_lines(height: float, lines: int, f: float, turn: float) -> Shape:
         nxt = line_y(n + 1)
         w, w1, w2 = smoothstep((frac - (half - tt / 2)) / tt)
         return y0 + (nxt - y0) * w, (nxt - y0) * w1 / tt, (nxt - y0) * w2 / tt ** 2
-    return shape
+    return _bounded(shape, bounds)
