@@ -87,6 +87,77 @@ def test_the_scan_runs_and_status_answers(scanning):
 
 # -- run-time limits, gains and setpoint paths (deliver 1 and 2) ---------------------------------
 
+@pytest.mark.parametrize("limits,words", [
+    ({"current_a": 1000}, "current_a 1000 A > 2 A"),
+    ({"position_m": [-1e300, 1e300]}, "outside [-0.006, 0.006] m"),
+    ({"following_error_m": 1.0}, "following_error_m"),
+    ({"following_error_m": 0.001}, "following_error_m 0.001 m > 0.0005 m"),
+    ({"current_a": 2.5, "axes": ["y"]}, "wider than the config"),
+])
+def test_run_time_limits_can_only_narrow(scanning, limits, words):
+    """Case 3: limits far wider than the config were taken, and the stage moved past them."""
+    assert_refused(request(scanning, "limits", **limits), words, code="refused" if "1.0" not in str(limits)
+                   else None)
+    s = assert_unharmed(scanning)
+    assert all(a["limits"]["current_a"] == 2.0 and a["limits"]["position_m"] == [-0.006, 0.006]
+               for a in s["axes"].values())
+
+
+def test_narrowing_the_current_re_derives_i2t(scanning):
+    """Case 3: a narrower current clamp left I2t armed at the old rating."""
+    assert request(scanning, "limits", axes=["x"], current_a=1.5)["ok"]
+    x = assert_unharmed(scanning)["axes"]["x"]["limits"]
+    assert x["current_a"] == 1.5 and x["i2t_rated_current_a"] == 1.5
+    assert request(scanning, "limits", axes=["x"], current_a=2.0)["ok"]        # the config's own
+    x = assert_unharmed(scanning)["axes"]["x"]["limits"]
+    assert x["current_a"] == 2.0 and x["i2t_rated_current_a"] == 2.0
+
+
+@pytest.mark.parametrize("spec,words", [
+    ("sine:axis=x,amplitude=50mm,frequency=999.5Hz,phase=9.828197625208394e-05,duration=1s", "outside"),
+    ("sine:axis=x,amplitude=1nm,frequency=999.5Hz,phase=9.828197625208394e-05", "faster than a 2000 Hz loop"),
+    ("sine:axis=x,amplitude=4mm,frequency=0.1Hz,phase=90deg,ramp=5ms", "(blend-in): has content at 200 Hz"),
+    ("sine:axis=x,amplitude=4mm,frequency=0.1Hz,phase=90deg,ramp=20ms", "(blend-in): needs"),
+    ("sine:axis=x,amplitude=0.4mm,frequency=20Hz", "above its 2 A limit"),
+])
+def test_a_scan_is_checked_over_its_whole_path(scanning, spec, words):
+    """Case 5: the pre-check sampled the path (aliased at 999.5 Hz: 15 900 A demanded) and never
+    looked at the blend-in (663 A)."""
+    assert_refused(request(scanning, "scan", spec=spec), words, code="refused")
+    assert_unharmed(scanning)
+
+
+def test_absurd_gains_are_refused(scanning):
+    """Case 6: kp 1e9, ki 1e12, kd 1e6 went bang-bang at the current clamp and tripped nothing."""
+    assert_refused(request(scanning, "gains", kp=1e9, ki=1e12, kd=1e6), "commissioned", code="refused")
+    assert_refused(request(scanning, "gains", axes=["y"], kd=126.0 * 5), "kd 630 is above 4 x")
+    s = assert_unharmed(scanning)
+    assert all(a["gains"] == {"kp": 10900.0, "ki": 270000.0, "kd": 126.0} for a in s["axes"].values())
+
+
+def test_gains_the_model_calls_unstable_are_refused_and_clear_widens_nothing(tmp_path):
+    """Within a wider envelope (pid.max_runtime_gain_ratio 20) the model still refuses 15x at 2 kHz,
+    where the simulator goes bang-bang (tests/test_stability.py); narrowed limits survive a clear
+    narrowed, and nothing a client sends makes them wider than the config."""
+    from tests.daemon_rig import SIM_XY_TEXT
+
+    cfg = tmp_path / "wide-gains.yaml"
+    cfg.write_text(SIM_XY_TEXT.replace("derivative_filter_hz: 500.0}", "derivative_filter_hz: 500.0, "
+                                       "max_runtime_gain_ratio: 20.0}"), encoding="utf-8")
+    d = Daemon(tmp_path, config=cfg)
+    try:
+        reply = request(d, "gains", axes=["x"], kp=15 * 10900.0, ki=15 * 270000.0, kd=15 * 126.0)
+        assert_refused(reply, "unstable at 2000 Hz", "|z| = ", code="refused")
+        assert request(d, "gains", axes=["x"], kp=3 * 10900.0)["ok"]            # stable, inside the envelope
+        assert request(d, "limits", current_a=1.0, following_error_m=0.0002)["ok"]
+        assert request(d, "clear")["ok"]
+        s = d.request("status")
+        assert all(a["limits"]["current_a"] == 1.0 and a["limits"]["following_error_m"] == 0.0002
+                   for a in s["axes"].values())
+        assert_refused(request(d, "limits", current_a=2.0001), "wider than the config")
+    finally:
+        d.kill()
+
 
 # -- recordings and shared memory (deliver 3 and 6) ----------------------------------------------
 

@@ -39,6 +39,8 @@ _W = len(AXIS_COLUMNS)
 REST_SPEED_M_PER_S = 1e-9
 RECENT_WINDOW_S = 0.1
 MAX_STALL_S = 10.0
+#: how far an axis may have moved between a scan's blend-in check and its start
+BLEND_CHECK_TOLERANCE_M = 1e-6
 
 
 @dataclass
@@ -90,7 +92,8 @@ class Commands:
                 "resistance_ohm": float(r[base + RES]),
                 "gains": {"kp": ax.pid.kp, "ki": ax.pid.ki, "kd": ax.pid.kd},
                 "limits": {"current_a": ax.i_max, "position_m": [ax.x_low, ax.x_high],
-                           "following_error_m": ax.follow_max},
+                           "following_error_m": ax.follow_max,
+                           "i2t_rated_current_a": math.sqrt(ax.i2t_limit) if math.isfinite(ax.i2t_limit) else None},
             }
             if len(recent):
                 on = recent[:, base + ENABLED] > 0.5
@@ -225,9 +228,12 @@ class Commands:
         names = list(scan.shapes) or None
         # the whole path must stay inside the limits, the current budget and what the loop can
         # follow (vcmd run's check, exact); the blend-in again below, from where the axes are
-        rate = self.d.config.loop.rate_hz
+        # The blend-in is checked here too, from where the axes hold now (their references, plain
+        # floats), off the loop thread: a grid check may take milliseconds. apply() refuses if an
+        # axis has moved since.
+        checked = {a: self.ctl.by_name[a].r for a in (names or self.axes)}
         try:
-            check_scan(scan, self.ctl.by_name, rate_hz=rate)
+            check_scan(scan, self.ctl.by_name, rate_hz=self.d.config.loop.rate_hz, starts=checked)
         except Refused as err:
             raise RequestError("refused", str(err)) from None
 
@@ -238,10 +244,10 @@ class Commands:
             self._at_rest(sel)
             t = self.ctl.t
             starts = {a: self.d.reference(a)[0] for a in sel}
-            try:
-                check_scan(scan, self.ctl.by_name, rate_hz=rate, starts=starts)   # O(1) per axis
-            except Refused as err:
-                raise RequestError("refused", str(err)) from None
+            for a, p0 in starts.items():
+                if a in scan.shapes and not abs(p0 - checked.get(a, math.inf)) <= BLEND_CHECK_TOLERANCE_M:
+                    raise RequestError("refused", f"scan: axis {a} moved since its blend-in was checked; "
+                                                  "send the scan again")
             for a, traj in scan.start(t, starts).items():
                 self.ctl.by_name[a].trajectory = traj
                 self.d.activity[a] = "scan"
