@@ -170,13 +170,22 @@ def test_several_clients_at_once_and_a_cap_on_them(daemon):
             assert c.request("status")["state"] == "running"
     rows = [watcher.receive() for _ in range(10)]                   # the stream went on meanwhile
     assert all("watch" in r for r in rows)
-    # the daemon's cap (daemon.max_clients, 16): the next one is told so and closed
+    # the daemon's cap (daemon.max_clients, 16) holds, yet a newcomer is always served: the
+    # least recently active idle connection (others[0], whose last reply is the oldest) is
+    # told so and closed to make room; the watch stream is not idle and goes on
     extra = [daemon.conn() for _ in range(16 - 1 - len(others))]
+    for c in extra:
+        assert c.request("status")["state"] == "running"      # 16 connected, all served
     over = daemon.conn()
-    reply = over.receive()
+    assert over.request("status")["state"] == "running"
+    reply = others[0].receive()
     assert reply["ok"] is False and reply["error"]["code"] == "busy"
+    assert "make room" in reply["error"]["message"]
     with pytest.raises(ConnectionError):
-        over.receive()
+        others[0].receive()
+    for c in [*others[1:], *extra]:                            # nobody else was closed
+        assert c.request("status")["state"] == "running"
+    assert "watch" in watcher.receive()
     for c in [watcher, *others, *extra, over]:
         c.close()
     time.sleep(0.1)

@@ -218,6 +218,10 @@ class DaemonConfig:
     recordings_dir: str = "/var/lib/vcmd"
     max_clients: int = bounds(ge=1, le=1024, default=16)
     max_request_bytes: int = bounds(ge=256, le=16_777_216, default=65536)
+    client_idle_s: float = bounds(ge=0.2, le=3600, default=5.0,
+                                  doc="a client that sends no complete request for this long is closed "
+                                      "(unless it is watching or waiting on a reply): idle clients "
+                                      "must not hold the slots an operator's disable needs")
     watch_max_rate_hz: float = bounds(gt=0, le=10_000, default=1000.0, doc="fastest telemetry stream")
     move_velocity_m_per_s: float = bounds(gt=0, le=10, default=0.005, doc="default move speed")
     move_acceleration_m_per_s2: float = bounds(gt=0, le=1000, default=0.05, doc="default move acceleration")

@@ -12,9 +12,17 @@ Defences, each answered rather than acted on:
 * a line longer than ``daemon.max_request_bytes``: an error reply, then the
   connection is closed (there is no telling where the next request starts);
 * bytes that are not UTF-8 JSON of the protocol: an error reply;
-* more than ``daemon.max_clients`` connections: an error reply and close;
+* a client that sends no complete request for ``daemon.client_idle_s``
+  (nothing, half a line, a huge line sent slowly, or output it never reads)
+  is closed with a one-line error, unless it is watching or waiting on a
+  reply from the loop: idle clients must not hold the slots;
+* a new connection is always accepted: when ``daemon.max_clients`` are
+  connected, the least recently active one is closed to make room (an idle
+  one first, a watch stream next, one waiting on the loop last), so an
+  operator's ``vcmctl disable`` gets through however the table was filled;
 * a client that does not read its replies: closed once its output buffer
-  passes :data:`MAX_OUTPUT_BYTES` (watch streams drop rows instead).
+  passes :data:`MAX_OUTPUT_BYTES`, or once it has taken none of it for
+  ``client_idle_s``; watch streams drop rows instead.
 
 The socket file is created with the configured mode (0660 by default) and
 group under a umask that never lets it be wider, even for an instant; an
@@ -45,13 +53,22 @@ from .telemetry import AXIS_COLUMNS, ENABLED, R, U, X, XHAT
 MAX_OUTPUT_BYTES = 4 * 1024 * 1024
 WATCH_BUFFER_BYTES = 256 * 1024
 POLL_S = 0.02
+#: how many connections one pass accepts while there are free slots. With the table full it
+#: accepts one per pass (each closing the least recently active connection), so that a burst
+#: of connections cannot cycle the whole table, a just-connected operator included, before the
+#: server has read the request that operator already sent.
+ACCEPT_PER_PASS = 64
 _W = len(AXIS_COLUMNS)
 
 
 class Connection:
-    def __init__(self, sock: socket.socket, number: int):
+    def __init__(self, sock: socket.socket, number: int, now: float):
         self.sock = sock
         self.number = number
+        #: when it was last of use (monotonic): accepted, sent a whole request, got the loop's
+        #: reply it was waiting on, or took some of its output. Bytes short of a newline do not
+        #: count, so half a line, or a huge line sent a byte at a time, runs into the idle rule.
+        self.active = now
         self.inbuf = bytearray()
         self.outbuf = bytearray()
         self.lines: collections.deque = collections.deque()
@@ -68,6 +85,8 @@ class Server:
         self.commands = Commands(daemon)
         self.max_line = daemon.config.daemon.max_request_bytes
         self.max_clients = daemon.config.daemon.max_clients
+        self.idle_s = daemon.config.daemon.client_idle_s
+        self._next_expiry = 0.0
         self.sel = selectors.DefaultSelector()
         self.conns: dict[int, Connection] = {}
         self.done: collections.deque = collections.deque()
@@ -140,11 +159,13 @@ class Server:
                         self._flush(conn)
             self._completions()
             self._watches()
+            self._expire(time.monotonic())
             self.d.journal.flush()
 
     # -- connections ---------------------------------------------------------------------------
     def _accept(self) -> None:
-        for _ in range(64):
+        for _ in range(ACCEPT_PER_PASS):
+            full = len(self.conns) >= self.max_clients
             try:
                 sock, _ = self.listener.accept()
             except (BlockingIOError, InterruptedError):
@@ -153,14 +174,49 @@ class Server:
                 self.d.journal.post(jl.WARNING, f"socket: accept failed: {err.strerror}", key="accept")
                 return
             sock.setblocking(False)
+            if full:
+                self._make_room()
             self._count += 1
-            conn = Connection(sock, self._count)
+            conn = Connection(sock, self._count, time.monotonic())
             self.conns[conn.number] = conn
             self.sel.register(sock, selectors.EVENT_READ, conn)
-            if len(self.conns) > self.max_clients:
-                self._reply(conn, pr.error(None, "busy", f"too many clients (at most {self.max_clients})"))
-                conn.closing = True
-                self._flush(conn)
+            if full:
+                return                # one eviction per pass: see ACCEPT_PER_PASS
+
+    def _make_room(self) -> None:
+        """The table is full and a client is connecting: close the connection that is least
+        in use, so that the newcomer (maybe an operator's ``disable``) is served. Refusing the
+        newcomer instead would let anyone who fills the table lock every operator out."""
+        victim = min(self.conns.values(), key=_eviction_order)
+        self._close_with(victim, pr.error(None, "busy", f"closed to make room for a new client (at most "
+                                                        f"{self.max_clients}; this connection was the least "
+                                                        f"recently active)"))
+
+    def _expire(self, now: float) -> None:
+        """Close the connections that have been of no use for ``client_idle_s``."""
+        if now < self._next_expiry:
+            return
+        self._next_expiry = now + min(0.1, self.idle_s / 4)
+        for conn in list(self.conns.values()):
+            if conn.busy or conn.watch is not None or now - conn.active <= self.idle_s:
+                continue              # waiting on the loop, or receiving a stream: not idle
+            self._close_with(conn, pr.error(None, "busy", f"no complete request in {self.idle_s:g} s "
+                                                          f"(daemon.client_idle_s); closing the connection"))
+
+    def _close_with(self, conn: Connection, obj: dict) -> None:
+        """Close ``conn`` now, after the one-line error ``obj`` if it can go without waiting: not
+        when the client has left earlier output unread (it would not read this either)."""
+        self.errors += 1
+        if not conn.outbuf:
+            try:
+                conn.sock.send(pr.encode(obj))
+            except OSError:
+                pass
+        try:
+            conn.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._drop(conn)
 
     def _drop(self, conn: Connection) -> None:
         self.conns.pop(conn.number, None)
@@ -184,6 +240,7 @@ class Server:
         if conn.closing:
             return
         conn.inbuf += data
+        queued = len(conn.lines)
         while True:
             nl = conn.inbuf.find(b"\n")
             if nl < 0:
@@ -195,6 +252,8 @@ class Server:
                 break
             conn.lines.append(bytes(conn.inbuf[:nl]))
             del conn.inbuf[:nl + 1]
+        if len(conn.lines) > queued:
+            conn.active = time.monotonic()
         if conn.watch is not None and conn.lines:
             self._end_watch(conn)
         self._pump(conn)
@@ -229,6 +288,8 @@ class Server:
             try:
                 sent = conn.sock.send(conn.outbuf)
                 del conn.outbuf[:sent]
+                if sent:
+                    conn.active = time.monotonic()
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:
@@ -294,6 +355,7 @@ class Server:
             if after is not None:
                 result = after(result)
             conn.busy = False
+            conn.active = time.monotonic()        # its idle time starts from the reply
             if conn.number not in self.conns:
                 continue
             if isinstance(result, RequestError):
@@ -363,6 +425,22 @@ class Server:
                 if w["left"] <= 0:
                     self._end_watch(conn)
                     self._pump(conn)
+
+
+def _eviction_order(conn: Connection) -> tuple:
+    """Which connection :meth:`Server._make_room` closes first: one already being closed, then
+    an idle one, then a watch stream (a person can start it again), and last one waiting on
+    the loop (its command is applied all the same; only the reply is lost), the least recently
+    active first within each."""
+    if conn.closing:
+        rank = 0
+    elif conn.busy:
+        rank = 3
+    elif conn.watch is not None:
+        rank = 2
+    else:
+        rank = 1
+    return rank, conn.active
 
 
 def _bind(path: str, mode: int, group: str | None) -> socket.socket:
