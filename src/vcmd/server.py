@@ -22,7 +22,7 @@ Defences, each answered rather than acted on:
   operator's ``vcmctl disable`` gets through however the table was filled;
 * a client that does not read its replies: closed once its output buffer
   passes :data:`MAX_OUTPUT_BYTES`, or once it has taken none of it for
-  ``client_idle_s``; watch streams drop rows instead.
+  ``client_idle_s``; watch streams drop rows instead, before encoding them.
 
 The socket file is created with the configured mode (0660 by default) and
 group under a umask that never lets it be wider, even for an instant; an
@@ -404,6 +404,11 @@ class Server:
             w["next"] = first + skip + len(picked) * dec
             if w["left"] is not None:
                 picked = picked[:w["left"]]
+            taken = len(picked)
+            if len(conn.outbuf) > WATCH_BUFFER_BYTES:
+                # a reader that does not keep up loses rows (counted), and costs no encoding
+                w["dropped"] += taken
+                picked = picked[:0]
             out = bytearray()
             faults = self.d.controller.faults
             fault = str(faults[0]) if faults else None          # latched: every axis is off
@@ -415,13 +420,11 @@ class Server:
                                   float(row[b + X]), bool(row[b + ENABLED] > 0.5)]
                 out += pr.encode({"version": pr.VERSION,
                                   "watch": {"t_s": float(row[0]), "axes": axes, "fault": fault}})
-            if len(conn.outbuf) > WATCH_BUFFER_BYTES:
-                w["dropped"] += len(picked)
-            else:
+            if out:
                 conn.outbuf += out
                 self._flush(conn)
             if w["left"] is not None:
-                w["left"] -= len(picked)
+                w["left"] -= taken
                 if w["left"] <= 0:
                     self._end_watch(conn)
                     self._pump(conn)
