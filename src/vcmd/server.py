@@ -24,6 +24,10 @@ Defences, each answered rather than acted on:
   passes :data:`MAX_OUTPUT_BYTES`, or once it has taken none of it for
   ``client_idle_s``; watch streams drop rows instead, before encoding them.
 
+Nothing here waits: every socket is non-blocking and is written only as far
+as the kernel takes, and the journal is written by the main thread (a stderr
+pipe nobody drains would block its writer), never from this one.
+
 The socket file is created with the configured mode (0660 by default) and
 group under a umask that never lets it be wider, even for an instant; an
 existing file there is taken over only when it is a socket nobody answers on.
@@ -160,7 +164,6 @@ class Server:
             self._completions()
             self._watches()
             self._expire(time.monotonic())
-            self.d.journal.flush()
 
     # -- connections ---------------------------------------------------------------------------
     def _accept(self) -> None:
