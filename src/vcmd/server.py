@@ -242,19 +242,24 @@ class Server:
             return
         if conn.closing:
             return
+        # only the new bytes can hold a newline: searching the whole buffer on every recv would
+        # cost a line sent in small pieces its length squared (16 MB at the largest bound)
+        search = len(conn.inbuf)
         conn.inbuf += data
         queued = len(conn.lines)
+        pos = 0
         while True:
-            nl = conn.inbuf.find(b"\n")
+            nl = conn.inbuf.find(b"\n", search)
             if nl < 0:
-                if len(conn.inbuf) > self.max_line:
+                if len(conn.inbuf) - pos > self.max_line:
                     self._oversized(conn)
                 break
-            if nl > self.max_line:
+            if nl - pos > self.max_line:
                 self._oversized(conn)
                 break
-            conn.lines.append(bytes(conn.inbuf[:nl]))
-            del conn.inbuf[:nl + 1]
+            conn.lines.append(bytes(conn.inbuf[pos:nl]))
+            pos = search = nl + 1
+        del conn.inbuf[:pos]                  # (emptied already when oversized)
         if len(conn.lines) > queued:
             conn.active = time.monotonic()
         if conn.watch is not None and conn.lines:
