@@ -62,6 +62,11 @@ POLL_S = 0.02
 #: of connections cannot cycle the whole table, a just-connected operator included, before the
 #: server has read the request that operator already sent.
 ACCEPT_PER_PASS = 64
+#: requests one connection has answered per pass; the rest of its pipeline waits for the next
+#: pass, after every other connection has had its turn. Without it, four clients each sending
+#: 64 KiB of ``{}`` lines kept a fifth one's ``status`` waiting 6-7 s (2 kHz sim-xy, loaded
+#: 2-CPU VM): one recv's worth of lines, thousands of requests, was answered in one go.
+REQUESTS_PER_PASS = 32
 _W = len(AXIS_COLUMNS)
 
 
@@ -94,6 +99,8 @@ class Server:
         self.sel = selectors.DefaultSelector()
         self.conns: dict[int, Connection] = {}
         self.done: collections.deque = collections.deque()
+        #: connections with requests left over from their turn (REQUESTS_PER_PASS)
+        self._pending: dict[int, Connection] = {}
         self._count = 0
         self._stop = False
         self._thread: threading.Thread | None = None
@@ -146,7 +153,7 @@ class Server:
         except (OSError, AttributeError):
             pass
         while not self._stop:
-            for key, events in self.sel.select(POLL_S):
+            for key, events in self.sel.select(0 if self._pending else POLL_S):
                 tag = key.data
                 if tag == "listen":
                     self._accept()
@@ -162,6 +169,9 @@ class Server:
                     if events & selectors.EVENT_WRITE and conn.number in self.conns:
                         self._flush(conn)
             self._completions()
+            for conn in list(self._pending.values()):
+                del self._pending[conn.number]
+                self._pump(conn)
             self._watches()
             self._expire(time.monotonic())
 
@@ -201,8 +211,8 @@ class Server:
             return
         self._next_expiry = now + min(0.1, self.idle_s / 4)
         for conn in list(self.conns.values()):
-            if conn.busy or conn.watch is not None or now - conn.active <= self.idle_s:
-                continue              # waiting on the loop, or receiving a stream: not idle
+            if conn.busy or conn.watch is not None or conn.lines or now - conn.active <= self.idle_s:
+                continue              # waiting on the loop or on its turn, or receiving a stream
             self._close_with(conn, pr.error(None, "busy", f"no complete request in {self.idle_s:g} s "
                                                           f"(daemon.client_idle_s); closing the connection"))
 
@@ -318,8 +328,15 @@ class Server:
 
     # -- requests ------------------------------------------------------------------------------
     def _pump(self, conn: Connection) -> None:
+        """Answer this connection's queued requests in order, at most :data:`REQUESTS_PER_PASS`
+        now: the rest are left for the next pass, so no pipeline holds the others up."""
+        turn = REQUESTS_PER_PASS
         while conn.lines and not conn.busy and conn.watch is None and not conn.closing \
                 and conn.number in self.conns:
+            if turn == 0:
+                self._pending[conn.number] = conn
+                return
+            turn -= 1
             line = conn.lines.popleft()
             # hand the interpreter lock to the loop between requests, if it is waiting: a
             # flood of 11 000 bad requests cost the 10 kHz loop 2 900 late ticks per second
