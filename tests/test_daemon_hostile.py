@@ -15,11 +15,14 @@ Cases that must kill or restart a daemon (a SIGKILL of the whole group) start on
 from __future__ import annotations
 
 import json
+import select
+import socket
 import time
 
 import pytest
 
-from tests.daemon_rig import Conn, Daemon
+from tests.daemon_rig import SIM_XY_TEXT, Conn, Daemon
+from vcmd.config import DaemonConfig
 
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
 #: tracking (reference vs true position) while the circle runs; test_daemon.py's bound
@@ -92,6 +95,136 @@ def test_the_scan_runs_and_status_answers(scanning):
 
 
 # -- the server: idle clients, slots, blocking files (deliver 4) ---------------------------------
+
+#: the default daemon.client_idle_s, which the module's daemon runs with
+IDLE_S = DaemonConfig().client_idle_s
+#: the first line of a request, never finished: half a line holds nothing open
+HALF_LINE = b'{"version": 1, "cmd": "status", "pad": "'
+
+
+def _still_open(c: Conn) -> bool:
+    """Nothing received and not closed: the daemon has neither answered nor dropped ``c``."""
+    c.sock.setblocking(False)
+    try:
+        c.sock.recv(1, socket.MSG_PEEK)       # a byte, or b"" for the end: either way, not idle
+        return False
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        c.sock.settimeout(5.0)
+
+
+def _closed_with_busy(c: Conn, *words: str) -> None:
+    """``c`` got one ``busy`` line holding ``words``, then the end of the stream."""
+    assert_refused(c.receive(), *words, code="busy")
+    with pytest.raises((ConnectionError, OSError)):
+        c.receive()
+
+
+def test_disable_gets_through_a_full_table_of_idle_clients(tmp_path):
+    # a daemon of its own: the disable would stop the module's scan. Its clients may idle for a
+    # minute, so that the idle rule cannot be what frees the slot; the free slot must.
+    config = tmp_path / "idle-60s.yaml"
+    config.write_text(SIM_XY_TEXT + "\ndaemon:\n  client_idle_s: 60\n", encoding="utf-8")
+    d = Daemon(tmp_path, config=config)
+    held: list[Conn] = []
+    try:
+        assert d.vcmctl("enable").returncode == 0
+        assert all(a["enabled"] for a in d.request("status")["axes"].values())
+        for k in range(DaemonConfig().max_clients):
+            c = Conn(d.socket, timeout=5.0)
+            if k % 2:
+                c.sock.sendall(HALF_LINE)
+            held.append(c)
+        time.sleep(0.2)                       # the daemon has accepted every one of them
+        assert all(_still_open(c) for c in held), "a held connection was closed before the test"
+        t0 = time.monotonic()
+        out = d.vcmctl("disable")
+        took = time.monotonic() - t0
+        print(f"vcmctl disable with {len(held)} idle/half-line clients connected: {took:.3f} s")
+        assert out.returncode == 0, (out.returncode, out.stdout, out.stderr)
+        assert took < 2.0
+        # the oldest idle one made room, and only it
+        _closed_with_busy(held[0], "make room")
+        assert all(_still_open(c) for c in held[1:])
+        s = d.request("status")
+        assert all(not a["enabled"] and a["activity"] == "disabled" for a in s["axes"].values()), s["axes"]
+        assert d.proc.poll() is None and not s["faults"]
+    finally:
+        for c in held:
+            c.close()
+        d.kill()
+
+
+def test_idle_and_half_line_clients_are_dropped_after_client_idle_s(scanning):
+    d = scanning
+    connected: dict[Conn, float] = {}             # connection -> when we connected it
+    for k in range(9):                            # 4 silent, 4 half a line, 1 huge line dribbled
+        t = time.monotonic()
+        c = Conn(d.socket, timeout=5.0)
+        connected[c] = t
+        if k >= 4:
+            c.sock.sendall(HALF_LINE)
+    dribbler = c
+    t0 = time.monotonic()
+    waiting = {c.sock: c for c in connected}
+    dropped_after: dict[Conn, float] = {}
+    next_byte = t0
+    while waiting and time.monotonic() - t0 < IDLE_S + 3.0:
+        assert_unharmed(d)                        # status within 1 s meanwhile, the scan on track
+        if dribbler.sock in waiting and time.monotonic() >= next_byte:
+            try:
+                dribbler.sock.sendall(b"A")
+            except OSError:
+                pass                              # dropped since we last looked
+            next_byte += 0.3
+        ready, _, _ = select.select(list(waiting), [], [], 0.2)
+        for sock in ready:
+            c = waiting.pop(sock)
+            dropped_after[c] = time.monotonic() - connected[c]
+            _closed_with_busy(c, "client_idle_s")
+    assert not waiting, f"{len(waiting)} of 9 idle clients still connected after {IDLE_S + 3.0:g} s"
+    figures = sorted(dropped_after.values())
+    print(f"idle clients dropped after {figures[0]:.2f}-{figures[-1]:.2f} s (client_idle_s {IDLE_S:g})")
+    # never before client_idle_s from connecting (the daemon accepted later still); after it
+    # within 2 s: the daemon looks every 0.1 s, this loop every 0.2 s plus a status round trip
+    assert IDLE_S <= figures[0] and figures[-1] <= IDLE_S + 2.0
+    for c in dropped_after:
+        c.close()
+    assert_unharmed(d)
+
+
+def test_a_watch_nobody_reads_neither_stalls_the_server_nor_counts_as_idle(scanning):
+    d = scanning
+    deaf = Conn(d.socket, timeout=10.0)
+    deaf.sock.sendall(b'{"version": 1, "cmd": "watch", "decimation": 2}\n')   # 1000 rows/s, never read
+    t0 = time.monotonic()
+    worst = 0.0
+    while time.monotonic() - t0 < IDLE_S + 2.0:                       # past the idle rule's time
+        t = time.monotonic()
+        assert_unharmed(d)
+        worst = max(worst, time.monotonic() - t)
+        time.sleep(0.3)
+    # another client's stream still flows while this one's buffers are full
+    out = d.vcmctl("--json", "watch", "--decimation", "200", "--count", "5")
+    assert out.returncode == 0, out.stderr
+    assert sum('"watch"' in line for line in out.stdout.splitlines()) == 5
+    # still connected (a watch is not idle): ending the stream is answered, rows were dropped
+    deaf.sock.sendall(b'{"version": 1, "cmd": "status"}\n')
+    reply = deaf.receive()
+    assert reply["ok"] and reply["watching"] is True, reply
+    while "watch" in reply or reply.get("watching"):
+        reply = deaf.receive()                                       # the rows it had not read
+    assert reply["ok"] and reply["watching"] is False, reply
+    assert reply["dropped_rows"] > 0
+    assert deaf.receive()["state"] == "running"                      # then the status asked for
+    print(f"unread watch for {IDLE_S + 2.0:g} s: {reply['dropped_rows']} rows dropped; "
+          f"status meanwhile within {worst:.3f} s")
+    deaf.close()
+    assert_unharmed(d)
+
 
 
 # -- the protocol, vcmctl and the config (deliver 5, 7 and 8) ------------------------------------
