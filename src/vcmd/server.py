@@ -12,9 +12,21 @@ Defences, each answered rather than acted on:
 * a line longer than ``daemon.max_request_bytes``: an error reply, then the
   connection is closed (there is no telling where the next request starts);
 * bytes that are not UTF-8 JSON of the protocol: an error reply;
-* more than ``daemon.max_clients`` connections: an error reply and close;
+* a client that sends no complete request for ``daemon.client_idle_s``
+  (nothing, half a line, a huge line sent slowly, or output it never reads)
+  is closed with a one-line error, unless it is watching or waiting on a
+  reply from the loop: idle clients must not hold the slots;
+* a new connection is always accepted: when ``daemon.max_clients`` are
+  connected, the least recently active one is closed to make room (an idle
+  one first, a watch stream next, one waiting on the loop last), so an
+  operator's ``vcmctl disable`` gets through however the table was filled;
 * a client that does not read its replies: closed once its output buffer
-  passes :data:`MAX_OUTPUT_BYTES` (watch streams drop rows instead).
+  passes :data:`MAX_OUTPUT_BYTES`, or once it has taken none of it for
+  ``client_idle_s``; watch streams drop rows instead, before encoding them.
+
+Nothing here waits: every socket is non-blocking and is written only as far
+as the kernel takes, and the journal is written by the main thread (a stderr
+pipe nobody drains would block its writer), never from this one.
 
 The socket file is created with the configured mode (0660 by default) and
 group under a umask that never lets it be wider, even for an instant; an
@@ -45,13 +57,27 @@ from .telemetry import AXIS_COLUMNS, ENABLED, R, U, X, XHAT
 MAX_OUTPUT_BYTES = 4 * 1024 * 1024
 WATCH_BUFFER_BYTES = 256 * 1024
 POLL_S = 0.02
+#: how many connections one pass accepts while there are free slots. With the table full it
+#: accepts one per pass (each closing the least recently active connection), so that a burst
+#: of connections cannot cycle the whole table, a just-connected operator included, before the
+#: server has read the request that operator already sent.
+ACCEPT_PER_PASS = 64
+#: requests one connection has answered per pass; the rest of its pipeline waits for the next
+#: pass, after every other connection has had its turn. Without it, four clients each sending
+#: 64 KiB of ``{}`` lines kept a fifth one's ``status`` waiting 6-7 s (2 kHz sim-xy, loaded
+#: 2-CPU VM): one recv's worth of lines, thousands of requests, was answered in one go.
+REQUESTS_PER_PASS = 32
 _W = len(AXIS_COLUMNS)
 
 
 class Connection:
-    def __init__(self, sock: socket.socket, number: int):
+    def __init__(self, sock: socket.socket, number: int, now: float):
         self.sock = sock
         self.number = number
+        #: when it was last of use (monotonic): accepted, sent a whole request, got the loop's
+        #: reply it was waiting on, or took some of its output. Bytes short of a newline do not
+        #: count, so half a line, or a huge line sent a byte at a time, runs into the idle rule.
+        self.active = now
         self.inbuf = bytearray()
         self.outbuf = bytearray()
         self.lines: collections.deque = collections.deque()
@@ -68,9 +94,13 @@ class Server:
         self.commands = Commands(daemon)
         self.max_line = daemon.config.daemon.max_request_bytes
         self.max_clients = daemon.config.daemon.max_clients
+        self.idle_s = daemon.config.daemon.client_idle_s
+        self._next_expiry = 0.0
         self.sel = selectors.DefaultSelector()
         self.conns: dict[int, Connection] = {}
         self.done: collections.deque = collections.deque()
+        #: connections with requests left over from their turn (REQUESTS_PER_PASS)
+        self._pending: dict[int, Connection] = {}
         self._count = 0
         self._stop = False
         self._thread: threading.Thread | None = None
@@ -123,7 +153,7 @@ class Server:
         except (OSError, AttributeError):
             pass
         while not self._stop:
-            for key, events in self.sel.select(POLL_S):
+            for key, events in self.sel.select(0 if self._pending else POLL_S):
                 tag = key.data
                 if tag == "listen":
                     self._accept()
@@ -139,12 +169,16 @@ class Server:
                     if events & selectors.EVENT_WRITE and conn.number in self.conns:
                         self._flush(conn)
             self._completions()
+            for conn in list(self._pending.values()):
+                del self._pending[conn.number]
+                self._pump(conn)
             self._watches()
-            self.d.journal.flush()
+            self._expire(time.monotonic())
 
     # -- connections ---------------------------------------------------------------------------
     def _accept(self) -> None:
-        for _ in range(64):
+        for _ in range(ACCEPT_PER_PASS):
+            full = len(self.conns) >= self.max_clients
             try:
                 sock, _ = self.listener.accept()
             except (BlockingIOError, InterruptedError):
@@ -153,14 +187,49 @@ class Server:
                 self.d.journal.post(jl.WARNING, f"socket: accept failed: {err.strerror}", key="accept")
                 return
             sock.setblocking(False)
+            if full:
+                self._make_room()
             self._count += 1
-            conn = Connection(sock, self._count)
+            conn = Connection(sock, self._count, time.monotonic())
             self.conns[conn.number] = conn
             self.sel.register(sock, selectors.EVENT_READ, conn)
-            if len(self.conns) > self.max_clients:
-                self._reply(conn, pr.error(None, "busy", f"too many clients (at most {self.max_clients})"))
-                conn.closing = True
-                self._flush(conn)
+            if full:
+                return                # one eviction per pass: see ACCEPT_PER_PASS
+
+    def _make_room(self) -> None:
+        """The table is full and a client is connecting: close the connection that is least
+        in use, so that the newcomer (maybe an operator's ``disable``) is served. Refusing the
+        newcomer instead would let anyone who fills the table lock every operator out."""
+        victim = min(self.conns.values(), key=_eviction_order)
+        self._close_with(victim, pr.error(None, "busy", f"closed to make room for a new client (at most "
+                                                        f"{self.max_clients}; this connection was the least "
+                                                        f"recently active)"))
+
+    def _expire(self, now: float) -> None:
+        """Close the connections that have been of no use for ``client_idle_s``."""
+        if now < self._next_expiry:
+            return
+        self._next_expiry = now + min(0.1, self.idle_s / 4)
+        for conn in list(self.conns.values()):
+            if conn.busy or conn.watch is not None or conn.lines or now - conn.active <= self.idle_s:
+                continue              # waiting on the loop or on its turn, or receiving a stream
+            self._close_with(conn, pr.error(None, "busy", f"no complete request in {self.idle_s:g} s "
+                                                          f"(daemon.client_idle_s); closing the connection"))
+
+    def _close_with(self, conn: Connection, obj: dict) -> None:
+        """Close ``conn`` now, after the one-line error ``obj`` if it can go without waiting: not
+        when the client has left earlier output unread (it would not read this either)."""
+        self.errors += 1
+        if not conn.outbuf:
+            try:
+                conn.sock.send(pr.encode(obj))
+            except OSError:
+                pass
+        try:
+            conn.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._drop(conn)
 
     def _drop(self, conn: Connection) -> None:
         self.conns.pop(conn.number, None)
@@ -183,18 +252,26 @@ class Server:
             return
         if conn.closing:
             return
+        # only the new bytes can hold a newline: searching the whole buffer on every recv would
+        # cost a line sent in small pieces its length squared (16 MB at the largest bound)
+        search = len(conn.inbuf)
         conn.inbuf += data
+        queued = len(conn.lines)
+        pos = 0
         while True:
-            nl = conn.inbuf.find(b"\n")
+            nl = conn.inbuf.find(b"\n", search)
             if nl < 0:
-                if len(conn.inbuf) > self.max_line:
+                if len(conn.inbuf) - pos > self.max_line:
                     self._oversized(conn)
                 break
-            if nl > self.max_line:
+            if nl - pos > self.max_line:
                 self._oversized(conn)
                 break
-            conn.lines.append(bytes(conn.inbuf[:nl]))
-            del conn.inbuf[:nl + 1]
+            conn.lines.append(bytes(conn.inbuf[pos:nl]))
+            pos = search = nl + 1
+        del conn.inbuf[:pos]                  # (emptied already when oversized)
+        if len(conn.lines) > queued:
+            conn.active = time.monotonic()
         if conn.watch is not None and conn.lines:
             self._end_watch(conn)
         self._pump(conn)
@@ -229,6 +306,8 @@ class Server:
             try:
                 sent = conn.sock.send(conn.outbuf)
                 del conn.outbuf[:sent]
+                if sent:
+                    conn.active = time.monotonic()
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:
@@ -249,8 +328,15 @@ class Server:
 
     # -- requests ------------------------------------------------------------------------------
     def _pump(self, conn: Connection) -> None:
+        """Answer this connection's queued requests in order, at most :data:`REQUESTS_PER_PASS`
+        now: the rest are left for the next pass, so no pipeline holds the others up."""
+        turn = REQUESTS_PER_PASS
         while conn.lines and not conn.busy and conn.watch is None and not conn.closing \
                 and conn.number in self.conns:
+            if turn == 0:
+                self._pending[conn.number] = conn
+                return
+            turn -= 1
             line = conn.lines.popleft()
             # hand the interpreter lock to the loop between requests, if it is waiting: a
             # flood of 11 000 bad requests cost the 10 kHz loop 2 900 late ticks per second
@@ -294,6 +380,7 @@ class Server:
             if after is not None:
                 result = after(result)
             conn.busy = False
+            conn.active = time.monotonic()        # its idle time starts from the reply
             if conn.number not in self.conns:
                 continue
             if isinstance(result, RequestError):
@@ -342,6 +429,11 @@ class Server:
             w["next"] = first + skip + len(picked) * dec
             if w["left"] is not None:
                 picked = picked[:w["left"]]
+            taken = len(picked)
+            if len(conn.outbuf) > WATCH_BUFFER_BYTES:
+                # a reader that does not keep up loses rows (counted), and costs no encoding
+                w["dropped"] += taken
+                picked = picked[:0]
             out = bytearray()
             faults = self.d.controller.faults
             fault = str(faults[0]) if faults else None          # latched: every axis is off
@@ -353,16 +445,30 @@ class Server:
                                   float(row[b + X]), bool(row[b + ENABLED] > 0.5)]
                 out += pr.encode({"version": pr.VERSION,
                                   "watch": {"t_s": float(row[0]), "axes": axes, "fault": fault}})
-            if len(conn.outbuf) > WATCH_BUFFER_BYTES:
-                w["dropped"] += len(picked)
-            else:
+            if out:
                 conn.outbuf += out
                 self._flush(conn)
             if w["left"] is not None:
-                w["left"] -= len(picked)
+                w["left"] -= taken
                 if w["left"] <= 0:
                     self._end_watch(conn)
                     self._pump(conn)
+
+
+def _eviction_order(conn: Connection) -> tuple:
+    """Which connection :meth:`Server._make_room` closes first: one already being closed, then
+    an idle one, then a watch stream (a person can start it again), and last one waiting on
+    the loop (its command is applied all the same; only the reply is lost), the least recently
+    active first within each."""
+    if conn.closing:
+        rank = 0
+    elif conn.busy:
+        rank = 3
+    elif conn.watch is not None:
+        rank = 2
+    else:
+        rank = 1
+    return rank, conn.active
 
 
 def _bind(path: str, mode: int, group: str | None) -> socket.socket:
