@@ -124,8 +124,13 @@ class Telemetry:
         self._fsync = False                # set by flush_soon(): the next drain fsyncs the file
 
     # -- recording -----------------------------------------------------------------------------
-    def record_to(self, path: str | None) -> None:
-        """Start (or, with None, stop) writing the CSV recording. Safe while running."""
+    def record_to(self, path: str | None, fd: int | None = None) -> None:
+        """Start (or, with None, stop) writing the CSV recording. Safe while running.
+
+        ``fd``: a file descriptor already opened for ``path`` (the daemon's recordings are opened
+        by :func:`vcmd.record_path.open_in_dir`, which checks what it opens); it is closed with
+        the recording.
+        """
         with self._lock:
             if self._file is not None:
                 try:
@@ -137,12 +142,14 @@ class Telemetry:
             self.path = path
             if path:
                 try:
-                    self._file = open(path, "w", encoding="ascii", newline="")
+                    self._file = open(path if fd is None else fd, "w", encoding="ascii", newline="")
                     self._file.write(",".join(header(self.axes)) + "\n")
                     self._file.flush()
                 except OSError as err:
                     if self._file is not None:
                         self._close_quietly()
+                    elif fd is not None:
+                        os.close(fd)
                     self.path = None
                     raise RecordingError(f"cannot write the recording {path}: {err.strerror or err}") from err
 
