@@ -98,10 +98,10 @@ def _wait_hold(daemon, axis: str, timeout: float = 5.0) -> dict:
         time.sleep(0.05)
 
 
-def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon, tmp_path):
+def test_circle_tracks_gains_take_effect_and_recording_is_complete(daemon):
     _ready(daemon)
-    rec = tmp_path / "circle.csv"
-    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    rec = daemon.tmp / "circle.csv"                 # a name: recordings go to the recordings dir only
+    assert daemon.vcmctl("record", "start", rec.name).returncode == 0
     out = daemon.vcmctl("scan", CIRCLE)
     assert out.returncode == 0, out.stderr
     time.sleep(1.2)                                  # past the 1 s blend-in
@@ -183,12 +183,12 @@ def test_several_clients_at_once_and_a_cap_on_them(daemon):
     assert daemon.request("status")["ok"]
 
 
-def test_identify_runs_the_excitation_and_records_it(daemon, tmp_path):
+def test_identify_runs_the_excitation_and_records_it(daemon):
     _ready(daemon)
     out = daemon.vcmctl("identify", "x", "nonsense")
     assert out.returncode == 1 and ("unknown test" in out.stderr or "not available" in out.stderr)
-    rec = tmp_path / "x-electrical.csv"
-    r = daemon.vcmctl_json("identify", "x", "electrical", "--record", str(rec))
+    rec = daemon.tmp / "x-electrical.csv"
+    r = daemon.vcmctl_json("identify", "x", "electrical", "--record", rec.name)
     assert r["recording"] == str(rec) and r["duration_s"] > 0
     assert daemon.request("status")["axes"]["x"]["activity"] == "identify"
     _wait_hold(daemon, "x", timeout=r["duration_s"] + 5)
@@ -235,10 +235,10 @@ def test_fault_latches_status_exits_3_and_clear_leaves_disabled(daemon):
     assert daemon.vcmctl("enable").returncode == 0
 
 
-def test_sigterm_ramps_to_zero_and_exits_0_within_2s(daemon, tmp_path):
+def test_sigterm_ramps_to_zero_and_exits_0_within_2s(daemon):
     _ready(daemon)
-    rec = tmp_path / "last.csv"
-    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    rec = daemon.tmp / "last.csv"
+    assert daemon.vcmctl("record", "start", rec.name).returncode == 0
     assert daemon.vcmctl("scan", "circle:diameter=2mm,frequency=1Hz", "--duration", "0").returncode == 0
     time.sleep(1.5)
     moving = daemon.request("status")["axes"]

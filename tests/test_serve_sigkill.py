@@ -42,7 +42,7 @@ def wait_until_written(path: Path, timeout: float = 5.0) -> None:
 
 def scan_then_sigkill(daemon: Daemon, rec: Path, started) -> tuple[float, dict]:
     """Record, scan, wait until ``started()`` says the coils are driven, SIGKILL; (kill time, last status)."""
-    assert daemon.vcmctl("record", "start", str(rec)).returncode == 0
+    assert daemon.vcmctl("record", "start", rec.name).returncode == 0      # rec is in the recordings dir
     out = daemon.vcmctl("enable")                           # it started disabled
     assert out.returncode == 0, (out.stderr, daemon.request("status")["faults"])
     deadline = time.monotonic() + 5.0                      # CiA 402 drives take a few cycles to enable

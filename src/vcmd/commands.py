@@ -1,32 +1,38 @@
 """What each control-socket command does, split where the threads split.
 
 Each handler runs in the server thread and does everything that may take
-time or touch a file: checking the request (types, bounds "validated like the
-config" through the same schema builder, setpoints against the limits -
-refused, never clamped), parsing scan specs, opening recordings. What must
-change the controller it returns as a :class:`Deferred`: a closure the loop
-runs between ticks (:meth:`vcmd.daemon.Daemon.submit`), which checks the
-state of the moment (enabled? at rest? faulted?) and acts, or refuses.
+time: checking the request (types, bounds "validated like the config" through
+the same schema builder, setpoints against the limits - refused, never
+clamped), parsing scan specs, checking recording names. What must change the
+controller it returns as a :class:`Deferred`: a closure the loop runs between
+ticks (:meth:`vcmd.daemon.Daemon.submit`), which checks the state of the
+moment (enabled? at rest? faulted?) and acts, or refuses.
 
-A handler returns a plain dict (the reply's fields), a Deferred, or raises
-:class:`~vcmd.protocol.RequestError` / another :class:`~vcmd.errors.VcmdError`.
+No file is touched on the server thread: a FIFO, a stalled NFS mount or a full
+disk would stall every client with it. Recordings are opened and closed by the
+telemetry writer process, which answers later; such a handler returns a
+:class:`Later`, and the connection waits for it while the others go on.
+
+A handler returns a plain dict (the reply's fields), a Deferred, a Later, or
+raises :class:`~vcmd.protocol.RequestError` / another :class:`~vcmd.errors.VcmdError`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
+from . import journal as jl
 from . import protocol as pr
 from .config import LimitsConfig, PidConfig, to_plain
-from .errors import ConfigError, Refused, VcmdError
+from .errors import ConfigError, RecordingError, Refused, VcmdError
 from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
+from .record_path import BadName, check_name
 from .scan_check import check_current, check_position, check_scan
 from .schema import LineMap, build
 from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
@@ -47,12 +53,24 @@ class Deferred:
     after: Callable[[Any], Any] | None = None
 
 
+@dataclass
+class Later:
+    """Started by the server thread, answered from another (the recorder's reader thread).
+
+    ``start(done)`` returns at once; ``done(result)`` is called once, from any thread, with the
+    writer's reply or an exception. ``after(result)`` then runs in the server thread and gives
+    the reply, an exception, or a further Deferred or Later to run.
+    """
+
+    start: Callable[[Callable[[Any], None]], None]
+    after: Callable[[Any], Any] | None = None
+
+
 class Commands:
     def __init__(self, daemon):
         self.d = daemon
         self.ctl = daemon.controller
         self.axes = list(daemon.axis_names)
-        self._record_start_rows = 0
         # imported now, before the loop starts: a first import mid-run (scipy...) would hold the
         # GIL, and so stall the loop, for most of a second
         try:
@@ -114,8 +132,9 @@ class Commands:
                            "rate_check": d.rate_check.as_dict() if d.rate_check else None},
                      faults=[f.as_dict() for f in list(ctl.faults)],
                      axes=axes,
-                     recording={"path": tel.path, "rows": tel.rows_recorded - self._record_start_rows
-                                if tel.path else 0, "dropped_rows": tel.dropped})
+                     recording={"path": tel.path, "rows": tel.rows_in_recording if tel.path else 0,
+                                "dropped_rows": tel.dropped, "writer": tel.writer_state,
+                                "writer_pid": tel.writer_pid})
 
     # -- enable / disable / clear --------------------------------------------------------------
     def cmd_enable(self, req: dict) -> Deferred:
@@ -317,50 +336,91 @@ class Commands:
         return Deferred(apply)
 
     # -- recordings ----------------------------------------------------------------------------
-    def resolve_path(self, name: str) -> str:
-        if os.path.isabs(name):
-            return os.path.normpath(name)
-        if ".." in name.split("/"):
-            raise RequestError("refused", "record: a relative name may not climb out of the recordings dir")
-        return os.path.join(self.d.recordings_dir, name)
+    def _record_error(self, err: BaseException) -> RequestError:
+        """What the recorder's failure means to the client, in one line."""
+        if isinstance(err, RequestError):
+            return err
+        if isinstance(err, RecordingError):
+            text = " ".join(str(err).split())
+            return RequestError("refused", text if text.startswith("record:") else f"record: {text}")
+        if isinstance(err, TimeoutError):
+            return RequestError("refused", f"record: the recorder did not answer within {self.d.record_timeout_s:g} s "
+                                           "(a stalled disk?); `vcmctl status` shows whether it is recording")
+        return RequestError("refused", f"record: {' '.join(str(err).split())}; the next record start restarts it")
 
-    def start_recording(self, name: str, overwrite: bool) -> str:
+    def _ensure_writer(self) -> None:
+        """A dead writer is restarted by the next record start, or the start says why it cannot be.
+
+        Starting a process is a fork and an exec, not a file operation on the recordings disk:
+        it cannot stall on it.
+        """
+        tel = self.d.telemetry
+        if not tel.writer_state.startswith("dead"):
+            return
+        was = tel.writer_state
+        try:
+            tel.restart_writer()
+        except OSError as err:
+            raise RequestError("refused", f"record: the recorder process is {was} and cannot be restarted: "
+                                          f"{err.strerror or err}") from None
+        self.d.journal.post(jl.NOTICE, f"recorder: restarted as pid {tel.writer_pid} (the last one was {was})")
+
+    def start_recording(self, name: object, overwrite: bool, then: Callable[[dict], Any]) -> Later:
+        """Check the name here, have the writer process open it there; ``then(reply)`` on success.
+
+        The name must be relative to the recordings dir (vcmd.record_path); nothing but a
+        string check runs on this thread.
+        """
+        try:
+            name = check_name(name)
+        except BadName as err:
+            raise RequestError(err.code, err.message) from None
         tel = self.d.telemetry
         if tel.path:
             raise RequestError("refused", f"record: already recording to {tel.path}; stop it first")
-        path = self.resolve_path(name)
-        if os.path.exists(path) and not overwrite:
-            raise RequestError("refused", f"record: {path} exists (give overwrite to replace it)")
-        self._record_start_rows = tel.rows_recorded
-        try:
-            tel.record_to(path)
-        except OSError as err:
-            raise RequestError("refused", f"record: cannot write {path}: {err.strerror}") from None
-        return path
+        if tel.busy:
+            raise RequestError("busy", "record: the recorder has not answered the last request yet")
+        self._ensure_writer()
 
-    def cmd_record(self, req: dict) -> dict:
+        def start(done: Callable[[Any], None]) -> None:
+            tel.record_in_dir(self.d.recordings_dir, name, overwrite, done, self.d.record_timeout_s)
+
+        def after(result: Any) -> Any:
+            if isinstance(result, BaseException):
+                return self._record_error(result)
+            return then(result)
+        return Later(start, after)
+
+    def cmd_record(self, req: dict) -> Later:
         action = pr.string(req, "action", max_len=10)
         tel = self.d.telemetry
         if action == "start":
             overwrite = req.get("overwrite", False)
             if not isinstance(overwrite, bool):
                 raise RequestError("invalid", "record: 'overwrite' must be true or false")
-            path = self.start_recording(pr.string(req, "path"), overwrite)
-            return pr.ok(req, recording=path)
+            if "path" not in req:
+                raise RequestError("invalid", "record: missing 'path' (a name in the recordings dir)")
+            return self.start_recording(req["path"], overwrite, lambda reply: pr.ok(req, recording=reply["path"]))
         if action == "stop":
             if "path" in req or "overwrite" in req:
                 raise RequestError("invalid", "record stop takes no path")
             if not tel.path:
                 raise RequestError("refused", "record: not recording")
+            if tel.busy:
+                raise RequestError("busy", "record: the recorder has not answered the last request yet")
             path = tel.path
             if self.d.identify_recording == path:
                 self.d.identify_recording = None
-            total = self.d.stop_recording()
-            return pr.ok(req, recording=path, rows=total - self._record_start_rows, dropped_rows=tel.dropped)
+
+            def after(result: Any) -> Any:
+                if isinstance(result, BaseException):
+                    return self._record_error(result)
+                return pr.ok(req, recording=path, rows=result, dropped_rows=tel.dropped)
+            return Later(self.d.stop_recording, after)
         raise RequestError("invalid", f"record: 'action' must be start or stop, got {action!r}")
 
     # -- commissioning -------------------------------------------------------------------------
-    def cmd_identify(self, req: dict) -> Deferred:
+    def cmd_identify(self, req: dict) -> Deferred | Later:
         identify = self.identify
         if identify is None:
             raise RequestError("unavailable", f"identify: not available ({self._identify_missing})")
@@ -378,33 +438,39 @@ class Commands:
         ax = self.ctl.by_name[axis]
         if not ax.enabled:
             raise RequestError("refused", f"axis {axis} is not enabled")
-        path = self.start_recording(req["record"], False) if "record" in req else None
-        if path is not None:
-            self.d.identify_recording = path
 
-        def apply() -> dict:
-            self._at_rest([axis])
-            t0 = self.ctl.t
-            f = exc.current
-            self.ctl.set_excitation(axis, lambda t: f(t - t0))
-            self.d.activity[axis] = "identify"
+        def deferred(path: str | None) -> Deferred:
+            def apply() -> dict:
+                self._at_rest([axis])
+                t0 = self.ctl.t
+                f = exc.current
+                self.ctl.set_excitation(axis, lambda t: f(t - t0))
+                self.d.activity[axis] = "identify"
 
-            def done() -> None:
-                self.ctl.set_excitation(axis, None)
-                self.d.activity[axis] = "hold"
-                self.d.events.append(("identify-done", (axis, test)))
-            self.d.at(axis, t0 + exc.duration_s, done)
-            return pr.ok(req, axis=axis, test=test, excitation=exc.description, duration_s=exc.duration_s,
-                         recording=path,
-                         analyse=f"vcmd identify CONFIG {path or 'RECORDING.csv'} --axis {axis} --test {test} "
-                                 f"-o {axis}-{test}.yaml")
+                def done() -> None:
+                    self.ctl.set_excitation(axis, None)
+                    self.d.activity[axis] = "hold"
+                    self.d.events.append(("identify-done", (axis, test)))
+                self.d.at(axis, t0 + exc.duration_s, done)
+                return pr.ok(req, axis=axis, test=test, excitation=exc.description, duration_s=exc.duration_s,
+                             recording=path,
+                             analyse=f"vcmd identify CONFIG {path or 'RECORDING.csv'} --axis {axis} --test {test} "
+                                     f"-o {axis}-{test}.yaml")
 
-        def after(result):
-            if isinstance(result, BaseException) and path is not None:
-                self.d.identify_recording = None
-                self.d.stop_recording()
-            return result
-        return Deferred(apply, after)
+            def after(result):
+                if isinstance(result, BaseException) and path is not None:
+                    self.d.identify_recording = None
+                    self.d.stop_recording(lambda _: None)     # refused: the recording is not wanted
+                return result
+            return Deferred(apply, after)
+
+        if "record" not in req:
+            return deferred(None)
+
+        def recording_started(reply: dict) -> Deferred:
+            self.d.identify_recording = reply["path"]
+            return deferred(reply["path"])
+        return self.start_recording(req["record"], False, recording_started)
 
     # -- test hook: an injected stall of the loop (simulator only) ----------------------------
     def cmd_stall(self, req: dict) -> Deferred:

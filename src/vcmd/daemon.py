@@ -5,7 +5,8 @@ Threads and who may do what::
     main      set-up, signals, journal, STATUS= lines, shutdown and teardown
     loop      clock.wait -> controller.tick -> apply queued commands -> WATCHDOG=1
     server    the control socket (vcmd.server): parses and validates requests
-    telemetry the ring's writer (recording, statistics)
+    recorder  a process of its own (vcmd.telemetry_process): drains the ring, opens, writes
+              and closes recordings; a reader thread takes its answers and sees it die
 
 The loop thread owns the controller. Other threads never call into it; they
 *queue* a command (a closure) that the loop runs between two ticks, at most
@@ -65,6 +66,12 @@ STATUS_EVERY_S = 5.0
 #: (vcmd.job.REALTIME_SWITCH_INTERVAL_S) because the daemon has a server thread that may be
 #: busy for seconds (a request flood): at 200 us the fuzz test missed ~1000 ticks, at 50 us 0-100.
 DAEMON_SWITCH_INTERVAL_S = 0.00005
+#: how long a client's record start or stop waits for the recorder process (a stalled disk, a
+#: full one: the client is told, the daemon goes on)
+RECORD_TIMEOUT_S = 5.0
+#: how long the shutdown waits for the recorder's last answer; past it, the recorder finishes
+#: the file on its own and the daemon exits without it
+RECORDER_STOP_S = 3.0
 EXIT_OK, EXIT_CONFIG, EXIT_SOFTWARE = 0, 1, 70
 
 
@@ -97,6 +104,8 @@ class Daemon:
         self.devices = build_devices(config)
         # the writer in its own process: off the loop's interpreter lock (benchmarks/bench_gil.py)
         self.telemetry = ProcessTelemetry(list(config.axes), int(config.telemetry.ring_s / self.dt))
+        self.telemetry.on_writer_exit = self._recorder_died
+        self.record_timeout_s = RECORD_TIMEOUT_S
         self.controller = Controller(config, self.devices, self.telemetry)
         self.controller.on_fault = self._on_fault
         self.axis_names = list(config.axes)
@@ -389,7 +398,7 @@ class Daemon:
                 dev.disable()
             if server is not None:
                 server.close()
-            self.telemetry.stop()
+            self.telemetry.stop(RECORDER_STOP_S)
             for dev in self._opened:
                 try:
                     dev.close()
@@ -428,27 +437,38 @@ class Daemon:
             if kind == "identify-done":
                 axis, test = payload
                 msg = f"identify {test} on axis {axis}: excitation finished, axis back in closed loop"
-                if self.identify_recording is not None and self.telemetry.path == self.identify_recording:
-                    rows = self.stop_recording()
-                    msg += f"; recording {self.identify_recording} ({rows} rows)"
+                path = self.identify_recording
+                if path is not None and self.telemetry.path == path:
                     self.identify_recording = None
-                self.journal.write(jl.NOTICE, msg)
+
+                    def closed(rows, msg=msg, path=path) -> None:
+                        self.journal.post(jl.NOTICE, f"{msg}; recording {path} ({rows} rows)"
+                                          if not isinstance(rows, BaseException)
+                                          else f"{msg}; closing the recording {path}: {rows}")
+                    self.stop_recording(closed)
+                else:
+                    self.journal.write(jl.NOTICE, msg)
+
+    def _recorder_died(self, reason: str, cut: str | None) -> None:
+        """The recorder's reader thread: its process died. In the journal and in status at once;
+        the next record start restarts it (vcmd.commands)."""
+        if cut is not None and self.identify_recording == cut:
+            self.identify_recording = None
+        self.journal.post(jl.WARNING, f"recorder: the writer process died ({reason})"
+                          + (f"; the recording {cut} ends at {self.telemetry.rows_in_recording} rows" if cut else "")
+                          + "; the next `vcmctl record start` restarts it")
 
     # -- helpers for the server thread ---------------------------------------------------------
-    def stop_recording(self) -> int:
-        """Write every row up to now, then close the file (not the loop's thread: file I/O)."""
-        tel = self.telemetry
-        target = tel.head
-        deadline = time.monotonic() + 2.0
-        while tel.tail < target and time.monotonic() < deadline:
-            if not tel.drain():
-                time.sleep(0.001)
-        tel.record_to(None)
-        return tel.rows_recorded       # read after the close: the writer may have added a chunk
+    def stop_recording(self, done: Callable[[Any], None]) -> None:
+        """Close the recording once every row up to now is in it; ``done(rows)`` or
+        ``done(exception)`` later, from the recorder's reader thread. Never waits: the writer
+        process drains and closes, and a stalled disk stalls nothing but the recording."""
+        self.telemetry.close_recording(done, self.record_timeout_s)
 
     def _status_key(self) -> tuple:
         ctl = self.controller
-        return (self.state, tuple(a.enabled for a in ctl.axes), len(ctl.faults), self.telemetry.path)
+        return (self.state, tuple(a.enabled for a in ctl.axes), len(ctl.faults), self.telemetry.path,
+                self.telemetry.writer_state)
 
     def status_line(self) -> str:
         ctl = self.controller
@@ -462,4 +482,6 @@ class Daemon:
             parts.append(f"FAULT {faults[0]}")
         if self.telemetry.path:
             parts.append(f"recording {os.path.basename(self.telemetry.path)}")
+        if self.telemetry.writer_state.startswith("dead"):
+            parts.append(f"recorder {self.telemetry.writer_state}")
         return "; ".join(parts)

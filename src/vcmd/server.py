@@ -5,7 +5,9 @@ no threads and a slow or hostile client cannot hold anything but its own
 buffers. Per connection, requests are answered in order; a request the loop
 must apply (a :class:`~vcmd.commands.Deferred`) is queued to the loop and
 the connection waits for its reply while the others go on. The loop hands
-replies back through a deque and a wake-up pipe, never blocking.
+replies back through a deque and a wake-up pipe, never blocking. A request
+the recorder process must answer (a :class:`~vcmd.commands.Later`: opening or
+closing a recording, file work this thread never does) comes back the same way.
 
 Defences, each answered rather than acted on:
 
@@ -37,7 +39,7 @@ from typing import Any
 
 from . import journal as jl
 from . import protocol as pr
-from .commands import Commands, Deferred
+from .commands import Commands, Deferred, Later
 from .errors import VcmdError
 from .protocol import RequestError
 from .telemetry import AXIS_COLUMNS, ENABLED, R, U, X, XHAT
@@ -276,15 +278,26 @@ class Server:
                                             f"{type(err).__name__}: {err}", key="internal")
                 self._reply(conn, pr.error(req, "internal", f"{type(err).__name__}: {err}"))
                 continue
-            if isinstance(result, Deferred):
+            if isinstance(result, (Deferred, Later)):
                 conn.busy = True
-                self.d.submit(result.apply, lambda res, c=conn, r=req, a=result.after:
-                              self._loop_done(c, r, res, a))
+                self._dispatch(conn, req, result)
             else:
                 self._reply(conn, result)
 
+    def _dispatch(self, conn: Connection, req: dict, job: Deferred | Later) -> None:
+        """Hand a Deferred to the loop, or start a Later; either answers through ``_loop_done``."""
+        def done(res: Any, c=conn, r=req, a=job.after) -> None:
+            self._loop_done(c, r, res, a)
+        if isinstance(job, Deferred):
+            self.d.submit(job.apply, done)
+        else:
+            try:
+                job.start(done)
+            except Exception as err:       # noqa: BLE001 - answered like a handler's bug
+                done(err)
+
     def _loop_done(self, conn: Connection, req: dict, result: Any, after) -> None:
-        """Called in the loop thread: hand over and wake, nothing more."""
+        """Called in the loop thread (or the recorder's reader thread): hand over and wake, nothing more."""
         self.done.append((conn, req, result, after))
         self._wake()
 
@@ -292,7 +305,17 @@ class Server:
         while self.done:
             conn, req, result, after = self.done.popleft()
             if after is not None:
-                result = after(result)
+                try:
+                    result = after(result)
+                except RequestError as err:
+                    result = err
+                except Exception as err:   # a bug in a follow-up: answered, the server goes on
+                    self.d.journal.post(jl.ERR, f"socket: internal error after {req.get('cmd')}: "
+                                                f"{type(err).__name__}: {err}", key="internal")
+                    result = RequestError("internal", f"{type(err).__name__}: {err}")
+            if isinstance(result, (Deferred, Later)):
+                self._dispatch(conn, req, result)   # a next step (identify after its recording opened)
+                continue
             conn.busy = False
             if conn.number not in self.conns:
                 continue

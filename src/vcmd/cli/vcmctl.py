@@ -149,7 +149,7 @@ def _build(args) -> tuple[str, dict]:
     if c == "record":
         if args.action == "start":
             if not args.path:
-                raise VcmdError("record start needs a file name (relative names go to the recordings dir)")
+                raise VcmdError("record start needs a file name in the daemon's recordings dir")
             req = {"action": "start", "path": args.path}
             if args.overwrite:
                 req["overwrite"] = True
@@ -194,6 +194,8 @@ def format_status(s: dict) -> str:
     rec = s.get("recording") or {}
     if rec.get("path"):
         lines.append(f"recording: {rec['path']} ({rec['rows']} rows)")
+    if str(rec.get("writer", "running")).startswith("dead"):
+        lines.append(f"recorder: {rec['writer']} (the next record start restarts it)")
     for f in s["faults"]:
         lines.append(f"FAULT axis {f['axis']}: {f['cause']} at t={f['t_s']:.4f} s"
                      + (f": {f['detail']}" if f.get("detail") else ""))
@@ -321,7 +323,7 @@ def _parser() -> argparse.ArgumentParser:
     lim.add_argument("--following-error", metavar="E", help="e.g. 0.5mm")
     rec = sub.add_parser("record", help="record start FILE | record stop")
     rec.add_argument("action", choices=("start", "stop"))
-    rec.add_argument("path", nargs="?")
+    rec.add_argument("path", nargs="?", help="a name in the daemon's recordings dir (a/b.csv: under it)")
     rec.add_argument("--overwrite", action="store_true")
     sub.add_parser("clear", help="clear latched faults (every axis stays disabled)")
     ident = sub.add_parser("identify", help="run a commissioning excitation live: identify AXIS TEST")
