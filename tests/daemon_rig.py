@@ -99,8 +99,9 @@ class NotifyListener:
 
 class Daemon:
     def __init__(self, tmp: Path, config: Path | None = None, env: dict | None = None,
-                 socket_path: Path | None = None):
-        """``config`` defaults to sim-xy at :data:`TEST_RATE_HZ`."""
+                 socket_path: Path | None = None, new_session: bool = False):
+        """``config`` defaults to sim-xy at :data:`TEST_RATE_HZ`. ``new_session``: the daemon leads
+        a process group of its own (with its recorder), for tests that kill the whole group."""
         self.tmp = tmp
         if config is None:
             config = tmp / "sim-xy-test.yaml"
@@ -112,7 +113,7 @@ class Daemon:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "vcmd.cli.main", "serve", str(config), "--socket", self.socket,
              "--recordings", str(tmp)],
-            cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT)
+            cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=new_session)
         self._wait_socket()
 
     def _wait_socket(self) -> None:

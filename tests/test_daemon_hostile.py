@@ -15,6 +15,7 @@ Cases that must kill or restart a daemon (a SIGKILL of the whole group) start on
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import pytest
@@ -89,6 +90,221 @@ def test_the_scan_runs_and_status_answers(scanning):
 
 
 # -- recordings and shared memory (deliver 3 and 6) ----------------------------------------------
+
+def _record_start(d: Daemon, name: str, timeout: float = 5.0, **args) -> dict:
+    return raw(d, json.dumps({"version": 1, "cmd": "record", "action": "start", "path": name, **args}).encode(),
+               timeout=timeout)
+
+
+def _record_stop_ok(d: Daemon) -> dict:
+    reply = request(d, "record", action="stop")
+    assert reply.get("ok") is True, reply
+    return reply
+
+
+def _recorder(d: Daemon) -> dict:
+    return d.request("status")["recording"]
+
+
+def _wait_recorder(d: Daemon, ready, timeout: float = 10.0) -> dict:
+    """Status's recording entry, once ``ready(entry)``: the recorder answers on its own time."""
+    deadline = time.monotonic() + timeout
+    while True:
+        rec = _recorder(d)
+        if ready(rec) or time.monotonic() > deadline:
+            return rec
+        time.sleep(0.05)
+
+
+def test_case1_the_shared_memory_ring_has_no_name_a_recording_could_open(scanning):
+    """Was: `record start /dev/shm/psm_<ring> --overwrite` truncated the loop's ring: SIGBUS mid-scan."""
+    from tests.shm_rig import maps_memfd, named_shm
+
+    writer = _recorder(scanning)["writer_pid"]
+    for pid in (scanning.proc.pid, writer):
+        assert maps_memfd(pid, "vcmd-telemetry"), pid      # the ring: an anonymous memory file
+        assert not named_shm(pid), named_shm(pid)          # and nothing under /dev/shm
+    assert_refused(_record_start(scanning, "/dev/shm/psm_0123abcd", overwrite=True), "absolute", code="refused")
+    assert_refused(_record_start(scanning, "../../../../dev/shm/psm_0123abcd", overwrite=True), "..", code="refused")
+    assert_unharmed(scanning)
+
+
+def test_case2_a_fifo_is_refused_without_blocking_anything(scanning):
+    """Was: `record start` on a FIFO hung the server thread (status, disable, stop timed out)."""
+    fifo = scanning.tmp / "pipe.csv"
+    os.mkfifo(fifo)
+    for args in ({}, {"overwrite": True}):
+        t0 = time.monotonic()
+        reply = _record_start(scanning, fifo.name, **args)
+        assert time.monotonic() - t0 < STATUS_WITHIN_S
+        assert_refused(reply, "pipe.csv", "not a regular file", code="refused")
+    assert _recorder(scanning)["path"] is None
+    assert_unharmed(scanning)
+
+
+def test_case2_a_stalled_recorder_stalls_nothing_but_the_recording(scanning):
+    """The recorder stopped as a dead NFS mount or a full disk would stop it (SIGSTOP): record
+    stop gets a one-line timeout, while status answers at once all along, and the scan runs on."""
+    import signal
+    import threading
+
+    assert _record_start(scanning, "stalled.csv").get("ok") is True
+    writer = _recorder(scanning)["writer_pid"]
+    os.kill(writer, signal.SIGSTOP)
+    try:
+        box = {}
+        stopper = threading.Thread(target=lambda: box.update(reply=raw(
+            scanning, b'{"version": 1, "cmd": "record", "action": "stop"}', timeout=30.0)))
+        t0 = time.monotonic()
+        stopper.start()
+        while stopper.is_alive():
+            assert_unharmed(scanning)                      # status within a second, every time
+            time.sleep(0.2)
+        waited = time.monotonic() - t0
+        assert_refused(box["reply"], "did not answer within", code="refused")
+        assert 4.0 < waited < 10.0, waited                 # the daemon's 5 s, not the client's 30 s
+        assert _recorder(scanning)["writer"] == "not answering"
+    finally:
+        os.kill(writer, signal.SIGCONT)
+    # the late answer closes the recording after all
+    rec = _wait_recorder(scanning, lambda r: r["path"] is None and r["writer"] == "running")
+    assert rec["path"] is None and rec["writer"] == "running" and rec["writer_pid"] == writer, rec
+    assert_unharmed(scanning)
+
+
+def test_case7_a_name_that_cannot_be_encoded_is_refused_and_the_recorder_lives_on(scanning):
+    """Was: the path "\\ud800.csv" (a lone surrogate as a JSON escape) killed the recorder, and
+    every later record start failed with "cannot write ...: None" while status said all is well."""
+    writer = _recorder(scanning)["writer_pid"]
+    line = b'{"version": 1, "cmd": "record", "action": "start", "path": "\\ud800.csv"}'
+    assert_refused(raw(scanning, line), "not encodable", code="invalid")
+    assert_refused(_record_start(scanning, "a\u0000b.csv"), "NUL", code="invalid")
+    assert_refused(_record_start(scanning, "bell\u0007.csv"), "control character", code="invalid")
+    rec = _recorder(scanning)
+    assert rec["writer"] == "running" and rec["writer_pid"] == writer, rec
+    assert _record_start(scanning, "after-surrogate.csv").get("ok") is True
+    time.sleep(0.2)
+    assert _record_stop_ok(scanning)["rows"] > 0
+    assert_unharmed(scanning)
+
+
+def test_case9_recordings_go_into_the_recordings_dir_and_nowhere_else(scanning, tmp_path):
+    """Was: an absolute path anywhere, a symlink leading out, /proc/self/comm, an existing file."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    victim = outside / "victim.txt"
+    victim.write_text("keep me\n")
+    recs = scanning.tmp
+    (recs / "out").symlink_to(outside, target_is_directory=True)        # a directory leading out
+    (recs / "victim-link.csv").symlink_to(victim)                        # a file leading out
+    os.link(victim, recs / "victim-hardlink.csv")                        # the same inode, inside
+    (recs / "mine.csv").write_text("an earlier recording\n")
+    cases = [
+        ((str(outside / "new.csv"), {}), ("absolute",), "refused"),
+        ((str(victim), {"overwrite": True}), ("absolute",), "refused"),
+        (("/proc/self/comm", {"overwrite": True}), ("absolute",), "refused"),
+        (("../outside/new.csv", {}), ("..",), "refused"),
+        (("sub/../../x.csv", {}), ("..",), "refused"),
+        (("out/new.csv", {}), ("symlink",), "refused"),
+        (("out/victim.txt", {"overwrite": True}), ("symlink",), "refused"),
+        (("victim-link.csv", {"overwrite": True}), ("symlink",), "refused"),
+        (("victim-hardlink.csv", {"overwrite": True}), ("hard links",), "refused"),
+        (("mine.csv", {}), ("exists", "overwrite"), "refused"),
+        (("no-such-dir/x.csv", {}), ("does not exist",), "refused"),
+        (("sub/", {}), ("directory",), "invalid"),
+    ]
+    for (name, args), words, code in cases:
+        assert_refused(_record_start(scanning, name, **args), *words, code=code)
+    assert victim.read_text() == "keep me\n" and os.listdir(outside) == ["victim.txt"]
+    assert (recs / "mine.csv").read_text() == "an earlier recording\n"
+    # what is allowed: a new name, a name in a subdirectory, an own regular file with overwrite
+    (recs / "runs").mkdir()
+    for name, args in (("runs/a.csv", {}), ("mine.csv", {"overwrite": True})):
+        reply = _record_start(scanning, name, **args)
+        assert reply.get("ok") is True and reply["recording"] == str(recs / name), reply
+        time.sleep(0.1)
+        assert _record_stop_ok(scanning)["rows"] > 0
+    assert (recs / "mine.csv").read_text().startswith("t_s,")
+    assert_unharmed(scanning)
+
+
+def test_the_recorders_death_is_reported_and_the_next_record_start_restarts_it(scanning):
+    """Was: a dead recorder was silent. Now status and the journal say so, and record start restarts it."""
+    import signal
+
+    writer = _recorder(scanning)["writer_pid"]
+    os.kill(writer, signal.SIGKILL)
+    rec = _wait_recorder(scanning, lambda r: r["writer"] != "running")
+    assert rec["writer"] == "dead: killed by SIGKILL" and rec["writer_pid"] is None, rec
+    deadline = time.monotonic() + 5.0
+    while "recorder: the writer process died (killed by SIGKILL)" not in scanning.log_text():
+        assert time.monotonic() < deadline, scanning.log_text()[-2000:]
+        time.sleep(0.05)
+    # the new process imports numpy before it answers: seconds on a loaded machine
+    reply = _record_start(scanning, "after-death.csv", timeout=30.0)
+    assert reply.get("ok") is True, reply
+    rec = _recorder(scanning)
+    assert rec["writer"] == "running" and rec["writer_pid"] not in (None, writer), rec
+    time.sleep(0.2)
+    assert _record_stop_ok(scanning)["rows"] > 0
+    assert "restarted as pid" in scanning.log_text()
+    assert_unharmed(scanning)
+
+
+def test_case10_a_sigkill_of_the_whole_process_group_leaves_nothing_in_dev_shm(tmp_path):
+    """Was: a cgroup kill (every process at once, no finally) left /dev/shm/psm_* behind."""
+    import signal
+
+    from tests.shm_rig import gone, leftovers, maps_memfd, named_shm, session_pids, shm_names
+
+    before = shm_names()
+    d = Daemon(tmp_path, new_session=True)
+    try:
+        assert d.vcmctl("record", "start", "killed.csv").returncode == 0
+        pids = session_pids(d.proc.pid)
+        writer = d.request("status")["recording"]["writer_pid"]
+        assert set(pids) == {d.proc.pid, writer}, pids           # the daemon and its recorder
+        for pid in pids:
+            assert maps_memfd(pid, "vcmd-telemetry") and not named_shm(pid), pid
+        os.killpg(d.proc.pid, signal.SIGKILL)
+        assert d.proc.wait(5) == -signal.SIGKILL
+        deadline = time.monotonic() + 5.0
+        while not gone(writer):
+            assert time.monotonic() < deadline, "the recorder outlived SIGKILL"
+            time.sleep(0.02)
+    finally:
+        d.kill()
+    assert leftovers(before) == set()
+
+
+def test_case2_sigterm_with_a_stalled_recorder_exits_within_the_units_stop_timeout(tmp_path):
+    """Was: after SIGTERM the daemon never exited while its recording blocked. Now the shutdown
+    waits for the recorder a bounded time (3 s) and leaves it to finish the file on its own."""
+    import signal
+
+    from tests.shm_rig import gone
+
+    d = Daemon(tmp_path)
+    writer = None
+    try:
+        assert d.vcmctl("record", "start", "last.csv").returncode == 0
+        writer = d.request("status")["recording"]["writer_pid"]
+        time.sleep(0.3)                                               # some rows in the file
+        os.kill(writer, signal.SIGSTOP)
+        code, seconds = d.terminate()
+        assert code == 0 and seconds < 5.0, (code, seconds)          # TimeoutStopSec=5s
+    finally:
+        if writer is not None:
+            os.kill(writer, signal.SIGCONT)
+        d.kill()
+    deadline = time.monotonic() + 10.0
+    while not gone(writer):                                           # it finishes the file and exits
+        assert time.monotonic() < deadline, "the recorder did not finish on its own"
+        time.sleep(0.05)
+    lines = (tmp_path / "last.csv").read_text().splitlines()
+    assert lines[0].startswith("t_s,") and len(lines) > 100
+    assert "Traceback" not in d.log_path.read_text()
+
 
 
 # -- the server: idle clients, slots, blocking files (deliver 4) ---------------------------------

@@ -99,3 +99,42 @@ def test_a_sigkilled_virtual_time_job_keeps_its_recording(tmp_path):
     # nothing the loop had pushed is lost (the promise is "at most the last second"): every tick
     # before the progress call that printed ``reached`` is in the file
     assert t[-1] >= reached - 2e-4
+
+
+def test_a_sigkill_of_a_jobs_whole_process_group_leaves_nothing_in_dev_shm(tmp_path):
+    """`vcmd run` shares the daemon's ring: nameless, so a cgroup kill (no finally runs in any of
+    the processes) leaves no /dev/shm entry behind, as a named ring did."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import CONFIG, ROOT
+    from .shm_rig import gone, leftovers, maps_memfd, named_shm, session_pids, shm_names
+
+    before = shm_names()
+    job = subprocess.Popen([sys.executable, "-m", "vcmd.cli.main", "run", str(CONFIG / "sim-xy.yaml"),
+                            "--scan", "circle:diameter=2mm,frequency=0.15Hz", "--duration", "600",
+                            "--record", str(tmp_path / "job.csv")],
+                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while True:                              # the job and its writer, the ring mapped in both
+            pids = session_pids(job.pid)
+            if len(pids) == 2 and all(maps_memfd(p, "vcmd-telemetry") for p in pids):
+                break
+            assert job.poll() is None and time.monotonic() < deadline, pids
+            time.sleep(0.05)
+        assert not any(named_shm(p) for p in pids)
+        os.killpg(job.pid, signal.SIGKILL)
+        assert job.wait(5) == -signal.SIGKILL
+        deadline = time.monotonic() + 5.0
+        while not all(gone(p) for p in pids):
+            assert time.monotonic() < deadline, "a process of the job outlived SIGKILL"
+            time.sleep(0.02)
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+            job.wait(5)
+    assert leftovers(before) == set()
