@@ -43,6 +43,9 @@ _W = len(AXIS_COLUMNS)
 REST_SPEED_M_PER_S = 1e-9
 RECENT_WINDOW_S = 0.1
 MAX_STALL_S = 10.0
+#: the first request to a recorder just restarted: it answers once it has imported numpy (0.3 s
+#: here, seconds on a loaded machine), and within vcmctl's default 10 s reply timeout
+RESTARTED_RECORDER_TIMEOUT_S = 8.0
 
 
 @dataclass
@@ -344,19 +347,20 @@ class Commands:
             text = " ".join(str(err).split())
             return RequestError("refused", text if text.startswith("record:") else f"record: {text}")
         if isinstance(err, TimeoutError):
-            return RequestError("refused", f"record: the recorder did not answer within {self.d.record_timeout_s:g} s "
-                                           "(a stalled disk?); `vcmctl status` shows whether it is recording")
+            return RequestError("refused", f"record: {err} (a stalled disk?); `vcmctl status` shows whether "
+                                           "it is recording")
         return RequestError("refused", f"record: {' '.join(str(err).split())}; the next record start restarts it")
 
-    def _ensure_writer(self) -> None:
+    def _ensure_writer(self) -> bool:
         """A dead writer is restarted by the next record start, or the start says why it cannot be.
+        Whether it was restarted.
 
         Starting a process is a fork and an exec, not a file operation on the recordings disk:
         it cannot stall on it.
         """
         tel = self.d.telemetry
         if not tel.writer_state.startswith("dead"):
-            return
+            return False
         was = tel.writer_state
         try:
             tel.restart_writer()
@@ -364,6 +368,7 @@ class Commands:
             raise RequestError("refused", f"record: the recorder process is {was} and cannot be restarted: "
                                           f"{err.strerror or err}") from None
         self.d.journal.post(jl.NOTICE, f"recorder: restarted as pid {tel.writer_pid} (the last one was {was})")
+        return True
 
     def start_recording(self, name: object, overwrite: bool, then: Callable[[dict], Any]) -> Later:
         """Check the name here, have the writer process open it there; ``then(reply)`` on success.
@@ -380,10 +385,11 @@ class Commands:
             raise RequestError("refused", f"record: already recording to {tel.path}; stop it first")
         if tel.busy:
             raise RequestError("busy", "record: the recorder has not answered the last request yet")
-        self._ensure_writer()
+        # a new writer imports numpy before it reads its first request: give it longer
+        timeout = RESTARTED_RECORDER_TIMEOUT_S if self._ensure_writer() else self.d.record_timeout_s
 
         def start(done: Callable[[Any], None]) -> None:
-            tel.record_in_dir(self.d.recordings_dir, name, overwrite, done, self.d.record_timeout_s)
+            tel.record_in_dir(self.d.recordings_dir, name, overwrite, done, timeout)
 
         def after(result: Any) -> Any:
             if isinstance(result, BaseException):
