@@ -34,11 +34,12 @@ a board, a PDO) is not measured here; ``vcmd bench`` on the bench measures it.
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .clock import RealClock, apply_realtime, release_realtime
+from .clock import apply_realtime, release_realtime
 from .config import Config, DeviceConfig
 
 #: the share of the period a median tick (plus wake-up jitter) may take
@@ -145,14 +146,26 @@ def measure_tick(config: Config, ticks: int = TICKS) -> tuple[np.ndarray, bool]:
 
 
 def measure_jitter(dt: float, seconds: float = JITTER_S, spin_s: float = 0.00005) -> np.ndarray:
-    """Wake-up lateness [s] of a bare loop waiting for deadlines ``dt`` apart (the calling
-    thread's scheduling: call it after :func:`vcmd.clock.apply_realtime`)."""
-    clock = RealClock(dt, spin_s)
+    """Wake-up lateness [s] of waits for deadlines one period ``dt`` after each wake-up, as the
+    loop waits (sleep, then spin the last ``spin_s``), at the calling thread's scheduling: call
+    it after :func:`vcmd.clock.apply_realtime`.
+
+    Each deadline is set from the last wake-up, not on a fixed grid, so what is measured is the
+    machine's oversleep alone, whatever the rate: on a grid, a machine that cannot keep up piles
+    lateness on lateness, and that says nothing about a lower rate it could hold.
+    """
     n = max(100, int(seconds / dt))
     late = np.empty(n)
-    clock.start()
+    mono, sleep = time.monotonic, time.sleep
     for k in range(n):
-        late[k] = clock.wait(k)
+        deadline = mono() + dt
+        ahead = deadline - mono() - spin_s
+        if ahead > 0:
+            sleep(ahead)
+        now = mono()
+        while now < deadline:
+            now = mono()
+        late[k] = now - deadline
     return late
 
 
