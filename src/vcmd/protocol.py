@@ -11,9 +11,12 @@ Reply (``id`` echoed when given)::
 
 Decoding is strict because a request can move a stage: the bytes must be
 UTF-8, the JSON must be one object without NaN or Infinity (Python's json
-accepts them by default), ``version`` must be :data:`VERSION`, ``cmd`` a known
-command, and every other key one that command takes. Anything else is a
-:class:`RequestError` and is answered, never acted on.
+accepts them by default), no object may give a key twice (Python's json keeps
+the last, so ``{"cmd": "status", "cmd": "enable"}`` would read as an enable
+that a log or a proxy showing the first key calls a status), ``version`` must
+be :data:`VERSION`, ``cmd`` a known command, and every other key one that
+command takes. Anything else is a :class:`RequestError` and is answered, never
+acted on.
 """
 
 from __future__ import annotations
@@ -62,6 +65,21 @@ def _no_constants(name: str) -> Any:
     raise RequestError("bad_request", f"{name} is not a number JSON allows")
 
 
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict:
+    """``object_pairs_hook`` for every object, at any depth: a key given twice is refused.
+
+    The config loader refuses duplicate keys for the same reason: whichever copy a reader
+    takes, some other reader (a person, a log, another JSON library) takes the other one.
+    """
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise RequestError("bad_request", f"key {_short(key)} given twice (refused: "
+                                              "which one would count is not obvious)")
+        out[key] = value
+    return out
+
+
 def decode(line: bytes) -> dict:
     """Parse and check the envelope of one request line (without its newline)."""
     try:
@@ -75,7 +93,7 @@ def decode(line: bytes) -> dict:
         # line from holding the GIL (and so the loop) for milliseconds
         raise RequestError("bad_request", f"more than {MAX_BRACKETS} brackets: not a request")
     try:
-        req = json.loads(text, parse_constant=_no_constants)
+        req = json.loads(text, parse_constant=_no_constants, object_pairs_hook=_no_duplicates)
     except RequestError:
         raise
     except (ValueError, RecursionError) as err:
