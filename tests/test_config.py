@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vcmd import config
+from vcmd import config, schema
 from vcmd.errors import ConfigError
 
 from .conftest import CONFIG, SMALL_XY, run_cli
@@ -118,3 +118,148 @@ def test_aliases_and_duplicate_keys_are_refused(write_config, text, words):
     with pytest.raises(ConfigError) as err:
         config.load(write_config(text))
     assert words in str(err.value) and "\n" not in str(err.value)
+
+
+# -- bounded loading (issue 12): the C loader, size, depth, special files, numbers, socket mode ---
+
+LOADERS = sorted(schema.LOADERS)
+
+
+@pytest.fixture(params=LOADERS)
+def loader(request, monkeypatch):
+    """Run a test through each YAML loader vcmd may use: libyaml's where installed, and the
+    pure-Python one it falls back to. Both must give the same errors on the same lines."""
+    monkeypatch.setattr(schema, "DEFAULT_LOADER", request.param)
+    return request.param
+
+
+def test_the_c_loader_is_used_where_installed():
+    import yaml
+
+    if getattr(yaml, "__with_libyaml__", False):
+        assert schema.DEFAULT_LOADER == "c"
+        assert issubclass(schema.LOADERS["c"], yaml.CSafeLoader)
+    assert issubclass(schema.LOADERS["python"], yaml.SafeLoader)
+    # the exponent-float resolver is vcmd's own: PyYAML's loaders are left as they were
+    assert yaml.safe_load("a: 1e9") == {"a": "1e9"}
+
+
+@pytest.mark.parametrize("old,new,path,words", MALFORMED, ids=[m[2] for m in MALFORMED])
+def test_both_loaders_give_the_same_line(write_config, monkeypatch, old, new, path, words):
+    file = write_config(SMALL_XY.replace(old, new, 1))
+    messages = set()
+    for name in LOADERS:
+        monkeypatch.setattr(schema, "DEFAULT_LOADER", name)
+        with pytest.raises(ConfigError) as err:
+            config.load(file)
+        assert path in str(err.value) and words in str(err.value), name
+        messages.add(str(err.value))
+    assert len(messages) == 1, messages
+
+
+@pytest.mark.parametrize("text,line,words", [
+    ("a: &x [*x]\n", 1, "aliases"),
+    ("loop: {rate_hz: 1000}\nloop: {rate_hz: 2000}\n", 2, "given twice"),
+    ("loop:\n  rate_hz: 1000\n  settle_s: 0.1\n  rate_hz: 2000\n", 4, "loop.rate_hz: key given twice"),
+    ("axes: [1, 2\n", None, "not valid YAML"),
+])
+def test_aliases_duplicates_and_syntax_with_each_loader(write_config, loader, text, line, words):
+    file = write_config(text)
+    with pytest.raises(ConfigError) as err:
+        config.load(file)
+    message = str(err.value)
+    assert words in message and "\n" not in message
+    if line is not None:
+        assert message.startswith(f"{file}:{line}: ")
+
+
+def _nested(depth: int, flow: bool) -> str:
+    if flow:
+        return "a: " + "[" * depth + "]" * depth + "\n"
+    return "".join("  " * i + "a:\n" for i in range(depth)) + "  " * depth + "a: 1\n"
+
+
+@pytest.mark.parametrize("flow", [False, True], ids=["block", "flow"])
+def test_deep_nesting_is_one_line(write_config, loader, flow):
+    with pytest.raises(ConfigError) as err:
+        config.load(write_config(_nested(500, flow)))
+    assert f"nested more than {schema.MAX_CONFIG_DEPTH} levels deep" in str(err.value)
+    # the limit is the limit: at it the text parses (and is then refused for what it says)
+    with pytest.raises(ConfigError) as err:
+        config.load(write_config(_nested(schema.MAX_CONFIG_DEPTH - 1, flow)))
+    assert "unknown key" in str(err.value)
+
+
+def test_deep_nesting_on_the_command_line_is_one_line(write_config):
+    proc = run_cli("check", str(write_config(_nested(500, False))), timeout=60)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "levels deep" in proc.stderr
+
+
+def test_a_file_over_the_size_limit_is_refused_unread(write_config):
+    # a comment, so that only the size can be the problem
+    text = SMALL_XY + "#" * (schema.MAX_CONFIG_BYTES - len(SMALL_XY.encode()) + 1) + "\n"
+    with pytest.raises(ConfigError) as err:
+        config.load(write_config(text))
+    assert "larger than 1 MiB" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        config.loads(text, file="big.yaml")
+    assert "larger than 1 MiB" in str(err.value)
+    fits = SMALL_XY + "#" * (schema.MAX_CONFIG_BYTES - len(SMALL_XY.encode()) - 1) + "\n"
+    assert len(fits.encode()) == schema.MAX_CONFIG_BYTES
+    assert config.load(write_config(fits)).axes
+
+
+def test_dev_zero_is_refused_in_one_line():
+    proc = run_cli("check", "/dev/zero", timeout=60)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == "vcmd: error: /dev/zero: is a device, not a regular file: a config is a YAML text file"
+
+
+def test_a_fifo_and_a_directory_are_refused_without_waiting(tmp_path):
+    import os
+
+    fifo = tmp_path / "cfg.fifo"
+    os.mkfifo(fifo)
+    # nobody writes to it: an open(2) without O_NONBLOCK would wait here for ever (timeout: fail)
+    proc = run_cli("check", str(fifo), timeout=60)
+    assert proc.returncode == 1 and "is a FIFO, not a regular file" in proc.stderr
+    with pytest.raises(ConfigError, match="is a directory, not a regular file"):
+        config.load(tmp_path)
+
+
+@pytest.mark.parametrize("written,value", [("1.0e9", 1e9), ("1e9", 1e9), ("1e-3", 1e-3), ("-2.5E+2", -250.0),
+                                           ("1.0e+9", 1e9), (".5e1", 5.0)])
+def test_exponent_floats_are_numbers(loader, written, value):
+    data, _ = schema.load_yaml(f"a: {written}\nb: '{written}'\n")
+    assert data["a"] == value and isinstance(data["a"], float)
+    assert data["b"] == written                      # quoted, it is the string it says it is
+
+
+def test_rate_hz_1e9_is_out_of_range_not_a_string(write_config, loader):
+    for written in ("1.0e9", "1e9"):
+        with pytest.raises(ConfigError) as err:
+            config.load(write_config(SMALL_XY.replace("rate_hz: 10000 ", f"rate_hz: {written} ", 1)))
+        assert "loop.rate_hz: must be <= 100000 (got 1e+09)" in str(err.value)
+    cfg = config.load(write_config(SMALL_XY.replace("rate_hz: 10000 ", "rate_hz: 2e3 ", 1)))
+    assert cfg.loop.rate_hz == 2000.0
+
+
+@pytest.mark.parametrize("mode", ["0777", "0666", "0662", "0002"])
+def test_a_world_writable_socket_is_refused(write_config, mode):
+    file = write_config(SMALL_XY + f"\ndaemon: {{socket_mode: {mode}}}\n")
+    with pytest.raises(ConfigError) as err:
+        config.load(file)
+    message = str(err.value)
+    assert message.startswith(f"{file}:{len(SMALL_XY.splitlines()) + 2}: daemon.socket_mode: {mode} lets every "
+                              "local user command the stage")
+    assert "unsafe_world_writable_socket: true" in message and "\n" not in message
+    cfg = config.load(write_config(SMALL_XY + f"\ndaemon: {{socket_mode: {mode}, "
+                                              "unsafe_world_writable_socket: true}\n"))
+    assert cfg.daemon.socket_mode == int(mode, 8)
+
+
+@pytest.mark.parametrize("mode", ["0660", "0600", "0664", "0640"])
+def test_group_and_owner_socket_modes_load(write_config, mode):
+    cfg = config.load(write_config(SMALL_XY + f"\ndaemon: {{socket_mode: {mode}}}\n"))
+    assert cfg.daemon.socket_mode == int(mode, 8) and not cfg.daemon.unsafe_world_writable_socket

@@ -12,13 +12,15 @@ line naming file, line and key path.
 from __future__ import annotations
 
 import math
+import os
+import stat
 import types
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
 from .errors import ConfigError
-from .schema import LineMap, bounds, build, dotted, load_yaml
+from .schema import MAX_CONFIG_BYTES, LineMap, bounds, build, dotted, load_yaml
 
 
 @dataclass(frozen=True)
@@ -214,6 +216,9 @@ class DaemonConfig:
     socket_path: str = "/run/vcmd/vcmd.sock"
     socket_mode: int = bounds(ge=0, le=0o777, default=0o660,
                               doc="file mode of the socket (YAML 0660 is octal); who may command the stage")
+    unsafe_world_writable_socket: bool = bounds(
+        default=False, doc="accept a socket_mode that lets every local user connect (the o+w bit, e.g. 0666, "
+                           "0777): anyone logged in could then move the stage and switch protections")
     socket_group: str | None = None
     recordings_dir: str = "/var/lib/vcmd"
     max_clients: int = bounds(ge=1, le=1024, default=16)
@@ -223,6 +228,13 @@ class DaemonConfig:
     move_acceleration_m_per_s2: float = bounds(gt=0, le=1000, default=0.05, doc="default move acceleration")
     shutdown_ramp_s: float = bounds(gt=0, le=1.5, default=0.3,
                                     doc="on SIGTERM: reference to rest, then current to zero, within this")
+
+    def validate(self) -> None:
+        # connecting to a Unix socket needs write permission on it, so o+w is "any local user"
+        if self.socket_mode & 0o002 and not self.unsafe_world_writable_socket:
+            raise ConfigError(f"{self.socket_mode:04o} lets every local user command the stage (o+w); use "
+                              "0660 with socket_group, or say unsafe_world_writable_socket: true",
+                              path="socket_mode")
 
 
 @dataclass(frozen=True)
@@ -266,16 +278,40 @@ class _TopLevel:
 
 
 def load(path: str | Path) -> Config:
-    """Load and validate a config file. Raises :class:`ConfigError` with file, line and key."""
+    """Load and validate a config file. Raises :class:`ConfigError` with file, line and key.
+
+    Only a regular file of at most :data:`~vcmd.schema.MAX_CONFIG_BYTES` is read: ``/dev/zero``
+    would be read until memory runs out, and a FIFO would block the open (and so ``vcmd
+    serve``) until something writes to it. The file is opened non-blocking and checked with
+    ``fstat`` on that same descriptor, so nothing can be swapped in between a check and the read.
+    """
     path = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
         raise ConfigError(f"no such file ({_examples_hint(path)})", file=path) from None
     except OSError as err:
-        raise ConfigError(f"cannot read: {err.strerror}", file=path) from err
-    except UnicodeDecodeError as err:
-        raise ConfigError("not a UTF-8 text file", file=path) from err
+        raise ConfigError(f"cannot read: {err.strerror}", file=path) from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                    else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                    else "a socket" if stat.S_ISSOCK(mode) else "a special file")
+            raise ConfigError(f"is {kind}, not a regular file: a config is a YAML text file", file=path)
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as err:
+        raise ConfigError(f"cannot read: {err.strerror}", file=path) from None
+    finally:
+        os.close(fd)
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"larger than {MAX_CONFIG_BYTES / 2**20:g} MiB: not a vcmd config (a real one is a "
+                          "few kB)", file=path)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError("not a UTF-8 text file", file=path) from None
     return loads(text, file=path)
 
 

@@ -15,6 +15,7 @@ import dataclasses
 import difflib
 import math
 import collections.abc
+import re
 import types
 import typing
 from dataclasses import MISSING, field
@@ -81,16 +82,79 @@ def dotted(path: tuple) -> str:
     return out
 
 
-def load_yaml(text: str, file: str | None = None) -> tuple[Any, LineMap]:
-    """Parse YAML with the safe loader only, keeping line numbers."""
+#: the largest config accepted. A real one is a few kB (the shipped ones are under 5 kB); the
+#: limit keeps a wrong file (a recording, a core dump) from taking the loader minutes.
+MAX_CONFIG_BYTES = 1024 * 1024
+#: the deepest nesting of mappings and lists accepted. A real config nests 5 deep; PyYAML's
+#: composer and constructor recurse once per level, and past ~300 levels that ends in a
+#: RecursionError whose traceback is 3 000 lines.
+MAX_CONFIG_DEPTH = 64
+
+# The C loader (libyaml) parses ~10x faster than the pure-Python one; both produce the same
+# nodes, with the same marks, so line numbers and the duplicate-key check are the same.
+_BASE_LOADER: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+#: A float written with an exponent but without a dot or a sign in it (``1e9``, ``1.0e9``,
+#: ``2e-3``, ``-5E4``): YAML 1.1, which PyYAML implements, needs ``1.0e+9`` and reads these as
+#: strings, so ``rate_hz: 1e9`` was "must be a number, got '1e9'" (wrong: it is a number, and
+#: an out-of-range one). YAML 1.2, JSON and Python all read them as numbers; the forms YAML 1.1
+#: already reads (``1.5``, ``.5``, ``1.0e+9``) are resolved before this one is tried.
+FLOAT_EXPONENT = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
+
+
+def _with_exponent_floats(base: type) -> type:
+    """A subclass of ``base`` that also resolves :data:`FLOAT_EXPONENT`; ``base`` is untouched
+    (``add_implicit_resolver`` copies the resolver table into the subclass on first use)."""
+    cls = type(f"Vcmd{base.__name__}", (base,), {})
+    cls.add_implicit_resolver("tag:yaml.org,2002:float", FLOAT_EXPONENT, list("-+0123456789."))
+    return cls
+
+
+#: the loaders :func:`load_yaml` uses: the C one first where it is installed
+LOADERS: dict[str, type] = {"python": _with_exponent_floats(yaml.SafeLoader)}
+if _BASE_LOADER is not yaml.SafeLoader:
+    LOADERS["c"] = _with_exponent_floats(_BASE_LOADER)
+DEFAULT_LOADER = "c" if "c" in LOADERS else "python"
+
+
+def load_yaml(text: str, file: str | None = None, *, loader: str | None = None) -> tuple[Any, LineMap]:
+    """Parse YAML with a safe loader only, keeping line numbers.
+
+    Bounded before anything recursive runs: at most :data:`MAX_CONFIG_BYTES`, no aliases
+    (they can expand exponentially), at most :data:`MAX_CONFIG_DEPTH` levels of nesting. The
+    event stream is checked first (the parser keeps its own stack, it does not recurse);
+    then the text is composed once, and constructed from that same node.
+    ``loader`` picks ``"c"`` or ``"python"`` (for the tests); default: C where installed.
+    """
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"larger than {MAX_CONFIG_BYTES / 2**20:g} MiB ({len(text)} characters): "
+                          "not a vcmd config", file=file)
+    cls = LOADERS[loader or DEFAULT_LOADER]
     try:
-        for event in yaml.parse(text, Loader=yaml.SafeLoader):
-            if isinstance(event, yaml.AliasEvent):
-                # aliases can recurse or expand exponentially; a config never needs them
-                raise ConfigError("YAML aliases (*name) are not accepted in a vcmd config", file=file,
-                                  line=event.start_mark.line + 1)
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        events = cls(text)
+        try:
+            depth = 0
+            while events.check_event():
+                event = events.get_event()
+                if isinstance(event, yaml.AliasEvent):
+                    # aliases can recurse or expand exponentially; a config never needs them
+                    raise ConfigError("YAML aliases (*name) are not accepted in a vcmd config", file=file,
+                                      line=event.start_mark.line + 1)
+                if isinstance(event, yaml.CollectionStartEvent):
+                    depth += 1
+                    if depth > MAX_CONFIG_DEPTH:
+                        raise ConfigError(f"nested more than {MAX_CONFIG_DEPTH} levels deep: not a vcmd "
+                                          "config", file=file, line=event.start_mark.line + 1)
+                elif isinstance(event, yaml.CollectionEndEvent):
+                    depth -= 1
+        finally:
+            events.dispose()
+        composer = cls(text)
+        try:
+            node = composer.get_single_node()
+            data = composer.construct_document(node) if node is not None else None
+        finally:
+            composer.dispose()
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]

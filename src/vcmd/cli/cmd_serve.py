@@ -26,6 +26,7 @@ def add_parser(subparsers) -> None:
 
 def cmd_serve(args) -> int:
     from .. import config as cfgmod
+    from .. import journal as jl
     from ..daemon import Daemon
     from ..journal import Journal
     from ..notify import Notifier
@@ -34,6 +35,10 @@ def cmd_serve(args) -> int:
     journal = Journal(prefix=bool(os.environ.get("JOURNAL_STREAM") or os.environ.get("NOTIFY_SOCKET")
                                   or os.environ.get("VCMD_LOG_PRIORITY")))
     cfg = cfgmod.load(args.config)
+    if cfg.daemon.socket_mode & 0o002:
+        # only reachable through daemon.unsafe_world_writable_socket: say so where the admin looks
+        journal.write(jl.WARNING, f"socket mode {cfg.daemon.socket_mode:04o}: every local user may command "
+                                  "the stage (daemon.unsafe_world_writable_socket)")
     daemon = Daemon(cfg, journal=journal, notifier=Notifier(), recordings_dir=args.recordings)
     socket_path = args.socket or cfg.daemon.socket_path
     return daemon.run(lambda d: Server(d, socket_path, mode=cfg.daemon.socket_mode,
