@@ -213,7 +213,8 @@ def test_a_file_over_the_size_limit_is_refused_unread(write_config):
 def test_dev_zero_is_refused_in_one_line():
     proc = run_cli("check", "/dev/zero", timeout=60)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
-    assert proc.stderr.strip() == "vcmd: error: /dev/zero: is a device, not a regular file: a config is a YAML text file"
+    assert proc.stderr.strip() == ("vcmd: error: /dev/zero: is a device, not a regular file: a config is a "
+                                   "YAML text file")
 
 
 def test_a_fifo_and_a_directory_are_refused_without_waiting(tmp_path):

@@ -4,21 +4,33 @@ Values take units as on ``vcmd run`` (``1mm``, ``5mm/s``, ``2A``); the wire
 protocol (vcmd.protocol) is SI only. Human output by default; ``--json``
 prints the daemon's reply as it is, one object per line.
 
+``--json``, ``--socket`` and ``--timeout`` go before or after the command
+(``vcmctl status --json`` and ``vcmctl --json status`` are the same); given
+twice, the last one on the line counts.
+
 Exit codes, for scripts::
 
     0  done
-    1  the daemon answered with an error (refused, invalid, unavailable)
-    2  usage error (from argparse)
+    1  the daemon answered with an error (refused, invalid, unavailable, internal)
+    2  usage error (from argparse, or a value vcmctl cannot send)
     3  status: a fault is latched
-    4  no daemon to talk to (no socket, connection refused, permission denied)
+    4  no daemon to talk to (no socket, nothing listening on it, permission denied)
     5  the connection broke or timed out mid-request
+    6  busy: the daemon did not take the request (too many clients, too many requests
+       queued, its connection queue full); nothing was done, so trying again is safe
     130 interrupted
+
+Busy is its own code because it is the one failure a script should retry. However it
+shows (a ``busy`` reply to the request, a ``busy`` reply the daemon sent while refusing
+the connection before the request could be written, or a connect that the full listen
+queue turned away with EAGAIN), it is exit 6.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
@@ -28,8 +40,11 @@ from ..errors import VcmdError
 from ..protocol import VERSION
 from ..units import parse_quantity
 
-EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_FAULT, EXIT_NO_DAEMON, EXIT_BROKEN = 0, 1, 2, 3, 4, 5
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_FAULT, EXIT_NO_DAEMON, EXIT_BROKEN, EXIT_BUSY = 0, 1, 2, 3, 4, 5, 6
 EXIT_INTERRUPTED = 130
+EXIT_CODES_HELP = ("exit codes: 0 done, 1 refused by the daemon, 2 usage, 3 fault latched (status), "
+                   "4 no daemon / no permission, 5 connection broke or timed out, 6 busy (nothing done: "
+                   "try again), 130 interrupted")
 DEFAULT_SOCKET = "/run/vcmd/vcmd.sock"
 
 
@@ -37,6 +52,12 @@ class ClientError(VcmdError):
     def __init__(self, message: str, code: int):
         self.code = code
         super().__init__(message)
+
+
+def exit_code(reply: dict) -> int:
+    """The exit code for an error reply: busy is the one a script should retry."""
+    err = reply.get("error") or {}
+    return EXIT_BUSY if isinstance(err, dict) and err.get("code") == "busy" else EXIT_REFUSED
 
 
 class Client:
@@ -54,21 +75,45 @@ class Client:
         except PermissionError:
             raise ClientError(f"permission denied on {path} (join the socket's group, e.g. vcmd)",
                               EXIT_NO_DAEMON) from None
+        except BlockingIOError:
+            # EAGAIN from connect(2) on a Unix socket: its listen queue is full
+            raise ClientError(f"busy: the daemon's connection queue on {path} is full; try again",
+                              EXIT_BUSY) from None
+        except ConnectionRefusedError:
+            raise ClientError(f"nothing listens on {path} (a stale socket: is vcmd serve running?)",
+                              EXIT_NO_DAEMON) from None
+        except TimeoutError:
+            raise ClientError(f"connecting to {path} timed out", EXIT_BROKEN) from None
         except OSError as err:
             raise ClientError(f"cannot connect to {path}: {err.strerror}", EXIT_NO_DAEMON) from None
         self._file = self.sock.makefile("rb")
         self._id = 0
+        self._early: dict | None = None
 
     def send(self, cmd: str, **args) -> int:
         self._id += 1
         req = {"version": VERSION, "id": self._id, "cmd": cmd, **args}
         try:
-            self.sock.sendall((json.dumps(req, allow_nan=False) + "\n").encode())
+            line = json.dumps(req, allow_nan=False)
+        except ValueError:
+            raise VcmdError(f"{cmd}: a value is not a finite number") from None
+        try:
+            self.sock.sendall((line + "\n").encode())
         except OSError as err:
-            raise ClientError(f"connection to the daemon broke: {err.strerror or err}", EXIT_BROKEN) from None
+            # the daemon may have answered and closed before the request went out: a daemon with
+            # every client slot taken does that (a busy reply, then close). Its answer is still
+            # in our receive buffer, and it is the answer to give.
+            try:
+                self._early = self.receive()
+            except ClientError:
+                raise ClientError(f"connection to the daemon broke: {err.strerror or err}",
+                                  EXIT_BROKEN) from None
         return self._id
 
     def receive(self) -> dict:
+        if self._early is not None:
+            early, self._early = self._early, None
+            return early
         try:
             line = self._file.readline()
         except TimeoutError:
@@ -281,61 +326,96 @@ def _error(reply: dict, args) -> int:
     else:
         err = reply.get("error") or {}
         print(f"vcmctl: {err.get('code', 'error')}: {err.get('message', reply)}", file=sys.stderr)
-    return EXIT_REFUSED
+    return exit_code(reply)
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def _common_options(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
+    """--socket, --json and --timeout, on the top-level parser (with the defaults) and again on
+    every command (``defaults=False``: SUPPRESS, so a command's parser sets only what was given
+    after the command and never overwrites a value given before it with its default). argparse
+    parses the command's part last, so of two values the last on the line counts."""
+    default = (lambda value: value) if defaults else (lambda value: argparse.SUPPRESS)
+    parser.add_argument("--socket", metavar="PATH", default=default(os.environ.get("VCMD_SOCKET", DEFAULT_SOCKET)),
+                        help=f"the daemon's socket (default: $VCMD_SOCKET or {DEFAULT_SOCKET})")
+    parser.add_argument("--json", action="store_true", default=default(False),
+                        help="print the daemon's JSON replies as they are")
+    parser.add_argument("--timeout", type=_timeout, default=default(10.0), metavar="S",
+                        help="wait this long for a reply (default 10)")
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vcmctl", description="Command a running vcmd serve through its socket.",
-                                epilog="exit codes: 0 done, 1 refused by the daemon, 2 usage, 3 fault latched "
-                                       "(status), 4 no daemon / no permission, 5 connection broke")
+    p = argparse.ArgumentParser(prog="vcmctl", description="Command a running vcmd serve through its socket. "
+                                "--socket, --json and --timeout go before or after the command.",
+                                epilog=EXIT_CODES_HELP)
     # the package's version: vcmctl ships with the vcmd it talks to
     p.add_argument("--version", action="version", version=f"vcmd {__version__}")
-    p.add_argument("--socket", metavar="PATH",
-                   default=os.environ.get("VCMD_SOCKET", DEFAULT_SOCKET),
-                   help=f"the daemon's socket (default: $VCMD_SOCKET or {DEFAULT_SOCKET})")
-    p.add_argument("--json", action="store_true", help="print the daemon's JSON replies as they are")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for a reply")
+    _common_options(p, defaults=True)
+    common = argparse.ArgumentParser(add_help=False)
+    _common_options(common, defaults=False)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    sub.add_parser("status", help="state, faults, per-axis estimate/reference/current, loop rate")
+
+    def command(name: str, **kw) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[common], epilog=EXIT_CODES_HELP, **kw)
+    command("status", help="state, faults, per-axis estimate/reference/current, loop rate")
     for name, text in (("enable", "enable axes (all by default): reference at the estimate"),
                        ("disable", "disable axes (all by default): zero current"),
                        ("stop", "bring moving axes smoothly to rest")):
-        sp = sub.add_parser(name, help=text)
+        sp = command(name, help=text)
         sp.add_argument("axes", nargs="*", metavar="AXIS")
-    mv = sub.add_parser("move", help="move to positions, velocity- and acceleration-limited: move x=1mm y=0")
+    mv = command("move", help="move to positions, velocity- and acceleration-limited: move x=1mm y=0")
     mv.add_argument("targets", nargs="+", metavar="AXIS=POS")
     mv.add_argument("--velocity", metavar="V", help="for example 5mm/s (default: daemon.move_velocity_m_per_s)")
     mv.add_argument("--acceleration", metavar="A", help="for example 50mm/s2")
-    sc = sub.add_parser("scan", help="run a trajectory spec, e.g. circle:diameter=2mm,frequency=0.15Hz")
+    sc = command("scan", help="run a trajectory spec, e.g. circle:diameter=2mm,frequency=0.15Hz")
     sc.add_argument("spec")
     sc.add_argument("--duration", metavar="S", help="how long (default: the spec's; 0 = until stop)")
-    g = sub.add_parser("gains", help="set PID gains at run time (SI: kp A/m, ki A/(m s), kd A s/m)")
+    g = command("gains", help="set PID gains at run time (SI: kp A/m, ki A/(m s), kd A s/m)")
     g.add_argument("--axis", action="append", help="axis (repeatable; default: all)")
     for k in ("kp", "ki", "kd"):
-        g.add_argument(f"--{k}", type=float)
-    lim = sub.add_parser("limits", help="set limits at run time")
+        g.add_argument(f"--{k}", type=_finite)
+    lim = command("limits", help="set limits at run time")
     lim.add_argument("--axis", action="append", help="axis (repeatable; default: all)")
     lim.add_argument("--current", metavar="I", help="current clamp, e.g. 1.5A")
     lim.add_argument("--position", metavar="LOW:HIGH", help="soft position limits, e.g. -5mm:5mm")
     lim.add_argument("--following-error", metavar="E", help="e.g. 0.5mm")
-    rec = sub.add_parser("record", help="record start FILE | record stop")
+    rec = command("record", help="record start FILE | record stop")
     rec.add_argument("action", choices=("start", "stop"))
     rec.add_argument("path", nargs="?")
     rec.add_argument("--overwrite", action="store_true")
-    sub.add_parser("clear", help="clear latched faults (every axis stays disabled)")
-    ident = sub.add_parser("identify", help="run a commissioning excitation live: identify AXIS TEST")
+    command("clear", help="clear latched faults (every axis stays disabled)")
+    ident = command("identify", help="run a commissioning excitation live: identify AXIS TEST")
     ident.add_argument("axis")
     ident.add_argument("test", help="electrical, step or sweep (see docs/commissioning.md)")
     ident.add_argument("--record", metavar="FILE", help="record the test to FILE")
-    w = sub.add_parser("watch", help="a live status line from the telemetry stream",
+    w = command("watch", help="a live status line from the telemetry stream",
                        description="One line per row: per axis ON/off (enabled), the estimate -> the "
                                    "reference, the tracking error against the true position where the "
                                    "device knows it (the simulator does), and the current; then "
                                    "FAULT and its cause while one is latched (every axis is off then).")
     w.add_argument("--decimation", type=int, help="one row every N ticks")
     w.add_argument("--count", type=int, help="stop after N rows")
-    st = sub.add_parser("stall", help="test hook: stop the loop for SECONDS (simulator configs only)")
+    st = command("stall", help="test hook: stop the loop for SECONDS (simulator configs only)")
     st.add_argument("seconds")
     return p
 
