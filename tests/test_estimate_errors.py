@@ -65,3 +65,18 @@ def test_unwritable_output_is_one_line(tmp_path):
         proc = run_cli(*cmd)
         assert "Traceback" not in proc.stderr, (cmd, proc.stderr)
         assert proc.returncode != 0 or "RECORDING FAILED" in proc.stdout, (cmd, proc.stdout, proc.stderr)
+
+
+@pytest.mark.parametrize("big", ["1e308", "1e200"])
+def test_readings_that_overflow_the_model_are_refused_not_written(tmp_path, big):
+    """Every value is finite, so the recording passes its own checks; the estimate is not, and a
+    file of nan and -inf rows would pass for a result (issue 12)."""
+    rows = "".join(f"{n * 1e-4:.4f},{'-' if n % 2 else ''}{big},{'' if n % 3 else '-'}{big}\n" for n in range(200))
+    rec = tmp_path / "rec.csv"
+    rec.write_text("t,v,i\n" + rows)
+    out = tmp_path / "o.csv"
+    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    assert proc.returncode == 1
+    assert proc.stderr.count("\n") == 1 and "Warning" not in proc.stderr, proc.stderr    # no numpy warnings
+    assert "the estimate of axis x is not a finite number from data row" in proc.stderr
+    assert "nothing written" in proc.stderr and not out.exists()

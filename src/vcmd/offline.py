@@ -64,15 +64,29 @@ def estimate(config: Config, rec: Recording, axis: str, *,
     if zero_at > 0:
         segments.append((zero_at, len(t)))
     done = 1
-    for start, stop in segments:
-        if start == zero_at:
-            # the live loop zeroes offsets and restarts the estimator at the enable tick
-            est.set_offsets(*offsets)
-            est.reset(float(v[start - 1]), float(i[start - 1]), x0=0.0)
-        for a in range(start, stop, batch.CHUNK):
-            b = min(stop, a + batch.CHUNK)
-            out[a:b] = batch.run(est, v[a:b], i[a:b])
-            done += b - a
-            if progress is not None:
-                progress(done, len(t))
+    # overflow is looked for once, in the result, below: numpy's warnings would only add lines
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for start, stop in segments:
+            if start == zero_at:
+                # the live loop zeroes offsets and restarts the estimator at the enable tick
+                est.set_offsets(*offsets)
+                est.reset(float(v[start - 1]), float(i[start - 1]), x0=0.0)
+            for a in range(start, stop, batch.CHUNK):
+                b = min(stop, a + batch.CHUNK)
+                out[a:b] = batch.run(est, v[a:b], i[a:b])
+                done += b - a
+                if progress is not None:
+                    progress(done, len(t))
+    require_finite_estimate(rec, axis, out, v, i)
     return t, out, est
+
+
+def require_finite_estimate(rec: Recording, axis: str, x: np.ndarray, v: np.ndarray, i: np.ndarray) -> None:
+    """Refuse an estimate that is not a number everywhere. Finite readings can still overflow
+    the model (a column of +-1e308 is finite); written out, ``nan`` and ``-inf`` rows look like
+    a result, and a plot or a fit downstream takes them for one."""
+    bad = np.nonzero(~np.isfinite(x))[0]
+    if len(bad):
+        raise RecordingError(f"{rec.path}: the estimate of axis {axis} is not a finite number from data row "
+                             f"{int(bad[0]) + 1} on ({len(bad)} rows; |v| up to {float(np.max(np.abs(v))):.3g} V, "
+                             f"|i| up to {float(np.max(np.abs(i))):.3g} A: not what a coil reads); nothing written")
