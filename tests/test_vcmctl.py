@@ -274,3 +274,18 @@ def test_every_exit_code_is_documented():
     status = next(a for a in parser._actions if a.dest == "command").choices["status"]
     for text in (parser.format_help(), status.format_help()):
         assert " ".join(vcmctl.EXIT_CODES_HELP.split()) in " ".join(text.split())
+
+
+# -- human output of values no stage reaches -----------------------------------------------------
+
+def test_human_output_never_prints_inf_mm():
+    assert vcmctl.format_reply("move", {"moves": {"x": {"from_m": 0.0, "to_m": 0.001, "duration_s": 0.2}}}) \
+        == "x: 0.0000 mm -> 1.0000 mm in 0.200 s"
+    wide = {"limits": {"x": {"current_a": 2.0, "position_m": [-1e308, 1e308], "following_error_m": 0.0005}}}
+    assert vcmctl.format_reply("limits", wide) == \
+        "x: current 2 A, position [-1e+308, 1e+308] m, following error 500 um"
+    axis = {"enabled": True, "activity": "hold", "estimate_m": 1e308, "reference_m": None,
+            "true_position_m": -3.0, "tracking_error_m": 1e300, "current_a": None, "resistance_ohm": None}
+    table = vcmctl.format_status({**STATUS, "axes": {"x": axis}})
+    row = table.splitlines()[-1]
+    assert "inf" not in row and ">1 m" in row and "<-1 m" in row and len(row) < 80

@@ -31,6 +31,7 @@ from .pid import PID
 from .supervisor import Fault, Supervisor
 from .telemetry import AXIS_COLUMNS, Telemetry
 from .trajectory import AxisTrajectory, Scan
+from .units import format_milli, format_milli_range
 
 _DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
 _DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {"driver error"}
@@ -428,7 +429,7 @@ class Controller:
         v_max = axis.v_max
         if not -v_max <= vel <= v_max:
             self._protection_fault(axis, "over-speed",
-                                   f"|v| = {abs(vel) * 1e3:.1f} mm/s > {v_max * 1e3:g} mm/s")
+                                   f"|v| = {format_milli(abs(vel), 'm/s', '.1f')} > {format_milli(v_max, 'm/s')}")
         if v == axis.last_v and i == axis.last_i:
             axis.frozen_n += 1
             if axis.frozen_n >= axis.frozen_ticks:
@@ -473,7 +474,8 @@ class Controller:
     def _position_fault(self, axis: Axis, xhat: float) -> None:
         if not self._has_fault(axis.name, "position limit"):
             self.trip(axis.name, "position limit",
-                      f"xhat = {xhat * 1e3:.4f} mm outside [{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm")
+                      f"xhat = {format_milli(xhat, 'm', '.4f')} outside "
+                      f"{format_milli_range(axis.x_low, axis.x_high, 'm')}")
 
     def _protection_fault(self, axis: Axis, cause: str, detail: str) -> None:
         if not self._has_fault(axis.name, cause):

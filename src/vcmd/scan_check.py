@@ -19,26 +19,29 @@ Each ``axis`` is anything with the controller's envelope attributes:
 
 from __future__ import annotations
 
+import math
 from typing import Mapping
 
 import numpy as np
 
 from .errors import Refused
 from .trajectory import Scan
+from .units import format_milli, format_milli_range
 
 
 def check_position(axis, name: str, p: float, what: str) -> None:
     """Refuse a reference ``p`` [m] outside the axis's position limits."""
     if not axis.x_low <= p <= axis.x_high:
-        raise Refused(f"{what}: {p * 1e3:.4g} mm is outside axis {name}'s limits "
-                      f"[{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm (refused, not clamped)")
+        raise Refused(f"{what}: {format_milli(p, 'm', '.4g')} is outside axis {name}'s limits "
+                      f"{format_milli_range(axis.x_low, axis.x_high, 'm')} (refused, not clamped)")
 
 
 def check_current(axis, name: str, r: float, rd: float, rdd: float, what: str) -> None:
     """Refuse a reference whose feedforward current exceeds the axis's current limit."""
     need = abs(axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r)
     if need > axis.i_max:
-        raise Refused(f"{what}: needs {need:.3g} A on axis {name}, above its "
+        amount = f"{need:.3g} A" if math.isfinite(need) else "more than 1.8e+308 A"
+        raise Refused(f"{what}: needs {amount} on axis {name}, above its "
                       f"{axis.i_max:g} A limit (refused)")
 
 

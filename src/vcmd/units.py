@@ -58,3 +58,21 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     if not math.isfinite(value):
         raise SpecError(f"{name}={text!r} is not finite")
     return value
+
+
+def format_milli(value: float, unit: str, spec: str = "g") -> str:
+    """``value`` [``unit``, SI] for a message: in milli-units (``1.5 mm``, ``3 mm/s``) below 1,
+    else in the unit itself with ``%g`` (``1e+308 m``).
+
+    A stage travels millimetres, so a metre or more is a mistake, best shown as the user gave
+    it; and ``1e308 m`` in mm overflows to ``inf mm``, which reads as a bug in vcmd."""
+    if math.isfinite(value) and abs(value) < 1.0:
+        return f"{value * 1e3:{spec}} m{unit}"
+    return f"{value:g} {unit}"
+
+
+def format_milli_range(low: float, high: float, unit: str) -> str:
+    """``[low, high]`` with one unit for both, chosen as :func:`format_milli` does."""
+    if all(math.isfinite(v) and abs(v) < 1.0 for v in (low, high)):
+        return f"[{low * 1e3:g}, {high * 1e3:g}] m{unit}"
+    return f"[{low:g}, {high:g}] {unit}"

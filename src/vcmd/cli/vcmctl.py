@@ -38,7 +38,7 @@ import sys
 from .. import __version__
 from ..errors import VcmdError
 from ..protocol import VERSION
-from ..units import parse_quantity
+from ..units import format_milli, format_milli_range, parse_quantity
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_FAULT, EXIT_NO_DAEMON, EXIT_BROKEN, EXIT_BUSY = 0, 1, 2, 3, 4, 5, 6
 EXIT_INTERRUPTED = 130
@@ -213,11 +213,18 @@ def _build(args) -> tuple[str, dict]:
 # -- human output ---------------------------------------------------------------------------
 
 def _mm(v) -> str:
-    return "      -" if v is None else f"{v * 1e3:8.4f}"
+    """A table cell in mm. A metre or more (an estimate run away) does not fit one: it shows as
+    ``>1 m``, where printing it in mm would give hundreds of digits, or 'inf' for 1e308 m. The
+    number itself is in ``--json``. None (non-finite, sent as null) is ``-``."""
+    if v is None:
+        return "      -"
+    return f"{v * 1e3:8.4f}" if abs(v) < 1.0 else f"{'>1 m' if v > 0 else '<-1 m':>8s}"
 
 
 def _um(v) -> str:
-    return "     -" if v is None else f"{v * 1e6:7.2f}"
+    if v is None:
+        return "     -"
+    return f"{v * 1e6:7.2f}" if abs(v) < 1.0 else f"{'>1 m' if v > 0 else '<-1 m':>7s}"
 
 
 def format_status(s: dict) -> str:
@@ -251,8 +258,8 @@ def format_reply(cmd: str, r: dict) -> str:
     if cmd in ("enable", "disable"):
         return f"enabled: {', '.join(r['enabled']) or 'none'}"
     if cmd == "move":
-        return "\n".join(f"{a}: {m['from_m'] * 1e3:.4f} -> {m['to_m'] * 1e3:.4f} mm in {m['duration_s']:.3f} s"
-                         for a, m in r["moves"].items())
+        return "\n".join(f"{a}: {format_milli(m['from_m'], 'm', '.4f')} -> {format_milli(m['to_m'], 'm', '.4f')} "
+                         f"in {m['duration_s']:.3f} s" for a, m in r["moves"].items())
     if cmd == "scan":
         until = f"for {r['duration_s']:.2f} s" if r.get("duration_s") else "until stop"
         return f"scan {r['spec']} on {', '.join(r['axes'])} {until}"
@@ -262,9 +269,9 @@ def format_reply(cmd: str, r: dict) -> str:
         return "\n".join(f"{a}: kp={g['kp']:g} A/m ki={g['ki']:g} A/(m s) kd={g['kd']:g} A s/m"
                          for a, g in r["gains"].items())
     if cmd == "limits":
-        return "\n".join(f"{a}: current {lim['current_a']:g} A, position [{lim['position_m'][0] * 1e3:g}, "
-                         f"{lim['position_m'][1] * 1e3:g}] mm, following error {lim['following_error_m'] * 1e6:g} um"
-                         for a, lim in r["limits"].items())
+        return "\n".join(f"{a}: current {lim['current_a']:g} A, position "
+                         f"{format_milli_range(*lim['position_m'], 'm')}, following error "
+                         f"{lim['following_error_m'] * 1e6:g} um" for a, lim in r["limits"].items())
     if cmd == "record":
         if "rows" in r:
             return f"recording {r['recording']} closed: {r['rows']} rows"
@@ -308,9 +315,9 @@ def _watch(client: Client, args) -> int:
         parts = [f"t={w['t_s']:9.3f} s"]
         for name in axes:
             xhat, r, u, x, on = w["axes"][name]
-            err = "" if x is None else f" err {(r - x) * 1e6:6.2f} um"
-            parts.append(f"{name} {'ON ' if on else 'off'} {xhat * 1e3:8.4f} mm -> {r * 1e3:8.4f} mm{err} "
-                         f"{u:7.4f} A")
+            err = "" if x is None or r is None else f" err {_um(r - x)} um"
+            parts.append(f"{name} {'ON ' if on else 'off'} {_mm(xhat)} mm -> {_mm(r)} mm{err} "
+                         f"{'-' if u is None else f'{u:7.4f}':>7s} A")
         if w.get("fault"):
             parts.append(f"FAULT {w['fault']}")
         line = "  ".join(parts)
