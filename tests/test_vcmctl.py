@@ -289,3 +289,25 @@ def test_human_output_never_prints_inf_mm():
     table = vcmctl.format_status({**STATUS, "axes": {"x": axis}})
     row = table.splitlines()[-1]
     assert "inf" not in row and ">1 m" in row and "<-1 m" in row and len(row) < 80
+
+
+def test_a_watch_the_daemon_ends_with_busy_is_exit_6(sock, capsys):
+    rows = iter([{"version": VERSION, "watch": {"t_s": 1.0, "axes": {"x": [0.0, 0.0, 0.0, None, True]}}}, BUSY])
+
+    class Streaming(FakeDaemon):
+        def _serve(self, connections):
+            conn, _ = self.listener.accept()
+            with conn:
+                req = json.loads(conn.makefile("rb").readline())
+                conn.sendall((json.dumps({"version": VERSION, "id": req["id"], "ok": True, "watching": True,
+                                          "axes": ["x"]}) + "\n").encode())
+                for msg in rows:
+                    conn.sendall((json.dumps(msg) + "\n").encode())
+
+    fake = Streaming(sock)
+    try:
+        assert vcmctl.main(["watch", "--socket", sock]) == vcmctl.EXIT_BUSY
+    finally:
+        fake.close()
+    out, err = capsys.readouterr()
+    assert "x ON " in out and err == "vcmctl: busy: too many clients (at most 16)\n"

@@ -303,10 +303,13 @@ def _watch(client: Client, args) -> int:
     while True:
         msg = client.receive()
         if "watch" not in msg:
+            if tty and not args.json:
+                print()
+            if msg.get("ok") is False:
+                # the daemon ended the stream with an error (busy: closed to make room for another)
+                return _error(msg, args)
             if args.json:
                 print(json.dumps(msg), flush=True)
-            elif tty:
-                print()
             return EXIT_OK
         if args.json:
             print(json.dumps(msg), flush=True)
