@@ -4,7 +4,7 @@ The dataclasses below are the whole schema (see :mod:`vcmd.schema`). The
 ``coil`` and ``stage`` keys are fixed by DESIGN.md: tools outside vcmd read
 and write them (``vcmd identify`` writes sections you can paste back here).
 
-Loading never executes anything from the file (``yaml.safe_load`` only),
+Loading never executes anything from the file (a safe loader only, see :func:`vcmd.schema.load_yaml`),
 rejects unknown keys, checks every bound, and reports the first problem as one
 line naming file, line and key path.
 """
