@@ -49,6 +49,7 @@ import numpy as np
 from .errors import Refused
 from .trajectory import (SMOOTH_W1_MAX, SMOOTH_W2_MAX, SMOOTH_W3_MAX, AxisTrajectory, Scan, ShapeBounds,
                          bounds_of)
+from .units import format_milli, format_milli_range
 
 #: the fewest loop ticks per period of a scan's fastest content
 SAMPLES_PER_PERIOD = 20
@@ -61,8 +62,8 @@ MIN_POINTS, MAX_POINTS = 200, 20_000
 def check_position(axis, name: str, p: float, what: str) -> None:
     """Refuse a reference ``p`` [m] outside the axis's position limits."""
     if not axis.x_low <= p <= axis.x_high:
-        raise Refused(f"{what}: {_mm(p)} is outside axis {name}'s limits "
-                      f"[{axis.x_low * 1e3:g}, {axis.x_high * 1e3:g}] mm (refused, not clamped)")
+        raise Refused(f"{what}: {format_milli(p, 'm', '.4g')} is outside axis {name}'s limits "
+                      f"{format_milli_range(axis.x_low, axis.x_high, 'm')} (refused, not clamped)")
 
 
 def check_current(axis, name: str, r: float, rd: float, rdd: float, what: str) -> None:
@@ -72,12 +73,9 @@ def check_current(axis, name: str, r: float, rd: float, rdd: float, what: str) -
 
 def _check_need(axis, name: str, need: float, what: str) -> None:
     if not need <= axis.i_max:
-        raise Refused(f"{what}: needs {need:.3g} A of feedforward on axis {name}, above its "
+        amount = f"{need:.3g} A" if math.isfinite(need) else "more than 1.8e+308 A"
+        raise Refused(f"{what}: needs {amount} of feedforward on axis {name}, above its "
                       f"{axis.i_max:g} A limit (refused)")
-
-
-def _mm(p: float) -> str:
-    return f"{p * 1e3:.4g} mm" if abs(p) < 1e3 else f"{p:.3g} m"
 
 
 def current_bound(axis, b: ShapeBounds) -> float:
@@ -106,6 +104,8 @@ def sampled_current_bound(axis, at: Callable[[float], tuple[float, float, float]
     the most it can change between two grid points (from ``b``'s bounds on r', r'' and r''')."""
     slope = axis.ff_m * b.j_max + axis.ff_c * b.a_max + axis.ff_k * b.v_max     # bound on |d i_ff / dt|
     span = b.span_s
+    if not math.isfinite(slope * span):
+        return math.inf
     wanted = math.ceil(slope * span / (2.0 * MARGIN_SHARE * axis.i_max)) + 1
     points = int(min(max(wanted, MIN_POINTS), MAX_POINTS))
     h = span / (points - 1)
