@@ -34,11 +34,11 @@ from .errors import ConfigError, RecordingError, Refused, VcmdError
 from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
 from .record_path import BadName, check_name
-from .scan_check import check_current, check_position, check_scan
+from .scan_check import check_current, check_position, check_scan, current_bound
 from .schema import LineMap, build
 from .stability import unstable_reason
 from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
-from .trajectory import AxisTrajectory, parse_scan
+from .trajectory import AxisTrajectory, bounds_of, parse_scan
 
 _W = len(AXIS_COLUMNS)
 #: a reference slower than this counts as at rest
@@ -364,10 +364,27 @@ class Commands:
                     if not low <= p <= high:
                         raise RequestError("refused", f"limits: axis {a}'s {what} {p * 1e3:.4g} mm is outside "
                                                       f"the new position limits")
+                self._motion_fits(a, lim)
             for a, lim in new.items():
                 self.ctl.set_limits(a, lim)
             return pr.ok(req, limits={a: to_plain(lim) for a, lim in new.items()})
         return Deferred(apply)
+
+    def _motion_fits(self, a: str, lim: LimitsConfig) -> None:
+        """Loop thread: refuse limits the motion in progress breaks (its shape's bounds, O(1)): a
+        clamp below what the scan needs would not protect anything, only stop it by a fault."""
+        ax = self.ctl.by_name[a]
+        if not ax.enabled or ax.trajectory is None or self.d.activity[a] in ("hold", "disabled"):
+            return
+        b = bounds_of(ax.trajectory.shape)
+        if b is None:
+            return
+        low, high = lim.position_m
+        need = current_bound(ax, b)
+        if b.low < low or b.high > high or need > lim.current_a:
+            raise RequestError("refused", f"limits: axis {a}'s {self.d.activity[a]} in progress reaches "
+                                          f"[{b.low * 1e3:.4g}, {b.high * 1e3:.4g}] mm and needs {need:.3g} A; "
+                                          "the new limits would stop it by a fault (stop it first)")
 
     # -- recordings ----------------------------------------------------------------------------
     def _record_error(self, err: BaseException) -> RequestError:

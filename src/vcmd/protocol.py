@@ -65,6 +65,19 @@ def _no_constants(name: str) -> Any:
     raise RequestError("bad_request", f"{name} is not a number JSON allows")
 
 
+#: the most digits an integer in a request may have: every number vcmd takes is a float at heart
+#: (a gain, a count, a decimation), and a longer one cannot become a float (10**400 overflowed
+#: inside the gain check, answered as an internal error)
+MAX_INT_DIGITS = 18
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise RequestError("bad_request", f"integer of {len(text.lstrip('-'))} digits: at most "
+                                          f"{MAX_INT_DIGITS} (write large values as floats, e.g. 1e9)")
+    return int(text)
+
+
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict:
     """``object_pairs_hook`` for every object, at any depth: a key given twice is refused.
 
@@ -93,7 +106,8 @@ def decode(line: bytes) -> dict:
         # line from holding the GIL (and so the loop) for milliseconds
         raise RequestError("bad_request", f"more than {MAX_BRACKETS} brackets: not a request")
     try:
-        req = json.loads(text, parse_constant=_no_constants, object_pairs_hook=_no_duplicates)
+        req = json.loads(text, parse_constant=_no_constants, object_pairs_hook=_no_duplicates,
+                         parse_int=_bounded_int)
     except RequestError:
         raise
     except (ValueError, RecursionError) as err:
