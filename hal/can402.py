@@ -66,7 +66,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Literal, Mapping, Sequence
+from typing import TYPE_CHECKING, Literal, Mapping, Sequence
 
 import can
 import canopen
@@ -78,7 +78,11 @@ from vcmd.schema import bounds
 from . import can402_states as sm
 from .amplifier import LinearAmplifier
 from .base import Driver, SenseSpec
-from .can402_drive import CAN_ERR_BUSOFF, DriveRack, EmulationOptions
+from .can402_states import CAN_ERR_BUSOFF, EMCY_OVERCURRENT
+from .plant_config import AmplifierOptions, HeatingOptions, PlantParams, SimChannelOptions, plant_params
+
+if TYPE_CHECKING:
+    from .can402_drive import DriveRack
 
 _INT = {"int16": ("h", 16, 2 ** 15 - 1), "int32": ("i", 32, 2 ** 31 - 1)}
 _STATE_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
@@ -110,6 +114,53 @@ class VoltageObject:
 
 def _target_default() -> CurrentObject:
     return CurrentObject(index=0x2102, type="int32", scale_a_per_count=1e-6)
+
+
+# -- emulate: true: the drives the driver starts on its own bus (options only; see open()) ----
+@dataclass(frozen=True)
+class ConverterOptions:
+    """The drive's converter imperfections (ranges and resolution are in its EDS)."""
+
+    voltage_noise_v: float = bounds(ge=0, le=10, default=0.0006, doc="1-sigma, about 1 LSB")
+    current_noise_a: float = bounds(ge=0, le=10, default=0.000076)
+    voltage_offset_v: float = bounds(ge=-10, le=10, default=0.0)
+    current_offset_a: float = bounds(ge=-10, le=10, default=0.0)
+
+
+@dataclass(frozen=True)
+class DriveFaultOptions:
+    """A fault the emulated drive of ``channel`` injects into itself at a given SYNC.
+
+    ``at_s`` counts SYNCs received while OPERATIONAL, i.e. the host's ticks from the first
+    ``read()`` (tick ``at_s * rate_hz``), so in virtual time the tick is exact.
+    """
+
+    kind: Literal["emcy", "drive_fault", "silent", "bus_off", "error_frame"]
+    channel: str
+    at_s: float = bounds(ge=0, le=1e6, doc="when, from the host's first read()")
+    code: int = bounds(ge=0, le=0xFFFF, default=EMCY_OVERCURRENT, doc="emcy / drive_fault: the error code")
+
+
+@dataclass(frozen=True)
+class EmulationOptions:
+    """The true plant behind each emulated drive, in :mod:`vcmd.hal.sim`'s terms.
+
+    Kept here, with the driver's other options, so that ``emulation:`` is checked when the
+    config loads while the emulator (:mod:`vcmd.hal.emulators.can402_drive`, which reads
+    these) is imported only by :meth:`Can402Driver.open` when ``emulate`` is true.
+    """
+
+    stage: Literal["biflex-xy", "dpf"] | None = "biflex-xy"
+    seed: int = bounds(ge=0, le=2**63 - 1, default=1, doc="noise seed; drive k uses seed + node id")
+    amplifier: AmplifierOptions = field(default_factory=AmplifierOptions)
+    converters: ConverterOptions = field(default_factory=ConverterOptions)
+    heating: HeatingOptions = field(default_factory=HeatingOptions)
+    channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
+    faults: tuple[DriveFaultOptions, ...] = ()
+
+    def plant_params(self, channel: str) -> PlantParams:
+        return plant_params(self.stage, self.amplifier, self.heating, self.channels, channel)
+
 
 
 #: how long the first cycle after open() waits for the drives' TPDOs
@@ -222,6 +273,9 @@ class Can402Driver(Driver):
             raise LinkLost(f"cannot open CAN bus {o.interface}:{o.channel}: {err}") from err
         try:
             if o.emulate:
+                # imported here, not at the top: the driver of real drives loads no emulator
+                from .can402_drive import DriveRack
+
                 self.rack = DriveRack.build({n.channel: n.node_id for n in self._nodes}, o.emulation, self.dt,
                                             interface=o.interface, channel=o.channel, bitrate=o.bitrate)
                 self.rack.start()

@@ -55,21 +55,23 @@ import math
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import can
 import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
-from vcmd.schema import bounds
-
 from . import can402_states as sm
+# the drives' options are the host driver's (its emulation: section) and the wire's constants
+# are can402_states', which both ends share: the emulator depends on the driver, never the
+# other way round (docs/architecture.md)
+from .can402 import ConverterOptions, DriveFaultOptions, EmulationOptions  # noqa: F401
+from .can402_states import (CAN_ERR_BUSOFF, CAN_ERR_PROT, EMCY_COMMUNICATION, EMCY_HEARTBEAT,  # noqa: F401
+                            EMCY_OVERCURRENT, EMCY_PDO_LENGTH, EMCY_RESET)
 from .emulator_process import add_scheduling_arguments, event_emitter, run_like_firmware
 from .plant import AxisPlant, PlantParams
-from .sim import AmplifierOptions, HeatingOptions, SimChannelOptions, SimDriver
 
 EDS_PATH = Path(__file__).with_name("can402_drive.eds")
 #: the drive's converters (see the EDS): 16-bit codes over +-full scale
@@ -79,65 +81,10 @@ CODES = 32768
 #: the manufacturer mode 'cyclic synchronous current' (0x6060)
 MODE_CYCLIC_CURRENT = -1
 
-# SocketCAN error classes, carried in the arbitration id of an error frame
-CAN_ERR_PROT = 0x08
-CAN_ERR_BUSOFF = 0x40
-
-# EMCY codes (CiA 301 / 402)
-EMCY_RESET = 0x0000
-EMCY_OVERCURRENT = 0x2310
-EMCY_COMMUNICATION = 0x8100
-EMCY_HEARTBEAT = 0x8130
-EMCY_PDO_LENGTH = 0x8210
-
 _NMT_CODE = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
 _STRUCT = {canopen.objectdictionary.UNSIGNED8: "B", canopen.objectdictionary.UNSIGNED16: "H",
            canopen.objectdictionary.UNSIGNED32: "I", canopen.objectdictionary.INTEGER8: "b",
            canopen.objectdictionary.INTEGER16: "h", canopen.objectdictionary.INTEGER32: "i"}
-
-
-@dataclass(frozen=True)
-class ConverterOptions:
-    """The drive's converter imperfections (ranges and resolution are in its EDS)."""
-
-    voltage_noise_v: float = bounds(ge=0, le=10, default=0.0006, doc="1-sigma, about 1 LSB")
-    current_noise_a: float = bounds(ge=0, le=10, default=0.000076)
-    voltage_offset_v: float = bounds(ge=-10, le=10, default=0.0)
-    current_offset_a: float = bounds(ge=-10, le=10, default=0.0)
-
-
-@dataclass(frozen=True)
-class DriveFaultOptions:
-    """A fault the emulated drive of ``channel`` injects into itself at a given SYNC.
-
-    ``at_s`` counts SYNCs received while OPERATIONAL, i.e. the host's ticks from the first
-    ``read()`` (tick ``at_s * rate_hz``), so in virtual time the tick is exact.
-    """
-
-    kind: Literal["emcy", "drive_fault", "silent", "bus_off", "error_frame"]
-    channel: str
-    at_s: float = bounds(ge=0, le=1e6, doc="when, from the host's first read()")
-    code: int = bounds(ge=0, le=0xFFFF, default=EMCY_OVERCURRENT, doc="emcy / drive_fault: the error code")
-
-
-@dataclass(frozen=True)
-class EmulationOptions:
-    """The true plant behind each emulated drive, in :mod:`vcmd.hal.sim`'s terms."""
-
-    stage: Literal["biflex-xy", "dpf"] | None = "biflex-xy"
-    seed: int = bounds(ge=0, le=2**63 - 1, default=1, doc="noise seed; drive k uses seed + node id")
-    amplifier: AmplifierOptions = field(default_factory=AmplifierOptions)
-    converters: ConverterOptions = field(default_factory=ConverterOptions)
-    heating: HeatingOptions = field(default_factory=HeatingOptions)
-    channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
-    faults: tuple[DriveFaultOptions, ...] = ()
-
-    def sim_options(self) -> SimDriver.Options:
-        return SimDriver.Options(stage=self.stage, amplifier=self.amplifier, heating=self.heating,
-                                 channels=dict(self.channels))
-
-    def plant_params(self, channel: str) -> PlantParams:
-        return SimDriver.plant_params(self.sim_options(), channel)
 
 
 class EmulatedDrive:

@@ -16,6 +16,18 @@ DESIGN.md's safety model forbids.
 
 from __future__ import annotations
 
+# -- what both ends put on the wire besides the state machine ------------------------------------
+# SocketCAN error classes, carried in the arbitration id of an error frame
+CAN_ERR_PROT = 0x08
+CAN_ERR_BUSOFF = 0x40
+
+# EMCY codes (CiA 301 / 402)
+EMCY_RESET = 0x0000
+EMCY_OVERCURRENT = 0x2310
+EMCY_COMMUNICATION = 0x8100
+EMCY_HEARTBEAT = 0x8130
+EMCY_PDO_LENGTH = 0x8210
+
 NOT_READY = "NOT READY TO SWITCH ON"
 SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
 READY = "READY TO SWITCH ON"

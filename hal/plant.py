@@ -24,28 +24,13 @@ than ``REDISCRETISE`` of its cold value.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
 
+from .plant_config import PlantParams   # the parameters as a config gives them
+
 REDISCRETISE = 1e-5
-
-
-@dataclass(frozen=True)
-class PlantParams:
-    resistance_ohm: float
-    inductance_h: float
-    force_constant_n_per_a: float
-    stiffness_n_per_m: float
-    damping_n_s_per_m: float
-    mass_kg: float
-    amplifier_bandwidth_hz: float = 2000.0
-    supply_v: float = 24.0
-    #: heating: R = R0 (1 + tc * T), T' = (P Rth - T) / tau, P = i^2 R
-    temperature_coefficient_per_k: float = 0.0039
-    thermal_resistance_k_per_w: float = 0.0
-    thermal_time_constant_s: float = 60.0
 
 
 def _discretise(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -48,29 +48,14 @@ from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
-from vcmd.config import CoilConfig, StageConfig
 from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from .base import Driver, SenseSpec
-from .plant import AxisPlant, PlantParams
-
-_DPF_COIL = CoilConfig(resistance_ohm=9.1, inductance_h=0.0042, force_constant_n_per_a=8.81)
-#: Paper Table 1: k = 0.63 N/mm, c = 0.0345 N s/mm, m = 11.7 g.
-_DPF_STAGE = StageConfig(stiffness_n_per_m=630.0, damping_n_s_per_m=34.5, mass_kg=0.0117)
-#: Paper section 4: m = 6.335 kg, K = 3.688 N/mm, zeta = 0.0128 -> c = 2 zeta sqrt(k m).
-_BIFLEX_STAGE = StageConfig(stiffness_n_per_m=3688.0, damping_n_s_per_m=3.91, mass_kg=6.335)
-
-PRESETS: dict[str, dict[str, tuple[CoilConfig, StageConfig]]] = {
-    "biflex-xy": {"x": (_DPF_COIL, _BIFLEX_STAGE), "y": (_DPF_COIL, _BIFLEX_STAGE)},
-    "dpf": {"x": (_DPF_COIL, _DPF_STAGE)},
-}
-
-
-@dataclass(frozen=True)
-class AmplifierOptions:
-    bandwidth_hz: float = bounds(gt=0, le=1e6, default=2000.0, doc="current-loop bandwidth")
-    supply_v: float = bounds(gt=0, le=1000, default=24.0, doc="output clips at +-supply")
+from .plant import AxisPlant
+# the true plant's description, shared with the emulated CAN drives (hal/plant_config.py)
+from .plant_config import (PRESETS, AmplifierOptions, CoilOverride, HeatingOptions, PlantParams,  # noqa: F401
+                           SimChannelOptions, StageOverride, _apply, plant_params)
 
 
 @dataclass(frozen=True)
@@ -85,50 +70,9 @@ class AdcOptions:
 
 
 @dataclass(frozen=True)
-class HeatingOptions:
-    thermal_resistance_k_per_w: float = bounds(ge=0, le=1e4, default=0.0, doc="0 = no heating")
-    thermal_time_constant_s: float = bounds(gt=0, le=1e6, default=60.0)
-    temperature_coefficient_per_k: float = bounds(ge=0, le=0.1, default=0.0039, doc="copper: 0.39 %/K")
-
-
-@dataclass(frozen=True)
 class VibrationOptions:
     force_rms_n: float = bounds(ge=0, le=1e3, default=0.0, doc="ground-vibration force on each axis")
     bandwidth_hz: float = bounds(gt=0, le=1e5, default=20.0)
-
-
-@dataclass(frozen=True)
-class CoilOverride:
-    resistance_ohm: float | None = bounds(gt=0, le=1e4, default=None)
-    inductance_h: float | None = bounds(gt=0, le=10, default=None)
-    force_constant_n_per_a: float | None = bounds(gt=0, le=1e4, default=None)
-
-
-@dataclass(frozen=True)
-class StageOverride:
-    stiffness_n_per_m: float | None = bounds(gt=0, le=1e9, default=None)
-    damping_n_s_per_m: float | None = bounds(ge=0, le=1e7, default=None)
-    mass_kg: float | None = bounds(gt=0, le=1e4, default=None)
-
-
-@dataclass(frozen=True)
-class SimChannelOptions:
-    """The *true* plant of one channel: overrides of the preset, or all of it without one."""
-
-    coil: CoilOverride = field(default_factory=CoilOverride)
-    stage: StageOverride = field(default_factory=StageOverride)
-
-
-def _apply(base, override):
-    if base is None:
-        values = {k: v for k, v in vars(override).items()}
-        missing = [k for k, v in values.items() if v is None]
-        if missing:
-            raise ConfigError(f"missing {', '.join(missing)} (no 'stage' preset to take them from)")
-        return values
-    out = {k: v for k, v in vars(base).items()}
-    out.update({k: v for k, v in vars(override).items() if v is not None})
-    return out
 
 
 FAULT_KINDS = ("stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
@@ -210,15 +154,7 @@ class SimDriver(Driver):
     @classmethod
     def plant_params(cls, options: "SimDriver.Options", channel: str) -> PlantParams:
         """The true plant of ``channel`` (also used by the board and drive emulators)."""
-        coil, stage = PRESETS.get(options.stage, {}).get(channel, (None, None)) if options.stage else (None, None)
-        over = options.channels.get(channel, SimChannelOptions())
-        values = {**_apply(coil, over.coil), **_apply(stage, over.stage)}
-        return PlantParams(**values,
-                           amplifier_bandwidth_hz=options.amplifier.bandwidth_hz,
-                           supply_v=options.amplifier.supply_v,
-                           temperature_coefficient_per_k=options.heating.temperature_coefficient_per_k,
-                           thermal_resistance_k_per_w=options.heating.thermal_resistance_k_per_w,
-                           thermal_time_constant_s=options.heating.thermal_time_constant_s)
+        return plant_params(options.stage, options.amplifier, options.heating, options.channels, channel)
 
     def __init__(self, options: "SimDriver.Options", channels: Sequence[str], *, dt: float):
         super().__init__(options, channels, dt=dt)
