@@ -1,7 +1,7 @@
 # The paper's biflex XY stage (section 4) behind an ADC/DAC board on a serial link, here emulated.
 # The emulator runs on a pty, with the same simulated plant as config/sim-xy.yaml behind its converters:
 #
-#   python -m vcmd.hal.serial_board --cpu 1 &  # makes /tmp/vcmd-board0 (the url below), on CPU 1
+#   python -m vcmd.hal.emulators.serial_board --cpu 1 &  # makes /tmp/vcmd-board0 (the url below), on CPU 1
 #   vcmd run config/serial-emulated.yaml --scan circle:diameter=2mm,frequency=0.15Hz --duration 10 --json
 #
 # This runs in real time: the board's sample clock paces the loop (one frame per period).

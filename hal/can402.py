@@ -4,7 +4,7 @@ One device is one bus; each vcmd channel is one drive (a node id). The drive
 takes a current target and reports the coil's actual current and its own
 output voltage - the two signals the estimator needs - which drives keep in
 manufacturer-specific objects, so the objects and their scaling are options
-(the defaults fit the emulated drive's EDS, ``can402_drive.eds``).
+(the defaults fit the emulated drive's EDS, ``emulators/can402_drive.eds``).
 
 Start-up (:meth:`Can402Driver.open`), with canopen's SDO client and NMT master:
 
@@ -52,7 +52,7 @@ a send that failed (also write())  LinkLost         that cycle or the next read(
 
 Time: ``simulated`` is False because the class cannot know whether a given
 bus has hardware on it. With ``emulate: true`` the driver starts emulated
-drives (:mod:`vcmd.hal.can402_drive`) on the same bus; they advance their
+drives (:mod:`vcmd.hal.emulators.can402_drive`) on the same bus; they advance their
 plant one period per SYNC, so on the ``virtual`` bus host and drives run in
 lockstep and the config says ``loop.clock: virtual`` (see
 ``config/can-emulated.yaml``): repeatable and faster than real time, while
@@ -82,7 +82,7 @@ from .can402_states import CAN_ERR_BUSOFF, EMCY_OVERCURRENT
 from .plant_config import AmplifierOptions, HeatingOptions, PlantParams, SimChannelOptions, plant_params
 
 if TYPE_CHECKING:
-    from .can402_drive import DriveRack
+    from .emulators.can402_drive import DriveRack
 
 _INT = {"int16": ("h", 16, 2 ** 15 - 1), "int32": ("i", 32, 2 ** 31 - 1)}
 _STATE_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
@@ -274,7 +274,7 @@ class Can402Driver(Driver):
         try:
             if o.emulate:
                 # imported here, not at the top: the driver of real drives loads no emulator
-                from .can402_drive import DriveRack
+                from .emulators.can402_drive import DriveRack
 
                 self.rack = DriveRack.build({n.channel: n.node_id for n in self._nodes}, o.emulation, self.dt,
                                             interface=o.interface, channel=o.channel, bitrate=o.bitrate)

@@ -2,7 +2,7 @@
 
 The host (:mod:`vcmd.hal.can402`) reads the state from the statusword and
 picks the one controlword that moves the drive one transition toward what
-it wants; the emulated drive (:mod:`vcmd.hal.can402_drive`) applies a
+it wants; the emulated drive (:mod:`vcmd.hal.emulators.can402_drive`) applies a
 controlword to its state. Both use the tables of CiA 402 (figure "state
 machine", transitions 0-16), here and nowhere else, so the two ends cannot
 disagree about what a bit means.

@@ -56,7 +56,7 @@ _PORT_ERRORS = (OSError,)
 #: a handshake request with no valid answer after this long is sent again
 RESEND_S = 0.1
 
-#: where ``python -m vcmd.hal.serial_board`` puts its pty by default (its ``DEFAULT_LINK``)
+#: where ``python -m vcmd.hal.emulators.serial_board`` puts its pty by default (its ``DEFAULT_LINK``)
 EMULATOR_LINK = "/tmp/vcmd-board0"
 
 
@@ -74,7 +74,7 @@ def emulator_hint(url: str) -> str:
         return ""
     link = "" if url == EMULATOR_LINK else f" --link {url}"
     return (f"; is the board emulator running? start it with "
-            f"`python -m vcmd.hal.serial_board{link} --cpu 1 &`")
+            f"`python -m vcmd.hal.serial_board{link} --cpu 1 &`")   # the short, old name: it forwards
 
 
 @dataclass(frozen=True)
@@ -339,7 +339,7 @@ class SerialAdcDriver(Driver):
             return b""
         raise DaqTimeout(f"no {sp.TYPE_NAMES[reply]} from {opt.url} within {opt.connect_timeout_s:g} s "
                          f"after {sp.TYPE_NAMES.get(msg_type, msg_type)}; is the board (or "
-                         "python -m vcmd.hal.serial_board) running on that port?")
+                         "python -m vcmd.hal.emulators.serial_board) running on that port?")
 
     def _command(self, msg_type: int, body: bytes) -> None:
         self._request(msg_type, body, reply=sp.REPLY)

@@ -1,7 +1,7 @@
 """The serial_adc wire protocol: COBS framing, CRC-16, message layouts. Pure code, no I/O.
 
 Both ends use this module - the driver (:mod:`vcmd.hal.serial_adc`) and the
-board emulator (:mod:`vcmd.hal.serial_board`) - so the two cannot drift
+board emulator (:mod:`vcmd.hal.emulators.serial_board`) - so the two cannot drift
 apart; ``docs/serial-protocol.md`` is the same contract in words, for a
 firmware author.
 

@@ -92,7 +92,7 @@ class Rig:
 
 
 class DriveRackProcess(EventProcess):
-    """The emulated drives of ``config``'s can402 device as ``python -m vcmd.hal.can402_drive``."""
+    """The emulated drives of ``config``'s can402 device as ``python -m vcmd.hal.emulators.can402_drive``."""
 
     def __init__(self, config: Path):
-        super().__init__(["-m", "vcmd.hal.can402_drive", "--config", str(config)])
+        super().__init__(["-m", "vcmd.hal.emulators.can402_drive", "--config", str(config)])

@@ -25,11 +25,11 @@ RUN = [sys.executable, "-m", "vcmd.cli.main", "run"]
 
 
 class Emulator(EventProcess):
-    """The board emulator (``python -m vcmd.hal.serial_board``) on ``link``."""
+    """The board emulator (``python -m vcmd.hal.emulators.serial_board``) on ``link``."""
 
     def __init__(self, link: Path, *args: str):
         self.link = link
-        super().__init__(["-m", "vcmd.hal.serial_board", "--link", str(link), *EMULATOR_CPU, *args])
+        super().__init__(["-m", "vcmd.hal.emulators.serial_board", "--link", str(link), *EMULATOR_CPU, *args])
 
 
 def board_factory(tmp_path):

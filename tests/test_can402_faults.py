@@ -250,7 +250,7 @@ def test_enable_after_fault_resets_through_switch_on_disabled():
 def test_start_up_refuses_a_drive_whose_read_back_differs(index, sub, value, what):
     """A drive on the bus (started by the test, not the driver) that does not keep a setting."""
     from vcmd.errors import DriverError
-    from vcmd.hal.can402_drive import DriveRack
+    from vcmd.hal.emulators.can402_drive import DriveRack
 
     rig = Rig(emulate=False)
     o = rig.drv.options

@@ -1,6 +1,6 @@
 """serial_adc against its board emulator over a real pty: no mock of pyserial anywhere.
 
-Each test starts ``python -m vcmd.hal.serial_board`` on a link of its own,
+Each test starts ``python -m vcmd.hal.emulators.serial_board`` on a link of its own,
 runs ``vcmd run`` as a separate process (as a user would, and so that it can
 be SIGKILLed), and reads the emulator's JSON-line events to see what reached
 the board's DACs and when. Times are CLOCK_MONOTONIC, shared by both processes.
@@ -60,7 +60,7 @@ def assert_link_fault_recorded(s: dict, rec_path, sample: int, budget: int, caus
 # -- the tests -----------------------------------------------------------------------------------
 def test_emulated_config_is_what_the_emulator_assumes_by_default():
     from vcmd.config import load
-    from vcmd.hal import serial_board
+    from vcmd.hal.emulators import serial_board
 
     cfg = load(CONFIG)
     board = cfg.devices["board"].options
@@ -82,7 +82,8 @@ def test_without_the_emulator_the_error_says_how_to_start_it(tmp_path):
 
 
 def test_the_emulator_hint_is_for_pty_paths_only(tmp_path, monkeypatch):
-    from vcmd.hal import serial_adc, serial_board
+    from vcmd.hal import serial_adc
+    from vcmd.hal.emulators import serial_board
 
     assert serial_board.DEFAULT_LINK == serial_adc.EMULATOR_LINK
     monkeypatch.setattr(serial_adc, "EMULATOR_LINK", str(tmp_path / "vcmd-board0"))
