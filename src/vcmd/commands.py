@@ -81,7 +81,7 @@ class Commands:
         # imported now, before the loop starts: a first import mid-run (scipy...) would hold the
         # GIL, and so stall the loop, for most of a second
         try:
-            from . import identify
+            from .identify import excitation as identify   # the live excitations only: no scipy
         except ImportError as err:
             identify = None
             self._identify_missing = str(err)
