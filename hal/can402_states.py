@@ -11,7 +11,7 @@ Why one transition per cycle and no shortcuts: a drive that is asked for
 "enable operation" while it is in "switch on disabled" must refuse, and a
 fault reset must land in "switch on disabled" whatever the other bits of
 the controlword say - otherwise a reset would re-energise the coil, which
-DESIGN.md's safety model forbids.
+the safety model (docs/architecture.md) forbids.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A real ``vcmd serve`` subprocess for the daemon tests, driven only through its socket and vcmctl.
 
-These are the suite's only real-time tests (DESIGN.md keeps every other test in
+These are the suite's only real-time tests (docs/architecture.md keeps every other test in
 virtual time): the daemon's job is to run in real time, so that is what they
 measure. Bounds are wide where timing is involved and say why.
 """

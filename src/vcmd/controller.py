@@ -11,7 +11,7 @@ exactly one tick per :meth:`tick` call; *when* ticks happen is the clock's
 business (:mod:`vcmd.loop`), so the same controller runs in virtual time for
 ``vcmd run`` on the simulator and in real time in the daemon.
 
-Safety (DESIGN.md): every axis starts disabled; :meth:`enable` starts the
+Safety (docs/architecture.md): every axis starts disabled; :meth:`enable` starts the
 reference at the estimate and the integrator at zero; a fault zeroes and
 disables every output in the tick it is found and stays latched until
 :meth:`clear_faults`, after which every axis is still disabled.

@@ -15,7 +15,7 @@ client can therefore never block or stall the loop: the worst a flood of
 requests does is wait its turn. Reads for ``status`` are attribute reads of
 plain floats, safe under the GIL without stopping the loop.
 
-Safety (DESIGN.md): every axis starts disabled and a restart never enables
+Safety (docs/architecture.md): every axis starts disabled and a restart never enables
 one; ``WATCHDOG=1`` is sent only from the loop thread after a good tick
 (completed, not late by more than :data:`GOOD_TICK_LATENESS_S`); on SIGTERM,
 SIGINT or SIGHUP every enabled axis is brought to rest at zero current (reference

@@ -7,7 +7,7 @@ SOCK_DGRAM ``sendto`` per message (see sd_notify(3)). A path starting with
 The watchdog is the point of the whole exercise: systemd kills and restarts
 the service when ``WATCHDOG=1`` stops arriving within ``WatchdogSec``. So
 :meth:`Notifier.watchdog` is called *only* from the control loop, after a
-good tick (DESIGN.md, "Safety model"): a stalled loop stops the pings even
+good tick (docs/architecture.md, "Safety model"): a stalled loop stops the pings even
 while every other thread of the daemon is alive. Sends never block and
 never raise - a notify socket that went away must not stop the loop.
 """

@@ -5,7 +5,7 @@
 The voltage drop is integrated with the trapezoid rule; the inductive term
 integrates exactly, so the current is never differentiated. It is exact
 only with perfect converters and a perfectly known, constant R: every error
-in either integrates into drift (DESIGN.md). It is kept as the paper's
+in either integrates into drift (docs/architecture.md). It is kept as the paper's
 method, as a baseline, and for stages without a spring.
 """
 
