@@ -16,7 +16,7 @@ from .fit import check_not_clipped, Result
 
 def from_recording(rec, axis: str | None, test: str, axis_cfg: AxisConfig, mass_kg: float | None = None) -> Result:
     """Run ``test`` on a :class:`vcmd.recording.Recording` for ``axis`` (columns found by base name)."""
-    from .recording import require_finite
+    from ..recording import require_finite
 
     if test not in TESTS:
         raise RecordingError(f"unknown test {test!r}; tests: {', '.join(TESTS)}")
