@@ -2,7 +2,7 @@
 
 The host (:mod:`vcmd.hal.can402`) reads the state from the statusword and
 picks the one controlword that moves the drive one transition toward what
-it wants; the emulated drive (:mod:`vcmd.hal.can402_drive`) applies a
+it wants; the emulated drive (:mod:`vcmd.hal.emulators.can402_drive`) applies a
 controlword to its state. Both use the tables of CiA 402 (figure "state
 machine", transitions 0-16), here and nowhere else, so the two ends cannot
 disagree about what a bit means.
@@ -11,10 +11,22 @@ Why one transition per cycle and no shortcuts: a drive that is asked for
 "enable operation" while it is in "switch on disabled" must refuse, and a
 fault reset must land in "switch on disabled" whatever the other bits of
 the controlword say - otherwise a reset would re-energise the coil, which
-DESIGN.md's safety model forbids.
+the safety model (docs/architecture.md) forbids.
 """
 
 from __future__ import annotations
+
+# -- what both ends put on the wire besides the state machine ------------------------------------
+# SocketCAN error classes, carried in the arbitration id of an error frame
+CAN_ERR_PROT = 0x08
+CAN_ERR_BUSOFF = 0x40
+
+# EMCY codes (CiA 301 / 402)
+EMCY_RESET = 0x0000
+EMCY_OVERCURRENT = 0x2310
+EMCY_COMMUNICATION = 0x8100
+EMCY_HEARTBEAT = 0x8130
+EMCY_PDO_LENGTH = 0x8210
 
 NOT_READY = "NOT READY TO SWITCH ON"
 SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
