@@ -32,6 +32,8 @@ MALFORMED = [
      "axes.x.limits.position_m", "must be below"),
     ("following_error_m: 0.0005}", "following_error_m: 0.5}", "axes.x.limits.following_error_m",
      "can never trip"),                                # wider than the position limits: off in effect
+    ("position_m: [-0.006, 0.006], following", "position_m: [-1.0e308, 1.0e308], following",
+     "axes.x.limits.position_m", "switches the soft limits off in effect"),
     ("sense: {device: plant, channel: x}", "sense: {device: plant2, channel: x}", "axes.x.sense.device",
      "no device 'plant2'"),
     ("sense: {device: plant, channel: x}", "sense: {device: plant, channel: z}", "axes.x.sense.channel",

@@ -102,6 +102,10 @@ class PidConfig:
                                                "of the gains above, which commissioning set")
 
 
+#: the widest soft position limits a config may give [m]
+MAX_TRAVEL_M = 1.0
+
+
 @dataclass(frozen=True)
 class LimitsConfig:
     """The supervisor's bounds for one axis. Any breach latches a fault."""
@@ -114,6 +118,10 @@ class LimitsConfig:
         low, high = self.position_m
         if not low < high:
             raise ConfigError(f"lower limit {low:g} must be below upper limit {high:g}", path="position_m")
+        if not (-MAX_TRAVEL_M <= low and high <= MAX_TRAVEL_M):
+            # no flexure stage travels a metre: limits out there are soft limits switched off in effect
+            raise ConfigError(f"[{low:g}, {high:g}] m reaches past +-{MAX_TRAVEL_M:g} m, which switches the soft "
+                              "limits off in effect", path="position_m")
         if self.following_error_m >= high - low:
             # the estimate leaves the position limits before it could trip: off in effect
             raise ConfigError(f"must be below the width of position_m ({high - low:g} m), or it can never "
