@@ -93,17 +93,19 @@ def test_the_scan_runs_and_status_answers(scanning):
 
 # -- run-time limits, gains and setpoint paths (deliver 1 and 2) ---------------------------------
 
-@pytest.mark.parametrize("limits,words", [
-    ({"current_a": 1000}, "current_a 1000 A > 2 A"),
-    ({"position_m": [-1e300, 1e300]}, "outside [-0.006, 0.006] m"),
-    ({"following_error_m": 1.0}, "following_error_m"),
-    ({"following_error_m": 0.001}, "following_error_m 0.001 m > 0.0005 m"),
-    ({"current_a": 2.5, "axes": ["y"]}, "wider than the config"),
+@pytest.mark.parametrize("limits,words,code", [
+    ({"current_a": 1000}, "current_a 1000 A > 2 A", "refused"),
+    ({"position_m": [-1e300, 1e300]}, "switches the soft limits off", "invalid"),
+    ({"position_m": [-0.5, 0.5]}, "outside [-0.006, 0.006] m", "refused"),
+    ({"following_error_m": 1.0}, "following_error_m", None),
+    ({"following_error_m": 0.001}, "following_error_m 0.001 m > 0.0005 m", "refused"),
+    ({"current_a": 2.5, "axes": ["y"]}, "wider than the config", "refused"),
+    ({"current_a": 5e-324}, "would stop it by a fault", "refused"),
 ])
-def test_run_time_limits_can_only_narrow(scanning, limits, words):
-    """Case 3: limits far wider than the config were taken, and the stage moved past them."""
-    assert_refused(request(scanning, "limits", **limits), words, code="refused" if "1.0" not in str(limits)
-                   else None)
+def test_run_time_limits_can_only_narrow(scanning, limits, words, code):
+    """Case 3: limits far wider than the config were taken, and the stage moved past them; and a
+    narrowing the scan in progress cannot live with is no protection, only a fault."""
+    assert_refused(request(scanning, "limits", **limits), words, code=code)
     s = assert_unharmed(scanning)
     assert all(a["limits"]["current_a"] == 2.0 and a["limits"]["position_m"] == [-0.006, 0.006]
                for a in s["axes"].values())
