@@ -79,3 +79,28 @@ def test_a_sigkilled_virtual_time_job_keeps_its_recording(tmp_path):
     # nothing the loop had pushed is lost (the promise is "at most the last second"): every tick
     # before the progress call that printed ``reached`` is in the file
     assert t[-1] >= reached - 2e-4
+
+
+def test_stop_releases_the_ring_and_ends_the_writer_even_when_interrupted(tmp_path, monkeypatch):
+    """A KeyboardInterrupt while stop() waits for the writer's reply: the writer still ends
+    (drained, the file closed) and the shared memory is released, not left to __del__."""
+    path = tmp_path / "cut.csv"
+    telemetry = ProcessTelemetry(["x"], 10_000)
+    telemetry.record_to(str(path))
+    telemetry.start()
+    push_rows(telemetry, 300)
+    proc = telemetry._proc
+
+    def interrupted(request):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(telemetry, "_send", interrupted)
+    try:
+        telemetry.stop()
+    except KeyboardInterrupt:
+        pass
+    else:
+        raise AssertionError("the interrupt was swallowed")
+    assert telemetry._shm is None and telemetry._proc is None
+    assert proc.poll() == 0                      # it saw its pipe close, drained and exited
+    assert len(recording.read(path).data) == 300

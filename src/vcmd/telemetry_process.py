@@ -157,26 +157,39 @@ class ProcessTelemetry(Telemetry):
         self._fsync_pending = True
 
     def stop(self) -> None:
-        """Let the writer drain everything, collect its statistics, release the shared ring."""
-        if self._proc is not None:
-            try:
-                reply = self._send({"cmd": "stop"})
-                self.rows_recorded = reply["rows"]
-                self.write_error = reply.get("write_error")
-                self.fsyncs = reply.get("fsyncs", 0)
-                for axis, values in reply["stats"].items():
-                    st = AxisStats()
-                    st.__dict__.update(values)
-                    self.stats[axis] = st
-            except OSError:
-                pass
-            try:
-                self._proc.wait(timeout=5.0)
-            except Exception:  # noqa: BLE001 - a stuck writer must not keep the controller from exiting
-                self._proc.kill()
-            self._proc = None
-        self.path = None
-        self._release()
+        """Let the writer drain everything, collect its statistics, release the shared ring.
+
+        The writer is ended and the ring released whatever happens on the way (an exception
+        while waiting for the writer's reply included): a ring left behind is a leaked segment,
+        and ``SharedMemory.__del__`` prints a traceback at exit.
+        """
+        try:
+            if self._proc is not None:
+                try:
+                    reply = self._send({"cmd": "stop"})
+                    self.rows_recorded = reply["rows"]
+                    self.write_error = reply.get("write_error")
+                    self.fsyncs = reply.get("fsyncs", 0)
+                    for axis, values in reply["stats"].items():
+                        st = AxisStats()
+                        st.__dict__.update(values)
+                        self.stats[axis] = st
+                except OSError:
+                    pass
+        finally:
+            proc, self._proc = self._proc, None
+            if proc is not None:
+                try:
+                    proc.stdin.close()           # one that missed the stop drains and ends on EOF
+                except OSError:
+                    pass
+                try:
+                    proc.wait(timeout=5.0)
+                except Exception:  # noqa: BLE001 - a stuck writer must not keep the controller from exiting
+                    proc.kill()
+                proc.stdout.close()
+            self.path = None
+            self._release()
 
     def _release(self) -> None:
         if self._shm is not None:
