@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import gc
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
@@ -38,6 +40,49 @@ MAX_REST_WAIT_S = 30.0
 #: how long another Python thread may hold the GIL before the loop can take it back
 REALTIME_SWITCH_INTERVAL_S = 0.0002
 DEFAULT_SCAN = "hold"
+#: the signals that end a job (Ctrl-C; SIGTERM and SIGHUP under vcmd.cli.common.signals_interrupt)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _HeldSignals:
+    """Hold :data:`STOP_SIGNALS` while the job makes the bench safe; deliver them afterwards.
+
+    A signal that arrives in the job's ``finally`` (a ``kill`` while the recording drains, a
+    second Ctrl-C) would otherwise raise there and skip every step after it: devices left
+    open, the telemetry writer not stopped, its shared memory not released (``SharedMemory.
+    __del__`` then prints a traceback at exit). Held, it is only noted; :meth:`release` puts
+    the handlers back and raises it again, so it has its usual effect once the steps are done
+    (KeyboardInterrupt, or the default action of a signal nobody handles).
+
+    The handlers are swapped rather than the signals masked: a process-directed signal goes to
+    any thread that does not mask it (numpy's BLAS threads, for one), and Python runs the
+    handler in the main thread all the same. Off the main thread nothing is held: no handler
+    can be set there, and none runs there either.
+    """
+
+    def __init__(self) -> None:
+        self.caught: list[int] = []
+        self._previous: dict = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+                    self._previous[sig] = signal.signal(sig, self._note)
+
+    def _note(self, signum, frame) -> None:
+        self.caught.append(signum)
+
+    def release(self) -> bool:
+        """Put the handlers back and raise what was held; True if that raised KeyboardInterrupt."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+        caught, self.caught = self.caught, []
+        for sig in dict.fromkeys(caught):            # each signal once, in the order it came
+            try:
+                signal.raise_signal(sig)
+            except KeyboardInterrupt:
+                return True
+        return False
 
 
 class DevicePacedClock:
@@ -107,29 +152,12 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     dt = config.dt
     devices = build_devices(config)
     rows = int(config.telemetry.ring_s / dt)
-    # A recording is written by a process of its own, off the loop's interpreter lock, which
-    # outlives a SIGKILLed job and drains what the loop had pushed. In virtual time it is
-    # lossless (the loop waits for it); without a recording a thread keeps the statistics.
     axes = list(config.axes)
-    if not virtual:
-        telemetry = ProcessTelemetry(axes, rows)
-    elif record is not None:
-        telemetry = ProcessTelemetry(axes, rows, lossless=True)
-    else:
-        telemetry = Telemetry(axes, rows, lossless=True)
-    try:
-        controller = Controller(config, devices, telemetry)
-    except BaseException:
-        telemetry.stop()                          # a shared-memory ring is not left behind
-        raise
     paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
     clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
     sched = SchedulingReport(policy="virtual time")
-    settle = controller.settle_ticks
     scan_ticks = int(round(scan.duration_s / dt))
     rest_wait = int(round(MAX_REST_WAIT_S / dt))
-    total = settle + scan_ticks                   # grows if the stage needs time to come to rest
-    stop_at = settle + rest_wait + scan_ticks     # until enable sets it
     enabled_at = None
     notes: list[str] = []
     monitor = OverrunMonitor(dt, config.loop.max_consecutive_overruns)
@@ -139,7 +167,34 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     wall0 = time.perf_counter()
     switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
     frozen = False
+    # From the shared-memory ring on, the stop signals are held until the try below, whose
+    # finally releases the ring: one arriving in between is taken there, as an interrupt.
+    held = _HeldSignals()
     try:
+        # A recording is written by a process of its own, off the loop's interpreter lock, which
+        # outlives a SIGKILLed job and drains what the loop had pushed. In virtual time it is
+        # lossless (the loop waits for it); without a recording a thread keeps the statistics.
+        if not virtual:
+            telemetry = ProcessTelemetry(axes, rows)
+        elif record is not None:
+            telemetry = ProcessTelemetry(axes, rows, lossless=True)
+        else:
+            telemetry = Telemetry(axes, rows, lossless=True)
+        try:
+            controller = Controller(config, devices, telemetry)
+        except BaseException:
+            telemetry.stop()                      # a shared-memory ring is not left behind
+            raise
+        settle = controller.settle_ticks
+        total = settle + scan_ticks               # grows if the stage needs time to come to rest
+        stop_at = settle + rest_wait + scan_ticks  # until enable sets it
+    except BaseException:
+        if held.release():                        # a held interrupt is raised on top of the error
+            raise KeyboardInterrupt
+        raise
+    try:
+        if held.release():                        # one arrived during set-up: nothing was driven
+            raise KeyboardInterrupt
         for dev in devices.values():
             dev.open()
             opened.append(dev)
@@ -198,20 +253,26 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        # every step on its own: a failing one must not keep the next from making the bench safe
-        controller.disable()
-        for dev in opened:
-            dev.disable()                      # never raises, by contract
+        # every step on its own: a failing one must not keep the next from making the bench safe,
+        # and a signal arriving now must not cut them short (held, then delivered at the end)
+        held = _HeldSignals()
         try:
-            telemetry.stop()
-        finally:
+            controller.disable()
             for dev in opened:
-                dev.close()
-            if not virtual:
-                release_realtime(sched)
-                sys.setswitchinterval(switch_interval)
-            if frozen:
-                gc.unfreeze()
+                dev.disable()                      # never raises, by contract
+            try:
+                telemetry.stop()
+            finally:
+                for dev in opened:
+                    dev.close()
+                if not virtual:
+                    release_realtime(sched)
+                    sys.setswitchinterval(switch_interval)
+                if frozen:
+                    gc.unfreeze()
+        finally:
+            if held.release():
+                interrupted = True
     wall = time.perf_counter() - wall0
     sim_time = controller.n * dt
     summary = {
