@@ -15,20 +15,59 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vcmd import config, recording
 from vcmd.cli.common import signals_interrupt
 from vcmd.job import resolve_scan, run_job
 
-from .conftest import CONFIG, ROOT, SMALL_XY
+from .conftest import ROOT, SMALL_XY
 from .slow_sim import SignalOnDisableSim
 
 JOBS = {
     "scan": ["--scan", "circle:diameter=2mm,frequency=0.15Hz", "--json"],
     "identify": ["--identify", "step", "--axis", "x", "-o", "{out}"],
 }
+#: The rate the jobs run at here: what is checked is the signal's path, not the loop's speed.
+#: At sim-xy.yaml's 10 kHz, under two CPU hogs on the 2-CPU VM, the loop lost its rate (200
+#: ticks in a row over a period late: "loop overrun", the job ends) in 1 of 4 runs of 3 s
+#: (runs of 136, 34, 15 and 824 late ticks); at 1 kHz the longest run was 2 ticks, as a stall
+#: must then last about 0.2 s to trip it. sim-xy's gains hold at 1 kHz (tests/test_overrun.py).
+RATE_HZ = 1000
+#: from the start of ``vcmd run`` to the coil driven: python, numpy and scipy start in ~4 s on a
+#: loaded 2-CPU VM, and took up to 18 s once
+START_TIMEOUT_S = 60.0
+
+
+def sim_xy_at(tmp_path: Path, rate_hz: int) -> Path:
+    text = SMALL_XY.replace("rate_hz: 10000 ", f"rate_hz: {rate_hz} ")
+    assert text != SMALL_XY
+    path = tmp_path / "sim-xy.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def driving(rec: Path, axis: str = "x") -> bool:
+    """The recording's last complete row has ``axis`` enabled and a current commanded (after the
+    settle, which records too, disabled and at zero)."""
+    try:
+        with open(rec, "rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().split(b"\n")
+    except FileNotFoundError:
+        return False
+    if len(lines) < 3:                      # [partial or header, complete row, partial or empty]
+        return False
+    row = dict(zip(header, lines[-2].decode().split(",")))
+    try:
+        return float(row[f"{axis}.enabled"]) == 1.0 and float(row[f"{axis}.u_A"]) != 0.0
+    except (KeyError, ValueError):          # the header itself: no row yet
+        return False
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
@@ -36,12 +75,12 @@ JOBS = {
 def test_a_signal_ends_a_real_time_job_like_ctrl_c(job, sig, tmp_path):
     rec = tmp_path / "r.csv"
     extra = [a.replace("{out}", str(tmp_path / "r.yaml")) for a in JOBS[job]]
-    proc = subprocess.Popen([sys.executable, "-m", "vcmd.cli.main", "run", str(CONFIG / "sim-xy.yaml"),
+    proc = subprocess.Popen([sys.executable, "-m", "vcmd.cli.main", "run", str(sim_xy_at(tmp_path, RATE_HZ)),
                              "--realtime", "--duration", "30", "--record", str(rec), *extra],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while not (rec.exists() and rec.stat().st_size > 200_000):   # rows are being written: it drives
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not driving(rec):                                       # the coil is driven: now
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.05)
         proc.send_signal(sig)
@@ -53,11 +92,14 @@ def test_a_signal_ends_a_real_time_job_like_ctrl_c(job, sig, tmp_path):
     assert proc.returncode == 130, (proc.returncode, err)           # not -15 / -1: it went through finally
     assert "Traceback" not in err
     r = recording.read(rec)
-    assert not r.dropped_partial_line and len(r.data) > 500
+    assert not r.dropped_partial_line
+    assert np.any(r.find("u", "x") != 0.0)                           # flushed past what the test saw
     if job == "scan":
         summary = json.loads(out)
         assert summary["interrupted"] is True and summary["recorded_rows"] == summary["ticks"] == len(r.data)
+        assert summary["rate_hz"] == RATE_HZ and not summary["faults"]
     else:
+        assert "interrupted: outputs zeroed" in out and "FAULT" not in out
         assert not (tmp_path / "r.yaml").exists()                    # nothing identified from half a test
 
 
