@@ -19,7 +19,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_XY = ROOT / "config" / "sim-xy.yaml"
-START_TIMEOUT_S = 20.0
+#: python, numpy, scipy and the daemon's set-up: 7 s under two CPU hogs on the 2-CPU VM, and past
+#: 20 s while other real-time processes (SCHED_FIFO) took most of both CPUs
+START_TIMEOUT_S = 60.0
 
 
 class Conn:
@@ -101,7 +103,11 @@ class Daemon:
             [sys.executable, "-m", "vcmd.cli.main", "serve", str(config), "--socket", self.socket,
              "--recordings", str(tmp)],
             cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT)
-        self._wait_socket()
+        try:
+            self._wait_socket()
+        except BaseException:
+            self.kill()              # one that did not come up is not left running, at SCHED_FIFO
+            raise
 
     def _wait_socket(self) -> None:
         deadline = time.monotonic() + START_TIMEOUT_S
