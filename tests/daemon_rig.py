@@ -27,7 +27,9 @@ TEST_RATE_HZ = 2000
 DT = 1.0 / TEST_RATE_HZ
 SIM_XY_TEXT = SIM_XY.read_text(encoding="utf-8").replace("rate_hz: 10000 ", f"rate_hz: {TEST_RATE_HZ} ", 1)
 assert f"rate_hz: {TEST_RATE_HZ} " in SIM_XY_TEXT
-START_TIMEOUT_S = 20.0
+#: python, numpy, scipy and the daemon's set-up: 7 s under two CPU hogs on the 2-CPU VM, and past
+#: 20 s while other real-time processes (SCHED_FIFO) took most of both CPUs
+START_TIMEOUT_S = 60.0
 
 
 class Conn:
@@ -114,7 +116,11 @@ class Daemon:
             [sys.executable, "-m", "vcmd.cli.main", "serve", str(config), "--socket", self.socket,
              "--recordings", str(tmp)],
             cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=new_session)
-        self._wait_socket()
+        try:
+            self._wait_socket()
+        except BaseException:
+            self.kill()              # one that did not come up is not left running, at SCHED_FIFO
+            raise
 
     def _wait_socket(self) -> None:
         deadline = time.monotonic() + START_TIMEOUT_S

@@ -138,3 +138,28 @@ def test_a_sigkill_of_a_jobs_whole_process_group_leaves_nothing_in_dev_shm(tmp_p
             os.killpg(job.pid, signal.SIGKILL)
             job.wait(5)
     assert leftovers(before) == set()
+
+
+def test_stop_releases_the_ring_and_ends_the_writer_even_when_interrupted(tmp_path, monkeypatch):
+    """A KeyboardInterrupt while stop() waits for the writer's reply: the writer still ends
+    (drained, the file closed) and the shared memory is released, not left behind."""
+    path = tmp_path / "cut.csv"
+    telemetry = ProcessTelemetry(["x"], 10_000)
+    telemetry.record_to(str(path))
+    telemetry.start()
+    push_rows(telemetry, 300)
+    proc = telemetry._writer.proc
+
+    def interrupted(request, timeout=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(telemetry._writer, "call", interrupted)
+    try:
+        telemetry.stop()
+    except KeyboardInterrupt:
+        pass
+    else:
+        raise AssertionError("the interrupt was swallowed")
+    assert telemetry._mm is None                 # the ring released
+    assert proc.wait(5) == 0                     # it saw its pipe close, drained and exited
+    assert len(recording.read(path).data) == 300

@@ -460,30 +460,34 @@ class ProcessTelemetry(Telemetry):
 
         A writer that does not answer within ``timeout`` (a stalled disk) is left to finish on
         its own: its stdin is closed, and it drains what it has, closes the file and exits. It is
-        not killed, and the caller does not wait for it.
+        not killed, and the caller does not wait for it. The ring is released whatever happens
+        on the way (an interrupt while waiting for the reply included).
         """
         w = self._writer
-        if w is not None:
-            self._stopping = True
-            try:
-                reply = w.call({"cmd": "stop"}, timeout)
-                self.rows_recorded = reply["rows"]
-                self.write_error = reply.get("write_error")
-                self.fsyncs = reply.get("fsyncs", 0)
-                for axis, values in reply["stats"].items():
-                    st = AxisStats()
-                    st.__dict__.update(values)
-                    self.stats[axis] = st
-            except (OSError, RecordingError, KeyError, TypeError):
-                pass                              # a dead or stuck writer: nothing more to collect
-            w.close()
-            try:
-                w.proc.wait(timeout=1.0)
-            except subprocess.TimeoutExpired:
-                pass
-            self.writer_state = "stopped"
-        self.path = None
-        self._release()
+        try:
+            if w is not None:
+                self._stopping = True
+                try:
+                    reply = w.call({"cmd": "stop"}, timeout)
+                    self.rows_recorded = reply["rows"]
+                    self.write_error = reply.get("write_error")
+                    self.fsyncs = reply.get("fsyncs", 0)
+                    for axis, values in reply["stats"].items():
+                        st = AxisStats()
+                        st.__dict__.update(values)
+                        self.stats[axis] = st
+                except (OSError, RecordingError, KeyError, TypeError):
+                    pass                          # a dead or stuck writer: nothing more to collect
+        finally:
+            if w is not None:
+                w.close()
+                try:
+                    w.proc.wait(timeout=1.0)
+                except subprocess.TimeoutExpired:
+                    pass
+                self.writer_state = "stopped"
+            self.path = None
+            self._release()
 
     def _release(self) -> None:
         if self._mm is not None:
