@@ -138,7 +138,7 @@ def test_a_signal_while_the_job_makes_the_bench_safe_does_not_cut_that_short(sig
     [dev] = SignalOnDisableSim.instances
     assert dev.signalled and dev.disables_after_signal >= 1 and dev.closed and not dev.enabled
     [ring] = rings
-    assert ring._shm is None and ring._proc is None          # writer stopped, shared memory released
+    assert ring._mm is None and ring.writer_state == "stopped"   # writer stopped, shared memory released
     s = result.summary
     assert s["interrupted"] is True
     assert s["recorded_rows"] == s["ticks"] == len(recording.read(rec).data) > 0
