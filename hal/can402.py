@@ -258,6 +258,19 @@ class Can402Driver(Driver):
             raise LinkLost(f"CAN bus {self.options.channel}: not open")
         self.tick += 1
         nodes = self._nodes
+        recv = bus.recv
+        dispatch = self._dispatch
+        # What came in since the last read - the drives' heartbeats, an EMCY, a TPDO past its
+        # window - is taken before the SYNC goes out. After a pause in reading (open() to the
+        # first tick: over 1.3 s in vcmd serve on a loaded 2-CPU machine; a stalled loop) it has
+        # filled the socket's receive buffer (256 frames on udp_multicast with Linux's default
+        # 212992 bytes), and the answers to this SYNC were dropped: every TPDO after that answers
+        # "an older SYNC" (late), and the drives were reported silent though they answer each one.
+        try:
+            while (msg := recv(0.0)) is not None:
+                dispatch(msg, before_sync=True)
+        except can.CanError as err:
+            self._problem(LinkLost, f"CAN bus {self.options.channel}: receive failed: {err}")
         for node in nodes:
             node.outstanding += 1
         self._send(self._sync_msg, "SYNC")
@@ -269,8 +282,6 @@ class Can402Driver(Driver):
         # a drive already found silent (past max_missed_tpdo) is not waited for again: after the
         # fault the loop keeps its rate for the recording, rather than a timeout per tick
         pending = sum(1 for n in nodes if n.outstanding > 0 and n.missed <= n.max_missed)
-        recv = bus.recv
-        dispatch = self._dispatch
         try:
             while True:
                 msg = recv(0.0)
@@ -389,8 +400,9 @@ class Can402Driver(Driver):
                           for n in self._nodes}}
 
     # -- the cycle's helpers ---------------------------------------------------------------------
-    def _dispatch(self, msg: can.Message) -> int:
-        """Take one frame; return 1 if it completed a drive's TPDO for this SYNC."""
+    def _dispatch(self, msg: can.Message, before_sync: bool = False) -> int:
+        """Take one frame; return 1 if it completed a drive's TPDO for this SYNC (``before_sync``:
+        read before this cycle's SYNC was sent, so a TPDO in it answers an older one)."""
         if msg.is_error_frame:
             self.counters["error_frames"] += 1
             if msg.arbitration_id & CAN_ERR_BUSOFF:
@@ -405,7 +417,7 @@ class Can402Driver(Driver):
         node = hit[1]
         cob = msg.arbitration_id
         if cob == node.tpdo_cob:
-            return node.on_tpdo(self, msg.data)
+            return node.on_tpdo(self, msg.data, late=before_sync)
         if cob == 0x80 + node.node_id:
             code, register = struct.unpack_from("<HB", bytes(msg.data).ljust(3, b"\0"))
             node.on_emcy_frame(code, register)
@@ -611,7 +623,8 @@ class _Node:
         if code & 0xFF00:                          # 0x00xx is "error reset / no error"
             self.emcy_pending.append((code, register))
 
-    def on_tpdo(self, drv: Can402Driver, data: bytearray) -> int:
+    def on_tpdo(self, drv: Can402Driver, data: bytearray, late: bool = False) -> int:
+        """``late``: taken before this cycle's SYNC went out, so it answers an older one."""
         if len(data) != self.tpdo.size:
             self.bad_length += 1
             return 0
@@ -620,7 +633,7 @@ class _Node:
             self.outstanding = 0                   # an extra TPDO: nothing to match, keep the count sane
             return 0
         self.outstanding -= 1
-        if self.outstanding:
+        if self.outstanding or late:
             self.late += 1                         # it answers an older SYNC: late
             drv.counters["late_tpdo"] += 1
             return 0

@@ -8,6 +8,8 @@ so a fault is latched, zeroed and disabled exactly as ``vcmd run`` does it.
 from __future__ import annotations
 
 import gc
+import os
+import time
 import uuid
 from pathlib import Path
 
@@ -27,6 +29,8 @@ CONFIG = ROOT / "config" / "can-emulated.yaml"
 #: that a loaded CI machine stalling the loop for tens of milliseconds trips nothing by itself
 FAST = {"tpdo_timeout_s": 0.05, "heartbeat_timeout_s": 0.1, "drive_heartbeat_period_s": 0.005,
         "sync_timeout_s": 0.1, "drive_heartbeat_consumer_s": 0.15}
+#: the loop rate of udp_config()
+UDP_RATE_HZ = 50.0
 
 
 def config_text(**amps) -> str:
@@ -89,6 +93,36 @@ class Rig:
             if self.ctl.faults:
                 return k
         raise AssertionError(f"no fault within {limit} ticks")
+
+
+def udp_config(tmp_path: Path) -> Path:
+    """config/can-emulated.yaml on python-can's udp_multicast bus, so the drives can live in a
+    process of their own, at 50 Hz. A Python drive emulator in another process answered 250 Hz
+    over UDP on an idle 2-CPU machine; at 100 Hz, with two CPU hogs beside the suite, its answers
+    came 8-18 ms late for 20 SYNCs in a row although it ran at SCHED_FIFO (loopback UDP is partly
+    delivered by the kernel's softirq thread, at normal priority: the likely cause)."""
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["loop"].update(clock="real", rate_hz=UDP_RATE_HZ)
+    group = f"239.74.{os.getpid() % 250 + 1}.{int(time.time()) % 250 + 1}"   # runs at once do not meet
+    # Two CI runs latched a fault during the daemon's start-up: a driver error (watchdogs then at
+    # 0.2 s) and "no TPDO for 4 SYNCs in a row (3 arrived late)" (max_missed_tpdo then 3). The
+    # cause, found with timestamps in both processes: the drives' process, then at SCHED_OTHER,
+    # went unscheduled for up to 49 ms while the daemon started at SCHED_FIFO. can402_drive now
+    # runs at SCHED_FIFO 90 as firmware would (docs/faults.md). The margins stay wide, as a
+    # Python drive is still no drive: watchdogs at 0.5 s, an 18 ms TPDO window, and a TPDO may be
+    # held 10 cycles (0.2 s).
+    cfg["devices"]["amps"].update(interface="udp_multicast", channel=group, emulate=False,
+                                  tpdo_timeout_s=0.018, max_missed_tpdo=10,
+                                  sync_timeout_s=0.5, drive_heartbeat_consumer_s=0.5, heartbeat_timeout_s=0.5)
+    for axis in cfg["axes"].values():
+        # 50 Hz is not what the 10 kHz gains and the model check were designed for: feedforward
+        # moves the stage (the point here is what happens to a driven coil when the host dies)
+        axis["pid"].update(kp=0.0, ki=0.0, kd=0.0)
+        axis["limits"]["following_error_m"] = 0.005
+        axis["protection"] = {"unsafe_disable_model_check": True}
+    path = tmp_path / "can-udp.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
 
 
 class DriveRackProcess(EventProcess):
