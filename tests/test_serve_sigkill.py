@@ -23,6 +23,11 @@ from vcmd import recording
 from .daemon_rig import Daemon
 
 SCAN = "circle:diameter=2mm,frequency=0.15Hz"
+#: The serial case's rate. At config/serial-emulated.yaml's 2 kHz, under two CPU hogs, the pty
+#: link's silences (its kernel worker unscheduled: 10-50 ms several times a minute, once 207 ms,
+#: that config says) made the loop's frames 200 periods late in a row - 100 ms - and latched
+#: 'loop overrun' before the kill in 2 of 6 runs; at 200 Hz that takes a 1 s silence.
+SERIAL_RATE_HZ = 200.0
 
 
 def wait_until_written(path: Path, timeout: float = 5.0) -> None:
@@ -47,7 +52,7 @@ def scan_then_sigkill(daemon: Daemon, rec: Path, started) -> tuple[float, dict]:
         assert time.monotonic() < deadline, daemon.request("status")
         time.sleep(0.05)
     out = daemon.vcmctl("scan", SCAN, "--duration", "0")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 0, (out.stderr, daemon.request("status")["faults"])
     started()
     time.sleep(1.0)                                         # into the scan: currents flowing
     status = daemon.request("status")
@@ -79,7 +84,10 @@ def test_serial_board_zeroes_its_dacs_and_the_recording_survives(tmp_path):
 
     board = board_factory(tmp_path)
     emu = board()
-    config = make_config(tmp_path, emu.link, command_timeout_s=0.3)
+    # the 10 kHz PID gains are not for 200 Hz: feedforward alone moves the stage (what is checked
+    # is what the board does with a driven DAC when the host dies, at any rate)
+    config = make_config(tmp_path, emu.link, rate_hz=SERIAL_RATE_HZ, command_timeout_s=0.3,
+                         axes={"pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0}, "limits": {"following_error_m": 0.005}})
     limit = yaml.safe_load(config.read_text())["devices"]["board"]["command_timeout_s"]
     rate = yaml.safe_load(config.read_text())["loop"]["rate_hz"]
     rec = tmp_path / "scan.csv"
