@@ -57,6 +57,21 @@ def assert_link_fault_recorded(s: dict, rec_path, sample: int, budget: int, caus
     assert_outputs_zero_from(first["tick"], rec, s)
 
 
+def skip_if_the_machine_lost_the_rate(rc: int, s: dict | None) -> None:
+    """The corruption and drop runs need config/serial-emulated.yaml's 2 kHz: the accuracy they
+    ask is the one its gains were tuned for at that rate (tests/test_serial_margin.py). A machine
+    that does not hold 2 kHz over a pty trips "loop overrun" (200 frames in a row over a period
+    late), as it must - under two CPU hogs, 1 run in 24: the link silent for 274 periods (137 ms),
+    then 200 late frames while the loop caught up. Then there is nothing here to check, and the
+    test says so with the figures rather than failing: any other fault still fails it."""
+    if rc != 3 or s is None or not s["faults"] or any(f["cause"] != "loop overrun" for f in s["faults"]):
+        return
+    dev = s["devices"]["board"]
+    pytest.skip(f"this machine did not hold {s['rate_hz']:g} Hz over the pty: {s['faults'][0]['detail']}; the "
+                f"link was silent for {dev['max_silence_periods']:.0f} periods at worst; {s['overruns']} overruns, "
+                f"worst lateness {s['max_lateness_s'] * 1e3:.1f} ms")
+
+
 # -- the tests -----------------------------------------------------------------------------------
 def test_emulated_config_is_what_the_emulator_assumes_by_default():
     from vcmd.config import load
@@ -75,7 +90,8 @@ def test_emulated_config_is_what_the_emulator_assumes_by_default():
 def test_byte_corruption_is_survived_counted_and_accurate(board, tmp_path):
     emu = board("--corrupt-rate", "1e-3", "--seed", "7")
     rc, s, err = run_host(make_config(tmp_path, emu.link), "circle:diameter=2mm,frequency=0.15Hz", 4.0)
-    assert rc == 0 and s is not None, err
+    skip_if_the_machine_lost_the_rate(rc, s)
+    assert rc == 0 and s is not None, (err, s and s["faults"])
     assert s["faults"] == []
     dev = s["devices"]["board"]
     report("corruption 1e-3/byte", rate_hz=s["rate_hz"], ticks=s["ticks"], frames_good=dev["frames_good"],
@@ -94,7 +110,8 @@ def test_byte_corruption_is_survived_counted_and_accurate(board, tmp_path):
 def test_dropped_bytes_are_survived_and_counted(board, tmp_path):
     emu = board("--drop-rate", "1e-3", "--seed", "3")
     rc, s, err = run_host(make_config(tmp_path, emu.link), "circle:diameter=2mm,frequency=0.15Hz", 1.5)
-    assert rc == 0 and s is not None, err
+    skip_if_the_machine_lost_the_rate(rc, s)
+    assert rc == 0 and s is not None, (err, s and s["faults"])
     dev = s["devices"]["board"]
     report("drops 1e-3/byte", frames_bad=dev["frames_bad"], frames_lost=dev["frames_lost"])
     assert s["faults"] == [] and dev["frames_bad"] > 0
