@@ -17,20 +17,62 @@ axis is still disabled.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import asdict, dataclass
+
+
+class FaultCause(str, enum.Enum):
+    """Why an axis tripped: one name per cause, used by every module (docs/faults.md).
+
+    A ``str`` enum, so a cause is its own words in JSON, logs and comparisons (``cause ==
+    "following error"`` holds). ``code`` is the small integer the compiled kernel
+    (:mod:`vcmd.kernel`) returns for the causes it detects; 0 is "no fault".
+    """
+
+    POSITION_LIMIT = "position limit"
+    FOLLOWING_ERROR = "following error"
+    COMMAND_NAN = "command not a number"
+    READING_NAN = "reading not a number"
+    READING_RANGE = "reading out of range"
+    I2T = "coil I2t"
+    OVERSPEED = "over-speed"
+    FROZEN = "frozen reading"
+    MODEL = "model inconsistent"
+    DAQ_TIMEOUT = "daq timeout"
+    LINK_LOST = "link lost"
+    FRAME_ERROR = "frame error"
+    DRIVER_ERROR = "driver error"
+    LOOP_OVERRUN = "loop overrun"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def code(self) -> int:
+        return _CODES[self]
+
+    @classmethod
+    def from_code(cls, code: int) -> "FaultCause":
+        return _BY_CODE[code]
+
+
+_BY_CODE = {k + 1: c for k, c in enumerate(FaultCause)}
+_CODES = {c: k for k, c in _BY_CODE.items()}
 
 
 @dataclass(frozen=True)
 class Fault:
     axis: str
-    cause: str
+    cause: FaultCause | str
     detail: str
     tick: int
     t_s: float
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["cause"] = str(self.cause)          # plain words in JSON, whatever the enum
+        return d
 
     def __str__(self) -> str:
         return f"axis {self.axis}: {self.cause} at t={self.t_s:.4f} s (tick {self.tick})" + \
