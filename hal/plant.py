@@ -19,6 +19,9 @@ supply clips, the step uses the open-loop matrices with ``v`` at the rail and
 the current-loop integrator frozen (anti-windup, as real amplifiers do).
 Coil heating changes R; the matrices are recomputed when R has moved by more
 than ``REDISCRETISE`` of its cold value.
+
+The step itself is compiled (:func:`vcmd.kernel.plant.plant_step`); this module designs
+the matrices it uses.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ import math
 
 import numpy as np
 from scipy.linalg import expm
+
+from vcmd.kernel import layout as L
+from vcmd.kernel.plant import plant_step
 
 from .plant_config import PlantParams   # the parameters as a config gives them
 
@@ -66,40 +72,71 @@ def _linear_coefficients(phi, gam) -> tuple[float, ...]:
 
 
 class AxisPlant:
-    """State ``[x, x', i, z, w]`` of one axis; ``step()`` advances it by one tick."""
+    """State ``[x, x', i, z, w]`` of one axis; ``step()`` advances it by one tick.
+
+    The numbers live in a plant block of a float64 array (:mod:`vcmd.kernel.layout`, ``PL_*``):
+    its own, or the simulator's workspace after :meth:`bind`, where the compiled simulator
+    (:mod:`vcmd.kernel.plant`) steps it. ``s`` is a view onto the state.
+    """
 
     def __init__(self, params: PlantParams, dt: float):
         if params.inductance_h <= 0:
             raise ValueError("the simulated coil needs an inductance > 0")
-        self.p = params                         # the property below caches what step() needs
         self.dt = dt
+        self._pw = np.zeros(L.PLANT_BLOCK)
+        self._at = 0
         self.wc = 2.0 * math.pi * params.amplifier_bandwidth_hz
-        self.kp = params.inductance_h * self.wc
-        self.ki = params.resistance_ohm * self.wc
-        self.resistance = params.resistance_ohm
-        self.temperature_rise_k = 0.0
-        self.s = [0.0, 0.0, 0.0, 0.0, 0.0]
-        self.v = 0.0
-        self._disc_r = math.nan
+        self._pw[L.PL_DT] = dt
+        self._pw[L.PL_REDISC_TOL] = REDISCRETISE
+        self.p = params                         # the setter stores what step() needs of them
+        self._pw[L.PL_KP] = self.kp = params.inductance_h * self.wc
+        self._pw[L.PL_KI] = self.ki = params.resistance_ohm * self.wc
+        self._pw[L.PL_RES] = params.resistance_ohm
+        self._pw[L.PL_DISC_R] = math.nan
         self._rediscretise()
+
+    def bind(self, workspace: np.ndarray, at: int) -> None:
+        """Move the plant's numbers into ``workspace[at:at + PLANT_BLOCK]`` and live there."""
+        workspace[at:at + L.PLANT_BLOCK] = self._pw[self._at:self._at + L.PLANT_BLOCK]
+        self._pw, self._at = workspace, at
+
+    @property
+    def s(self) -> np.ndarray:
+        """The state ``[x, x', i, z, w]``, a view (``s[0] = x`` writes the plant)."""
+        return self._pw[self._at + L.PL_X:self._at + L.PL_W + 1]
+
+    @s.setter
+    def s(self, value) -> None:
+        self.s[:] = value
+
+    def _get(self, k: int) -> float:
+        return float(self._pw[self._at + k])
+
+    def _set(self, k: int, value: float) -> None:
+        self._pw[self._at + k] = value
+
+    v = property(lambda self: self._get(L.PL_V), lambda self, x: self._set(L.PL_V, x),
+                 doc="the coil voltage, clipped at the supply")
+    resistance = property(lambda self: self._get(L.PL_RES), lambda self, x: self._set(L.PL_RES, x))
+    temperature_rise_k = property(lambda self: self._get(L.PL_TEMP), lambda self, x: self._set(L.PL_TEMP, x))
 
     # -- model -------------------------------------------------------------------------------
     def matrices(self, resistance: float, clipped: bool) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time ``A, B`` for inputs ``[i_cmd, f]`` (+ ``v`` when clipped)."""
         p = self.p
-        m, k, c, a, L = p.mass_kg, p.stiffness_n_per_m, p.damping_n_s_per_m, p.force_constant_n_per_a, p.inductance_h
+        m, k, c, a, L_ = p.mass_kg, p.stiffness_n_per_m, p.damping_n_s_per_m, p.force_constant_n_per_a, p.inductance_h
         A = np.zeros((5, 5))
         B = np.zeros((5, 3 if clipped else 2))
         A[0, 1] = 1.0
         A[1, 0], A[1, 1], A[1, 2] = -k / m, -c / m, a / m
         B[1, 1] = 1.0 / m
-        A[2, 1], A[2, 2] = -a / L, -resistance / L
+        A[2, 1], A[2, 2] = -a / L_, -resistance / L_
         if clipped:
-            B[2, 2] = 1.0 / L                      # v at the rail is an input; z frozen
+            B[2, 2] = 1.0 / L_                     # v at the rail is an input; z frozen
         else:
-            A[2, 2] -= self.kp / L                 # v = Kp (w - i) + Ki z
-            A[2, 3] = self.ki / L
-            A[2, 4] = self.kp / L
+            A[2, 2] -= self.kp / L_                # v = Kp (w - i) + Ki z
+            A[2, 3] = self.ki / L_
+            A[2, 4] = self.kp / L_
             A[3, 2], A[3, 4] = -1.0, 1.0           # z' = w - i
         A[4, 4] = -self.wc                         # w' = wc (i_cmd - w)
         B[4, 0] = self.wc
@@ -111,68 +148,43 @@ class AxisPlant:
 
     @p.setter
     def p(self, params: PlantParams) -> None:
-        """Replace the parameters (a fault may collapse the supply) and what step() caches of them."""
+        """Replace the parameters (a fault may collapse the supply) and what step() reads of them."""
         self._p = params
-        self._supply = params.supply_v
-        self._heats = params.thermal_resistance_k_per_w > 0.0
+        pw, at = self._pw, self._at
+        pw[at + L.PL_SUPPLY] = params.supply_v
+        heats = params.thermal_resistance_k_per_w > 0.0
+        pw[at + L.PL_HEATS] = 1.0 if heats else 0.0
+        pw[at + L.PL_R_COLD] = params.resistance_ohm
+        pw[at + L.PL_R_TH] = params.thermal_resistance_k_per_w
+        pw[at + L.PL_TAU_TH] = params.thermal_time_constant_s if heats else 1.0
+        pw[at + L.PL_TEMPCO] = params.temperature_coefficient_per_k
 
     def _rediscretise(self) -> None:
         r = self.resistance
         phi, gam = _discretise(*self.matrices(r, False), self.dt)
-        self._coef = _linear_coefficients(_as_floats(phi), _as_floats(gam))
+        at = self._at
+        self._pw[at + L.PL_COEF:at + L.PL_COEF + 30] = _linear_coefficients(_as_floats(phi), _as_floats(gam))
         phi_c, gam_c = _discretise(*self.matrices(r, True), self.dt)
-        self._clip = (_as_floats(phi_c), _as_floats(gam_c))
-        self._disc_r = r
+        self._pw[at + L.PL_CLIP:at + L.PL_CLIP + 25] = phi_c.ravel()
+        self._pw[at + L.PL_CLIP + 25:at + L.PL_CLIP + 40] = gam_c.ravel()
+        self._pw[at + L.PL_DISC_R] = r
+        self._pw[at + L.PL_REDISC] = 0.0
+
+    def rediscretise_if_needed(self) -> None:
+        """The compiled step flags a resistance that has moved; the matrices are made here."""
+        if self._pw[self._at + L.PL_REDISC] != 0.0:
+            self._rediscretise()
 
     # -- stepping ----------------------------------------------------------------------------
     def step(self, i_cmd: float, force_n: float) -> None:
         """Advance one tick with ``i_cmd`` and the external ``force_n`` held: ``s = Phi s + Gamma u``."""
-        s = self.s
-        x, xd, i, z, w = s
-        kp, ki = self.kp, self.ki
-        v = kp * (w - i) + ki * z
-        vs = self._supply
-        if -vs <= v <= vs:
-            # the 5x5 product unrolled into locals (the per-tick cost of the simulator). Row 4 is
-            # the DAC filter alone, w(n) = Phi44 w + Gamma40 i_cmd: the other five entries of that
-            # row are exact zeros (checked in _linear_coefficients), so they are left out
-            (p00, p01, p02, p03, p04, g00, g01,
-             p10, p11, p12, p13, p14, g10, g11,
-             p20, p21, p22, p23, p24, g20, g21,
-             p30, p31, p32, p33, p34, g30, g31,
-             p44, g40) = self._coef
-            s[0] = p00 * x + p01 * xd + p02 * i + p03 * z + p04 * w + g00 * i_cmd + g01 * force_n
-            s[1] = p10 * x + p11 * xd + p12 * i + p13 * z + p14 * w + g10 * i_cmd + g11 * force_n
-            s[2] = i_new = p20 * x + p21 * xd + p22 * i + p23 * z + p24 * w + g20 * i_cmd + g21 * force_n
-            s[3] = z = p30 * x + p31 * xd + p32 * i + p33 * z + p34 * w + g30 * i_cmd + g31 * force_n
-            s[4] = w = p44 * w + g40 * i_cmd
-        else:
-            # the supply clips: v at the rail is the input, the current-loop integrator holds
-            rail = vs if v > 0 else -vs
-            phi, gam = self._clip
-            for row in range(5):
-                pr, gr = phi[row], gam[row]
-                s[row] = (pr[0] * x + pr[1] * xd + pr[2] * i + pr[3] * z + pr[4] * w
-                          + gr[0] * i_cmd + gr[1] * force_n + gr[2] * rail)
-            i_new, z, w = s[2], s[3], s[4]
-        if self._heats:
-            self._heat(0.5 * (i * i + i_new * i_new))
-        v = kp * (w - i_new) + ki * z
-        self.v = vs if v > vs else (-vs if v < -vs else v)
-
-    def _heat(self, i_sq: float) -> None:
-        p = self.p
-        power = i_sq * self.resistance
-        self.temperature_rise_k += (power * p.thermal_resistance_k_per_w - self.temperature_rise_k) \
-            * (self.dt / p.thermal_time_constant_s)
-        self.resistance = p.resistance_ohm * (1.0 + p.temperature_coefficient_per_k * self.temperature_rise_k)
-        if abs(self.resistance - self._disc_r) > REDISCRETISE * p.resistance_ohm:
-            self._rediscretise()
+        plant_step(self._pw, self._at, i_cmd, force_n)
+        self.rediscretise_if_needed()
 
     @property
     def position_m(self) -> float:
-        return self.s[0]
+        return self._get(L.PL_X)
 
     @property
     def current_a(self) -> float:
-        return self.s[2]
+        return self._get(L.PL_I)

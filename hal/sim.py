@@ -51,6 +51,9 @@ import numpy as np
 from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
+from vcmd.kernel import layout as L
+from vcmd.kernel.plant import noise_room, sim_read, sim_sample, sim_step
+
 from .base import Driver, SenseSpec
 from .plant import AxisPlant
 # the true plant's description, shared with the emulated CAN drives (hal/plant_config.py)
@@ -74,6 +77,9 @@ class VibrationOptions:
     force_rms_n: float = bounds(ge=0, le=1e3, default=0.0, doc="ground-vibration force on each axis")
     bandwidth_hz: float = bounds(gt=0, le=1e5, default=20.0)
 
+
+#: noise blocks the simulator keeps drawn ahead (one is the block being drawn from)
+NOISE_BLOCKS = 16
 
 FAULT_KINDS = ("stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
                "out_of_range", "daq_timeout", "frozen", "supply_collapse", "disturbance", "stall")
@@ -158,35 +164,86 @@ class SimDriver(Driver):
 
     def __init__(self, options: "SimDriver.Options", channels: Sequence[str], *, dt: float):
         super().__init__(options, channels, dt=dt)
+        n = len(self.bound)
+        #: the simulator's workspace (vcmd.kernel.layout SIM_*, PL_*): what the compiled read steps
+        self.workspace = sw = np.zeros(L.sim_size(n))
         self.plants = [AxisPlant(self.plant_params(options, ch), dt) for ch in self.bound]
-        self.commands = [0.0] * len(self.bound)
-        self.enabled = False
-        self.ticks = 0
+        for k, plant in enumerate(self.plants):
+            plant.bind(sw, L.sim_plant_at(n, k))
+        words = slice(L.SIM_HEADER, L.SIM_HEADER + L.SIM_CHANNEL_WORDS * n)
+        #: per-channel views into the workspace: the commands held, and extra force [N] that tests
+        #: and fault injection set
+        self._commands = sw[words][L.SIM_CMD::L.SIM_CHANNEL_WORDS]
+        self.external_force = sw[words][L.SIM_FORCE::L.SIM_CHANNEL_WORDS]
+        self.sample = sw[L.sim_sample_at(n):L.sim_sample_at(n) + 3 * n]
+        sw[L.SIM_N] = n
         adc = options.adc
         self._lsb_v = 2.0 * adc.voltage_range_v / 2 ** adc.bits if adc.bits else 0.0
         self._lsb_i = 2.0 * adc.current_range_a / 2 ** adc.bits if adc.bits else 0.0
-        self._v_noise, self._i_noise = adc.voltage_noise_v, adc.current_noise_a
-        self._v_offset, self._i_offset = adc.voltage_offset_v, adc.current_offset_a
+        sw[L.SIM_LSB_V], sw[L.SIM_LSB_I] = self._lsb_v, self._lsb_i
+        sw[L.SIM_NOISE_V], sw[L.SIM_NOISE_I] = adc.voltage_noise_v, adc.current_noise_a
+        sw[L.SIM_OFFSET_V], sw[L.SIM_OFFSET_I] = adc.voltage_offset_v, adc.current_offset_a
         self._range_v, self._range_i = adc.voltage_range_v, adc.current_range_a
+        sw[L.SIM_RANGE_V], sw[L.SIM_RANGE_I] = adc.voltage_range_v, adc.current_range_a
+        # every random number comes from one seeded generator, drawn in blocks of NOISE_BLOCK;
+        # the buffer holds NOISE_BLOCKS of them so that a block of ticks runs without Python
         self._rng = np.random.default_rng(options.seed)
-        self._noise: list[float] = []
-        self._noise_at = 0
-        self._draws = 2 * len(self.bound)      # converter-noise draws per sample (v and i per channel)
+        self._noise = self._rng.standard_normal(NOISE_BLOCKS * L.NOISE_BLOCK)
         vib = options.vibration
-        self._vib_a = math.exp(-2.0 * math.pi * vib.bandwidth_hz * dt)
-        self._vib_b = vib.force_rms_n * math.sqrt(1.0 - self._vib_a ** 2)
-        self._vib = [0.0] * len(self.bound)
-        self._forces = [0.0] * len(self.bound)   # scratch: this tick's external force per channel
-        self._pair = None
+        sw[L.SIM_VIB_A] = vib_a = math.exp(-2.0 * math.pi * vib.bandwidth_hz * dt)
+        sw[L.SIM_VIB_B] = vib.force_rms_n * math.sqrt(1.0 - vib_a ** 2)
+        sw[L.SIM_PAIR_X] = sw[L.SIM_PAIR_Y] = -1
         if options.xy_coupling_n_per_m and "x" in self.bound and "y" in self.bound:
-            self._pair = (self.bound.index("x"), self.bound.index("y"))
-        #: extra force per channel [N], settable by tests and fault injection
-        self.external_force = [0.0] * len(self.bound)
+            sw[L.SIM_PAIR_X], sw[L.SIM_PAIR_Y] = self.bound.index("x"), self.bound.index("y")
+            sw[L.SIM_COUPLING] = options.xy_coupling_n_per_m
+        self._heats = any(p.p.thermal_resistance_k_per_w > 0.0 for p in self.plants)
         self._faults: list[_Active] = []
         self._next_fault = None        # the tick at which a fault starts or ends next (None: never)
         for f in options.faults:
             if f.channel in self.bound:
                 self.inject(f)
+
+    @property
+    def commands(self) -> list[float]:
+        """The current commands held per channel [A] (a copy; write() sets them)."""
+        return self._commands.tolist()
+
+    @property
+    def ticks(self) -> int:
+        """Samples taken so far (the first read() samples the initial state)."""
+        return int(self.workspace[L.SIM_TICKS])
+
+    @property
+    def enabled(self) -> bool:
+        return self.workspace[L.SIM_ENABLED] != 0.0
+
+    @enabled.setter
+    def enabled(self, on: bool) -> None:
+        self.workspace[L.SIM_ENABLED] = 1.0 if on else 0.0
+
+    @property
+    def _noise_at(self) -> int:
+        return int(self.workspace[L.SIM_AT])
+
+    @property
+    def runs_in_blocks(self) -> bool:
+        """Whether a block of ticks may run inside one kernel call (vcmd.kernel.block): the
+        plain simulator, with no fault injected (faults switch and act in Python)."""
+        return type(self) is SimDriver and not self._faults
+
+    def ensure_noise(self) -> None:
+        """Draw the next noise blocks when the buffer is down to its last one."""
+        if not noise_room(self.workspace, self._noise):
+            last = (NOISE_BLOCKS - 1) * L.NOISE_BLOCK
+            self._noise[:L.NOISE_BLOCK] = self._noise[last:]
+            self.workspace[L.SIM_AT] -= last
+            self._noise[L.NOISE_BLOCK:] = self._rng.standard_normal(last)
+
+    def after_block(self) -> None:
+        """What a block of compiled ticks leaves for Python: a plant to rediscretise."""
+        if self._heats:
+            for plant in self.plants:
+                plant.rediscretise_if_needed()
 
     # -- fault injection -----------------------------------------------------------------------
     def inject(self, kind: str | FaultOptions, channel: str | None = None, at_s: float = 0.0,
@@ -299,84 +356,45 @@ class SimDriver(Driver):
 
     def disable(self) -> None:
         self.enabled = False
-        for k in range(len(self.commands)):
-            self.commands[k] = 0.0
+        self._commands[:] = 0.0
 
     def close(self) -> None:
         self.disable()
 
     def write(self, amps: Sequence[float]) -> None:
         if self.enabled:
-            self.commands[:len(amps)] = amps
+            self._commands[:len(amps)] = amps
         # disabled: commands stay zero whatever is asked
 
-    def read(self) -> list[float]:
+    def read(self):
+        """Step every plant from the last sample (held command), then sample the converters.
+
+        Returns the sample ``[v, i, x]`` per channel, a view the next read overwrites.
+        """
         if self._next_fault is not None and self.ticks >= self._next_fault:
             self._switch_faults()
-        noise, at = self._noise, self._noise_at
-        if self.ticks:
-            at = self._step_plants(noise, at)
-            noise = self._noise                # _step_plants may have drawn a new block
+        self.ensure_noise()
+        sw, noise = self.workspace, self._noise
+        if self._faults or type(self)._step_plants is not SimDriver._step_plants:
+            # faults act between the step and the sample, and on the sample
+            if sw[L.SIM_TICKS] != 0.0:
+                self._step_plants(noise, self._noise_at)
+                if self._faults:
+                    self._during_step()
+            sim_sample(sw, noise)
             if self._faults:
-                self._during_step()
-        self.ticks += 1
-        out = self.sample
-        if at + self._draws > len(noise):
-            noise = self._refill()             # the rest of the block is left unused
-            at = 0
-        sv, si, ov, oi = self._v_noise, self._i_noise, self._v_offset, self._i_offset
-        lv, li, rv, ri = self._lsb_v, self._lsb_i, self._range_v, self._range_i
-        k = 0
-        for plant in self.plants:
-            s = plant.s
-            v = plant.v + ov + sv * noise[at]
-            i = s[2] + oi + si * noise[at + 1]
-            at += 2
-            if lv:                              # quantise, then clip at full scale
-                v = round(v / lv) * lv
-                i = round(i / li) * li
-            out[k] = rv if v > rv else (-rv if v < -rv else v)
-            out[k + 1] = ri if i > ri else (-ri if i < -ri else i)
-            out[k + 2] = s[0]
-            k += 3
-        self._noise_at = at
-        if self._faults:
-            self._on_sample(out)
-        return out
+                self._on_sample(self.sample)
+        else:
+            sim_read(sw, noise)
+        if self._heats:
+            self.after_block()
+        return self.sample
 
-    def _step_plants(self, noise: list[float], at: int) -> int:
-        """Advance every plant one tick under its command and external force.
-
-        The force is what tests and faults inject, plus ground vibration (a first-order
-        low-pass of white noise, one draw per channel from the shared block, before the
-        converter noise of the sample) and the XY flexure coupling. Returns the new position
-        in the noise block.
-        """
-        plants, cmds = self.plants, self.commands
-        if not (self._vib_b or self._pair):
-            for plant, cmd, force in zip(plants, cmds, self.external_force):
-                plant.step(cmd, force)
-            return at
-        forces = self._forces
-        forces[:] = self.external_force
-        vib_b = self._vib_b
-        if vib_b:
-            vib_a, vib = self._vib_a, self._vib
-            for k in range(len(plants)):
-                if at >= len(noise):
-                    noise = self._refill()
-                    at = 0
-                vib[k] = vib_a * vib[k] + vib_b * noise[at]
-                at += 1
-                forces[k] += vib[k]
-        if self._pair:
-            kx, ky = self._pair
-            kc = self.options.xy_coupling_n_per_m
-            forces[kx] -= kc * plants[ky].s[0]
-            forces[ky] -= kc * plants[kx].s[0]
-        for plant, cmd, force in zip(plants, cmds, forces):
-            plant.step(cmd, force)
-        return at
+    def _step_plants(self, noise, at: int) -> int:
+        """Advance every plant one tick under its command and external force
+        (:func:`vcmd.kernel.plant.sim_step`); returns the new position in the noise buffer."""
+        sim_step(self.workspace, noise)
+        return self._noise_at
 
     def sense_spec(self, channel: str) -> SenseSpec:
         adc = self.options.adc
@@ -386,10 +404,3 @@ class SimDriver(Driver):
 
     def status(self) -> dict:
         return {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
-
-    # -- helpers -------------------------------------------------------------------------------
-    def _refill(self) -> list[float]:
-        """The next block of standard normals, drawn in bulk (one numpy call per 8192)."""
-        self._noise = self._rng.standard_normal(8192).tolist()
-        self._noise_at = 0
-        return self._noise

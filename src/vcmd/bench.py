@@ -154,7 +154,7 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
                  and a.x_low <= a.xhat <= a.x_high)
 
     def write():
-        for dev, commands in controller._device_commands:
+        for dev, commands in controller._writes:
             dev.write(commands)
 
     parts = {"driver read": lambda: [d.read() for d in devices], "estimator": estimate,

@@ -24,18 +24,22 @@ from typing import Callable, Mapping, Sequence
 
 from vcmd.hal.base import Driver
 
+import numpy as np
+
 from .config import AxisConfig, Config, LimitsConfig
 from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
 from .estimators import make_estimator
+from .kernel import layout as K
+from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
+from .kernel.tick import control_tick, trip_all
 from .pid import PID
-from .supervisor import Fault, Supervisor
-from .telemetry import AXIS_COLUMNS, Telemetry
-from .trajectory import AxisTrajectory, Scan
+from .supervisor import Fault, FaultCause, Supervisor
+from .telemetry import Telemetry
+from .trajectory import AxisTrajectory, Scan, constant
 from .units import format_milli, format_milli_range
 
-_DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
-_DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {"driver error"}
-_WIDTH = len(AXIS_COLUMNS)
+_DRIVER_CAUSE = {DaqTimeout: FaultCause.DAQ_TIMEOUT, LinkLost: FaultCause.LINK_LOST,
+                 FrameError: FaultCause.FRAME_ERROR}
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
 #: the fewest identical (v, i) samples in a row that make a frozen reading, at any rate. A quiet
@@ -52,18 +56,89 @@ def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
     return max(1, int(round(max(settle_s, 1.5 * period) / dt)))
 
 
+def _field(at: int, doc: str = ""):
+    """An Axis attribute that is a float of its block in the controller's workspace."""
+    def get(self) -> float:
+        return float(self._ws[self._base + at])
+
+    def put(self, value: float) -> None:
+        self._ws[self._base + at] = value
+    return property(get, put, doc=doc or None)
+
+
+def _switch(at: int, doc: str = ""):
+    def get(self) -> bool:
+        return bool(self._ws[self._base + at] != 0.0)
+
+    def put(self, value: bool) -> None:
+        self._ws[self._base + at] = 1.0 if value else 0.0
+    return property(get, put, doc=doc or None)
+
+
+def _count(at: int):
+    def get(self) -> int:
+        return int(self._ws[self._base + at])
+
+    def put(self, value: int) -> None:
+        self._ws[self._base + at] = value
+    return property(get, put)
+
+
 class Axis:
-    """One axis at run time: its estimator, PID, limits, reference and bookkeeping."""
+    """One axis at run time: its estimator, PID, limits, reference and bookkeeping.
+
+    Its numbers are a block of the controller's workspace (:mod:`vcmd.kernel.layout`), which
+    the compiled tick reads and writes; the attributes below are views onto them.
+    """
+
+    enabled = _switch(K.AX_ENABLED)
+    xhat = _field(K.AX_XHAT, "the position estimate of the last tick [m]")
+    r = _field(K.AX_R, "the reference of the last tick [m]")
+    u = _field(K.AX_U, "the current command of the last tick [A]")
+    i_max = _field(K.AX_I_MAX)
+    x_low = _field(K.AX_X_LOW)
+    x_high = _field(K.AX_X_HIGH)
+    follow_max = _field(K.AX_FOLLOW)
+    v_range = _field(K.AX_V_RANGE)
+    i_range = _field(K.AX_I_RANGE)
+    feedforward = _switch(K.AX_FF_ON)
+    ff_m = _field(K.AX_FF_M)
+    ff_c = _field(K.AX_FF_C)
+    ff_k = _field(K.AX_FF_K)
+    mc_gain = _field(K.PR_MC_GAIN)
+    mc_miss = _field(K.PR_MC_MISS)
+    mc_slew = _field(K.PR_MC_SLEW)
+    mc_limit = _field(K.PR_MC_LIMIT)
+    mc_armed = _field(K.PR_MC_ARMED)
+    mc = _field(K.PR_MC)
+    i2t_gain = _field(K.PR_I2T_GAIN)
+    i2t_limit = _field(K.PR_I2T_LIMIT)
+    i2t = _field(K.PR_I2T)
+    v_max = _field(K.PR_V_MAX)
+    frozen_ticks = _count(K.PR_FROZEN_TICKS)
+    frozen_n = _count(K.PR_FROZEN_N)
+    last_v = _field(K.PR_LAST_V)
+    last_i = _field(K.PR_LAST_I)
+    off_n = _count(K.RW_N)
+    off_v = _field(K.RW_V)
+    off_i = _field(K.RW_I)
+    off_v2 = _field(K.RW_V2)
+    window_ticks = _count(K.RW_TICKS)
 
     def __init__(self, name: str, cfg: AxisConfig, dt: float, sense: Driver, sense_slot: int,
-                 drive: Driver, drive_slot: int):
+                 drive: Driver, drive_slot: int, workspace: np.ndarray | None = None, base: int = 0):
         self.name = name
         self.cfg = cfg
+        self.dt = dt
+        if workspace is None:                  # an axis on its own (tests): a block of its own
+            workspace, base = np.zeros(K.AXIS_BLOCK), 0
+        self._ws, self._base = workspace, base
         self.sense, self.sense_slot = sense, sense_slot
         self.drive, self.drive_slot = drive, drive_slot
         spec = sense.sense_spec(cfg.sense.channel)
         self.v_range, self.i_range = spec.voltage_range_v, spec.current_range_a
         self.est = make_estimator(cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
+        self.est.bind(workspace, base, K.EST_FIELDS)
         lim = cfg.limits
         #: the limits in force: the config's, or narrower ones set at run time (set_limits)
         self.limits = lim
@@ -73,33 +148,79 @@ class Axis:
         p = cfg.pid
         self.pid = PID(p.kp, p.ki, p.kd, dt, derivative_filter_hz=p.derivative_filter_hz,
                        integral_limit=p.integral_limit_a or lim.current_a)
+        self.pid.bind(workspace, base, K.PID_FIELDS)
         alpha = cfg.coil.force_constant_n_per_a
         st = cfg.stage
         self.feedforward = p.feedforward
         self.ff_m, self.ff_c, self.ff_k = st.mass_kg / alpha, st.damping_n_s_per_m / alpha, st.stiffness_n_per_m / alpha
         self.enabled = False
-        self.trajectory: AxisTrajectory | None = None
-        self.r = 0.0
-        self.u = 0.0
-        self.xhat = 0.0
-        #: open-loop current command ``f(t) -> A`` replacing PID + feedforward (commissioning)
-        self.excitation: Callable[[float], float] | None = None
+        self._trajectory: AxisTrajectory | None = None
+        self._excitation: Callable[[float], float] | None = None
+        #: called when the axis starts or stops needing Python each tick (set by the Controller)
+        self.on_python_change: Callable[[], None] | None = None
         self.sense_index = 0                   # set by the Controller
         self.sense_at = 3 * sense_slot         # where this axis's v, i, x are in its device's sample
         #: the sense device samples when read (a host-polled DAQ): a late tick is a late sample
         self.host_sampled = sense.samples_when_read
-        self.drive_commands: list[float] = []  # the drive device's command buffer
         # while disabled, readings are summed over windows of loop.settle_s: the latest complete
         # window gives the converters' offsets, and its voltage spread says whether the stage
         # is at rest (a ringing stage shows its back-EMF)
         self.voltage_noise_v = spec.voltage_noise_v
-        self.off_n = 0
-        self.off_v = 0.0
-        self.off_i = 0.0
-        self.off_v2 = 0.0
-        self.window: tuple[int, float, float, float] | None = None   # (n, sum v, sum i, sum v^2)
         self.window_ticks = 1                  # set by the Controller
         self._arm_protections(cfg, dt, sense.max_held_samples)
+
+    @property
+    def trajectory(self) -> AxisTrajectory | None:
+        """The reference from its start on; the compiled tick evaluates it when it can."""
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, traj: AxisTrajectory | None) -> None:
+        self._trajectory = traj
+        ws, b = self._ws, self._base
+        params = traj.kernel_params() if traj is not None else None
+        if params is None:
+            ws[b + K.TR_KIND] = K.SHAPE_EXTERNAL
+        else:
+            ws[b + K.TR_KIND:b + K.TR_KIND + len(params)] = params
+        if self.on_python_change is not None:
+            self.on_python_change()
+
+    @property
+    def excitation(self) -> Callable[[float], float] | None:
+        """Open-loop current command ``f(t) -> A`` replacing PID + feedforward (commissioning)."""
+        return self._excitation
+
+    @excitation.setter
+    def excitation(self, f: Callable[[float], float] | None) -> None:
+        self._excitation = f
+        self._ws[self._base + K.AX_OPEN_LOOP] = 0.0 if f is None else 1.0
+        if self.on_python_change is not None:
+            self.on_python_change()
+
+    @property
+    def needs_python(self) -> bool:
+        """Whether each enabled tick needs Python: an excitation, or a shape the kernel lacks."""
+        return self._excitation is not None or (
+            self._trajectory is not None and self._ws[self._base + K.TR_KIND] == K.SHAPE_EXTERNAL)
+
+    @property
+    def window(self) -> tuple[int, float, float, float] | None:
+        """The latest complete disabled window ``(n, sum v, sum i, sum v^2)``, or None."""
+        ws, b = self._ws, self._base
+        if ws[b + K.RW_OK] == 0.0:
+            return None
+        return (int(ws[b + K.RW_WIN_N]), float(ws[b + K.RW_WIN_V]), float(ws[b + K.RW_WIN_I]),
+                float(ws[b + K.RW_WIN_V2]))
+
+    @window.setter
+    def window(self, value: tuple[int, float, float, float] | None) -> None:
+        ws, b = self._ws, self._base
+        if value is None:
+            ws[b + K.RW_OK] = 0.0
+        else:
+            ws[b + K.RW_WIN_N:b + K.RW_WIN_V2 + 1] = value
+            ws[b + K.RW_OK] = 1.0
 
     def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0) -> None:
         """Per-axis protection state, as plain floats (docs/faults.md).
@@ -116,9 +237,8 @@ class Axis:
         var = getattr(getattr(self.est, "d", None), "innovation_var", None)
         self.mc_gain = min(1.0, dt / pr.model_check_s)
         self.mc_miss = pr.model_check_sigma ** 2 * float(var) if var else math.inf   # backemf: no check
-        # while the current slews the innovation carries a fixed share of the L di term (12-16 %
-        # measured on the simulator, step and Lissajous starts): the miss threshold is widened by
-        # inductance_error() of it, 0.25 from 5 kHz and 0.5 below (docs/faults.md)
+        # while the current slews the innovation carries a fixed share of the L di term: the
+        # miss threshold is widened by inductance_error() of it (docs/faults.md)
         slew = pr.model_check_sigma * pr.inductance_error(1.0 / dt) * cfg.coil.inductance_h \
             / cfg.coil.force_constant_n_per_a
         self.mc_slew = slew * slew
@@ -146,11 +266,19 @@ class Axis:
         At rest the voltage only shows converter noise; a stage still ringing from a previous
         job shows its back-EMF, alpha x', far above it.
         """
-        if self.window is None:
+        window = self.window
+        if window is None:
             return None
-        n, sv, _, sv2 = self.window
+        n, sv, _, sv2 = window
         spread = math.sqrt(max(0.0, sv2 / n - (sv / n) ** 2))
         return spread <= REST_SPREAD_FACTOR * max(self.voltage_noise_v, 1e-4)
+
+    def latch(self, cause: FaultCause) -> None:
+        """Mark ``cause`` latched for this axis: the kernel does not report it again."""
+        self._ws[self._base + K.LATCH + cause.code] = 1.0
+
+    def clear_latches(self) -> None:
+        self._ws[self._base + K.LATCH:self._base + K.LATCH + 16] = 0.0
 
 
 class Controller:
@@ -161,21 +289,41 @@ class Controller:
         self.telemetry = telemetry
         self.supervisor = Supervisor()
         self.n = 0
+        self._device_list = list(self.devices.values())
+        n_axes = len(config.axes)
+        # the workspace: header, one block per axis, then each device's sample and command slots
+        sample_at, at = [], K.WS_HEADER + n_axes * K.AXIS_BLOCK
+        for d in self._device_list:
+            sample_at.append(at)
+            at += 3 * len(d.bound)
+        cmd_at = at
+        command_at = []
+        for d in self._device_list:
+            command_at.append(at)
+            at += len(d.bound)
+        #: everything the compiled tick reads and writes (vcmd.kernel.layout)
+        self.ws = ws = np.zeros(at)
+        ws[K.WS_NAXES] = n_axes
+        ws[K.WS_CMD_AT], ws[K.WS_CMD_N] = cmd_at, at - cmd_at
+        ws[sample_at[0] if sample_at else 0:cmd_at] = math.nan
         self.axes: list[Axis] = []
-        for name, cfg in config.axes.items():
+        for k, (name, cfg) in enumerate(config.axes.items()):
             sdev, ddev = self.devices[cfg.sense.device], self.devices[cfg.drive.device]
             self.axes.append(Axis(name, cfg, self.dt, sdev, sdev.bound.index(cfg.sense.channel),
-                                  ddev, ddev.bound.index(cfg.drive.channel)))
+                                  ddev, ddev.bound.index(cfg.drive.channel), ws, K.axis_base(k)))
         self.by_name = {a.name: a for a in self.axes}
-        self._device_list = list(self.devices.values())
-        self._commands = {id(d): [0.0] * len(d.bound) for d in self._device_list}
-        self._device_commands = [(d, self._commands[id(d)]) for d in self._device_list]
-        self._samples: list[list[float]] = [[math.nan] * (3 * len(d.bound)) for d in self._device_list]
+        self._reads = [(d, sample_at[k], 3 * len(d.bound)) for k, d in enumerate(self._device_list)]
+        self._writes = [(d, ws[command_at[k]:command_at[k] + len(d.bound)])
+                        for k, d in enumerate(self._device_list)]
+        self._commands = {id(d): view for d, view in self._writes}
         for axis in self.axes:
             axis.sense_index = self._device_list.index(axis.sense)
+            b = axis._base
+            ws[b + K.AX_SENSE_AT] = sample_at[axis.sense_index] + axis.sense_at
+            ws[b + K.AX_DRIVE_AT] = command_at[self._device_list.index(axis.drive)] + axis.drive_slot
             axis.drive_commands = self._commands[id(axis.drive)]
-        for axis in self.axes:
             axis.window_ticks = rest_window_ticks(axis.cfg, config.loop.settle_s, self.dt)
+            axis.on_python_change = self._find_python_axes
         #: ticks to hold disabled before every axis has a first complete window
         self.settle_ticks = max(a.window_ticks for a in self.axes)
         #: called with each new Fault (the daemon logs them; tests watch them)
@@ -185,6 +333,13 @@ class Controller:
                                   if a.host_sampled and hasattr(a.est, "set_interval")]
         self._sampled_at: float | None = None   # when the previous host-timed sample was taken
         self._off_nominal = False              # the estimators were last set to an interval != dt
+        self._python_axes: list[Axis] = []     # axes whose enabled ticks need Python (see tick)
+        self._lost_row = np.zeros((1, telemetry.width))   # where a row the ring cannot take goes
+        sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
+        self._block_sim = sims[0] if len(sims) == 1 and len(self._device_list) == 1 else None
+
+    def _find_python_axes(self) -> None:
+        self._python_axes = [a for a in self.axes if a.needs_python]
 
     # -- commands (called between ticks, from the loop's thread or under its lock) -------------
     @property
@@ -214,7 +369,7 @@ class Controller:
                 est.reset(v_last, i_last, x0=0.0)
                 axis.xhat = est.position
             axis.window = None                 # spent: the next enable needs a fresh one
-            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            axis.trajectory = AxisTrajectory(constant(axis.xhat), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
             axis.mc = 0.0
             axis.frozen_n = 0
@@ -245,12 +400,12 @@ class Controller:
         axis = self._select([name])[0]
         axis.excitation = excitation
         # open loop (commissioning) the model check is off: a sweep to hundreds of Hz goes past
-        # what the sampled observer model claims, and the DPF sweep tripped it at 13 s. Limits,
-        # I2t, over-speed, frozen and reading checks stay armed (docs/faults.md)
+        # what the sampled observer model claims. Limits, I2t, over-speed, frozen and reading
+        # checks stay armed (docs/faults.md)
         axis.mc_limit = math.inf if excitation is not None else axis.mc_armed
         axis.mc = 0.0
         if excitation is None and axis.enabled:
-            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            axis.trajectory = AxisTrajectory(constant(axis.xhat), self.t, axis.xhat, 1.0)
             axis.pid.reset(axis.xhat)
 
     def at_rest(self) -> bool:
@@ -279,6 +434,7 @@ class Controller:
         """Reset latched faults. Every axis stays disabled."""
         for axis in self.axes:
             axis.enabled = False
+            axis.clear_latches()
         return self.supervisor.clear()
 
     @property
@@ -294,33 +450,40 @@ class Controller:
         return [self.by_name[n] for n in names]
 
     def _last_reading(self, axis: Axis) -> tuple[float, float]:
-        s = self._samples[axis.sense_index]
-        k = axis.sense_at
-        return s[k], s[k + 1]
+        at = int(self.ws[axis._base + K.AX_SENSE_AT])
+        return float(self.ws[at]), float(self.ws[at + 1])
 
     # -- faults --------------------------------------------------------------------------------
-    def trip(self, axis: str, cause: str, detail: str = "") -> Fault:
+    def trip(self, axis: str, cause: FaultCause | str, detail: str = "") -> Fault:
         """The one fault path: latch, then zero and disable every output in this tick."""
+        fault = self._latch(axis, cause, detail)
+        trip_all(self.ws)
+        return fault
+
+    def _latch(self, axis: str, cause: FaultCause | str, detail: str) -> Fault:
+        """Latch a fault whose outputs are zero already (the kernel zeroed them), and report it."""
         fault = self.supervisor.trip(axis, cause, detail, self.n, self.t)
-        for a in self.axes:
-            a.enabled = False
-            a.u = 0.0
-            # the stage was moving until now: no earlier window may say it is at rest
-            a.off_n, a.off_v, a.off_i, a.off_v2 = 0, 0.0, 0.0, 0.0
-            a.window = None
+        if isinstance(cause, FaultCause) and axis in self.by_name:
+            self.by_name[axis].latch(cause)
         for dev in self._device_list:
-            cmds = self._commands[id(dev)]
-            for k in range(len(cmds)):
-                cmds[k] = 0.0
             dev.disable()
         self.telemetry.flush_soon()          # keep the recording: fsync it once the fault row is out
         if self.on_fault is not None:
             self.on_fault(fault)
         return fault
 
+    def _latch_events(self, count: int) -> None:
+        """The faults the kernel found in the last tick, latched in the order it found them."""
+        ws = self.ws
+        for j in range(min(count, K.MAX_EVENTS)):
+            e = K.WS_EVENT0 + j * K.EVENT_SIZE
+            axis = self.axes[int(ws[e])]
+            cause = FaultCause.from_code(int(ws[e + 1]))
+            self._latch(axis.name, cause, _detail(axis, cause, float(ws[e + 2]), float(ws[e + 3])))
+
     # -- the tick ------------------------------------------------------------------------------
     def tick(self, sampled_at: float | None = None) -> None:
-        """One control period. Cheap by construction: plain floats, no allocation but the row.
+        """One control period: read every device, one compiled tick (vcmd.kernel.tick), write.
 
         ``sampled_at``: in host-paced real time, the monotonic time [s] this tick began, so
         that the estimators of axes whose device samples when read step their model over the
@@ -330,141 +493,86 @@ class Controller:
         if sampled_at is not None and self._interval_setters:
             self._sample_interval(sampled_at)
         t = self.n * self.dt
-        faults = self.supervisor.faults
-        faults_before = len(faults)
-        samples = self._samples
-        for k, dev in enumerate(self._device_list):
+        ws = self.ws
+        for dev, at, width in self._reads:
             try:
-                samples[k] = dev.read()
+                ws[at:at + width] = dev.read()
             except DriverError as err:
-                samples[k] = [math.nan] * (3 * len(dev.bound))
+                ws[at:at + width] = math.nan
                 self._driver_fault(dev, err)
-        row = self.telemetry.row
-        row[0] = t
-        base = 1
-        for axis in self.axes:
-            s = samples[axis.sense_index]
-            k = axis.sense_at
-            v, i, x_true = s[k], s[k + 1], s[k + 2]
-            est = axis.est
-            # a NaN fails every comparison, so this one test also catches NaN and inf
-            v_range, i_range = axis.v_range, axis.i_range
-            if -v_range < v < v_range and -i_range < i < i_range:
-                xhat = est.update(v, i)
-                valid = True
-            else:
-                xhat = est.position if est.started else 0.0   # never feed a bad sample
-                valid = False
-                self._bad_reading(axis, v, i)
-            axis.xhat = xhat
-            enabled = axis.enabled
-            if enabled:
-                i_max = axis.i_max
-                if axis.excitation is not None:
-                    # open loop: commissioning tests drive the current themselves (no PID, no
-                    # following error; every other protection stays armed)
-                    r = xhat
-                    u = axis.excitation(t)
-                    ff = p_term = i_term = d_term = 0.0
-                else:
-                    r, rd, rdd = axis.trajectory.at(t)
-                    ff = (axis.ff_m * rdd + axis.ff_c * rd + axis.ff_k * r) if axis.feedforward else 0.0
-                    pid = axis.pid
-                    u = ff + pid.update(r, xhat, -i_max - ff, i_max - ff, rd)
-                    p_term, i_term, d_term = pid.p, pid.i, pid.d
-                    follow = axis.follow_max
-                    if not -follow <= r - xhat <= follow:
-                        self.trip(axis.name, "following error",
-                                  f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {follow * 1e6:.1f} um")
-                if not -i_max <= u <= i_max:
-                    if u != u:                 # NaN passes every clamp: never send it
-                        u = 0.0
-                        self.trip(axis.name, "command not a number", f"r={r!r}, xhat={xhat!r}")
-                    else:
-                        u = i_max if u > 0.0 else -i_max
-                row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, p_term, i_term, d_term,
-                                       est.resistance_ohm, 1.0)
-            else:
-                r = xhat
-                u = 0.0
-                if valid:
-                    self._accumulate_rest(axis, v, i)
-                row[base:base + 12] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
-                                       0.0)
-            axis.r = r
-            axis.u = u
-            if valid:
-                # protections (docs/faults.md): plain floats, a few multiply-adds per tick
-                i2t = axis.i2t
-                axis.i2t = i2t = i2t + (i * i - i2t) * axis.i2t_gain
-                if i2t > axis.i2t_limit:
-                    self._protection_fault(axis, "coil I2t",
-                                           f"rms current {math.sqrt(axis.i2t):.3f} A over the rating "
-                                           f"{math.sqrt(axis.i2t_limit):.3f} A")
-                if axis.enabled:               # (not if a trip earlier in this tick disabled it)
-                    self._check_model(axis, est, v, i)
-                axis.last_v, axis.last_i = v, i
-            if not axis.x_low <= xhat <= axis.x_high:
-                self._position_fault(axis, xhat)
-            axis.drive_commands[axis.drive_slot] = u
-            base += _WIDTH
-        if len(faults) != faults_before:
-            # a trip anywhere this tick: every output is zero in this very tick, and the
-            # recording says so
-            for k in range(len(self.axes)):
-                row[k * _WIDTH + 6] = 0.0
-                row[k * _WIDTH + 12] = 0.0
-            for _, commands in self._device_commands:
-                for k in range(len(commands)):
-                    commands[k] = 0.0
-        for dev, commands in self._device_commands:
+        for axis in self._python_axes:
+            if axis.enabled:
+                self._python_reference(axis, t)
+        telemetry = self.telemetry
+        slot = telemetry.reserve()
+        found = control_tick(ws, telemetry._view if slot >= 0 else self._lost_row, max(slot, 0), t)
+        if found:
+            self._latch_events(found)
+        for dev, commands in self._writes:
             dev.write(commands)
-        self.telemetry.push()
+        if slot >= 0:
+            telemetry.commit()
         self.n += 1
 
-    def _accumulate_rest(self, axis: Axis, v: float, i: float) -> None:
-        """Disabled: sum the readings over windows (the converters' offsets, and whether the
-        stage is at rest; see :meth:`Axis.at_rest`)."""
-        axis.off_n += 1
-        axis.off_v += v
-        axis.off_i += i
-        axis.off_v2 += v * v
-        if axis.off_n >= axis.window_ticks:
-            axis.window = (axis.off_n, axis.off_v, axis.off_i, axis.off_v2)
-            axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
-
-    def _check_model(self, axis: Axis, est, v: float, i: float) -> None:
-        """The enabled axis's model-consistency, over-speed and frozen-reading checks."""
-        inn = est.innovation
-        di = i - axis.last_i
-        miss = inn * inn > axis.mc_miss + axis.mc_slew * di * di
-        mc = axis.mc
-        axis.mc = mc = mc + ((1.0 if miss else 0.0) - mc) * axis.mc_gain
-        if mc > axis.mc_limit:
-            self._protection_fault(axis, "model inconsistent",
-                                   f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
-                                   f"sigma in {axis.mc * 100:.0f} % of recent ticks: "
-                                   "stuck, disconnected or mis-wired")
-        vel = est.velocity
-        v_max = axis.v_max
-        if not -v_max <= vel <= v_max:
-            self._protection_fault(axis, "over-speed",
-                                   f"|v| = {format_milli(abs(vel), 'm/s', '.1f')} > {format_milli(v_max, 'm/s')}")
-        if v == axis.last_v and i == axis.last_i:
-            axis.frozen_n += 1
-            if axis.frozen_n >= axis.frozen_ticks:
-                self._protection_fault(axis, "frozen reading",
-                                       f"v and i unchanged for {axis.frozen_n} ticks")
+    def _python_reference(self, axis: Axis, t: float) -> None:
+        """What the kernel cannot evaluate: an excitation's current, or a run-time shape."""
+        ws, b = self.ws, axis._base
+        if axis.excitation is not None:
+            ws[b + K.AX_U_EXC] = axis.excitation(t)
         else:
-            axis.frozen_n = 0
+            ws[b + K.TR_EXT:b + K.TR_EXT + 3] = axis.trajectory.at(t)
+
+    def run_virtual(self, count: int) -> int:
+        """Up to ``count`` ticks in virtual time; returns how many ran.
+
+        With the plain simulator as the only device and no axis needing Python, they run in
+        blocks inside the kernel (vcmd.kernel.block), each ending early only for what Python
+        must do (a fault to latch, the ring to drain, noise to draw). Otherwise tick by tick.
+        A fault ends the run after the tick that found it, as ``tick()`` would leave it.
+        """
+        sim = self._block_sim
+        if sim is None or self._python_axes:
+            for k in range(count):
+                faults = len(self.supervisor.faults)
+                self.tick()
+                if len(self.supervisor.faults) != faults:
+                    return k + 1
+            return count
+        telemetry, ws = self.telemetry, self.ws
+        sense_at = self._reads[0][1]
+        cmd_at = int(ws[K.WS_CMD_AT])
+        done = 0
+        while done < count:
+            room = telemetry.room()
+            if room <= 0:                      # the ring is full: tick() waits for the writer
+                faults = len(self.supervisor.faults)
+                self.tick()
+                done += 1
+                if len(self.supervisor.faults) != faults:
+                    return done
+                continue
+            sim.ensure_noise()
+            ran, why = run_block(sim.workspace, sim._noise, ws, telemetry._view, telemetry.head, room,
+                                 self.n, count - done, self.dt, sense_at, cmd_at)
+            telemetry.commit(ran)
+            self.n += ran
+            done += ran
+            if why == BLOCK_FAULT:
+                self.n -= 1                    # the faults belong to the tick that found them
+                self._latch_events(int(ws[K.WS_EVENTS]))
+                self.n += 1
+                return done
+            if why == BLOCK_REDISC:
+                sim.after_block()
+        return done
 
     def _sample_interval(self, sampled_at: float) -> None:
         """Tell the estimators of host-sampled axes how long it has been since the last sample.
 
         With absolute deadlines a late tick is followed by short ones while the loop catches
-        up; the model must step over the time that really passed, or it drifts (issue 8).
-        Within half a microsecond of dt every estimator is left at (or put back to) its
-        nominal step, so an on-time loop pays one subtraction per tick.
+        up; the model must step over the time that really passed, or it drifts. Within half a
+        microsecond of dt every estimator is left at (or put back to) its nominal step, so an
+        on-time loop pays one subtraction per tick.
         """
         prev, self._sampled_at = self._sampled_at, sampled_at
         if prev is None:
@@ -479,30 +587,36 @@ class Controller:
             setter(interval)
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
-        cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
+        cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), FaultCause.DRIVER_ERROR)
         for axis in self.axes:
             if (axis.sense is dev or axis.drive is dev) and not self._has_fault(axis.name, cause):
                 self.trip(axis.name, cause, str(err))
 
-    def _bad_reading(self, axis: Axis, v: float, i: float) -> None:
-        cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) else "reading out of range"
-        if any(f.axis == axis.name and f.cause in _DRIVER_CAUSES for f in self.supervisor.faults):
-            return      # the driver failed: the NaN placeholders that follow are not another fault
-        if not self._has_fault(axis.name, cause):
-            self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
-
-    def _position_fault(self, axis: Axis, xhat: float) -> None:
-        if not self._has_fault(axis.name, "position limit"):
-            self.trip(axis.name, "position limit",
-                      f"xhat = {format_milli(xhat, 'm', '.4f')} outside "
-                      f"{format_milli_range(axis.x_low, axis.x_high, 'm')}")
-
-    def _protection_fault(self, axis: Axis, cause: str, detail: str) -> None:
-        if not self._has_fault(axis.name, cause):
-            self.trip(axis.name, cause, detail)
-
     def _has_fault(self, axis: str, cause: str) -> bool:
         return any(f.axis == axis and f.cause == cause for f in self.supervisor.faults)
+
+
+def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
+    """The words of a fault the kernel found, from the two values it kept."""
+    if cause is FaultCause.FOLLOWING_ERROR:
+        return f"|r - xhat| = {a * 1e6:.1f} um > {b * 1e6:.1f} um"
+    if cause is FaultCause.COMMAND_NAN:
+        return f"r={a!r}, xhat={b!r}"
+    if cause in (FaultCause.READING_NAN, FaultCause.READING_RANGE):
+        return f"v={a:.6g} V, i={b:.6g} A"
+    if cause is FaultCause.POSITION_LIMIT:
+        return (f"xhat = {format_milli(a, 'm', '.4f')} outside "
+                f"{format_milli_range(axis.x_low, axis.x_high, 'm')}")
+    if cause is FaultCause.I2T:
+        return f"rms current {math.sqrt(a):.3f} A over the rating {math.sqrt(b):.3f} A"
+    if cause is FaultCause.MODEL:
+        return (f"innovation beyond {axis.cfg.protection.model_check_sigma:g} sigma in {a * 100:.0f} % "
+                "of recent ticks: stuck, disconnected or mis-wired")
+    if cause is FaultCause.OVERSPEED:
+        return f"|v| = {format_milli(a, 'm/s', '.1f')} > {format_milli(b, 'm/s')}"
+    if cause is FaultCause.FROZEN:
+        return f"v and i unchanged for {int(a)} ticks"
+    return ""
 
 
 def build_devices(config: Config) -> dict[str, Driver]:

@@ -24,10 +24,29 @@ from __future__ import annotations
 
 import math
 
+from .estimators.state import KernelState, scalar
+from .kernel import layout as L
+from .kernel.pid import pid_reset, pid_update
 
-class PID:
+
+class PID(KernelState):
+    """The PID's Python face; its numbers live in an axis block, updated by the compiled tick
+    (:func:`vcmd.kernel.pid.pid_update`)."""
+
+    p = scalar(L.PID_P, "the proportional term of the last output [A]")
+    i = scalar(L.PID_I, "the integral term [A]")
+    d = scalar(L.PID_D, "the filtered derivative term [A]")
+    _last = scalar(L.PID_LAST)
+    kp = scalar(L.PID_KP)
+    ki = scalar(L.PID_KI)
+    kd = scalar(L.PID_KD)
+    dt = scalar(L.PID_DT)
+    integral_limit = scalar(L.PID_ILIM, "the integral clamp [A]")
+    _beta = scalar(L.PID_BETA)
+
     def __init__(self, kp: float, ki: float, kd: float, dt: float, *,
                  derivative_filter_hz: float = 500.0, integral_limit: float = math.inf):
+        super().__init__()
         self.kp, self.ki, self.kd = kp, ki, kd
         self.dt = dt
         self.integral_limit = integral_limit
@@ -41,25 +60,9 @@ class PID:
         self.kp, self.ki, self.kd = kp, ki, kd
 
     def reset(self, measurement: float) -> None:
-        self.p = 0.0
-        self.i = 0.0
-        self.d = 0.0
-        self._last = measurement
+        pid_reset(self._ws, self._b, measurement)
 
     def update(self, setpoint: float, measurement: float, low: float = -math.inf,
                high: float = math.inf, setpoint_rate: float = 0.0) -> float:
         """One tick. ``low``/``high`` bound the PID's own share of the output."""
-        dt = self.dt
-        error = setpoint - measurement
-        self.p = p = self.kp * error
-        lim = self.integral_limit
-        integral = self.i + self.ki * error * dt
-        integral = lim if integral > lim else (-lim if integral < -lim else integral)
-        integral = high if integral > high else (low if integral < low else integral)
-        self.i = integral
-        d_raw = self.kd * (setpoint_rate - (measurement - self._last) / dt)
-        d = self.d
-        self.d = d = d + self._beta * (d_raw - d)
-        self._last = measurement
-        out = p + integral + d
-        return high if out > high else (low if out < low else out)
+        return pid_update(self._ws, self._b, setpoint, measurement, low, high, setpoint_rate)

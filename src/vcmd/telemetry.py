@@ -154,17 +154,32 @@ class Telemetry:
                     raise RecordingError(f"cannot write the recording {path}: {err.strerror or err}") from err
 
     # -- producer side (the loop) --------------------------------------------------------------
-    def push(self) -> None:
-        """Copy ``self.row`` into the ring. Never blocks in real time."""
+    def reserve(self) -> int:
+        """The ring slot for this tick's row, or -1 when the row is lost (a full ring in real
+        time; the loss is counted). Lossless, a full ring waits for the writer."""
         head = self.head
         if head - self.tail >= self.capacity:
             if not self.lossless:
                 self.dropped += 1
-                return
+                return -1
             while head - self.tail >= self.capacity:
                 time.sleep(0.0005)
-        self._pack(self.buf, (head % self.capacity) * self._row_bytes, *self.row)
-        self.head = head + 1
+        return head % self.capacity
+
+    def room(self) -> int:
+        """Rows the loop may write now without waiting (a block of virtual-time ticks)."""
+        return self.capacity - (self.head - self.tail)
+
+    def commit(self, rows: int = 1) -> None:
+        """Publish ``rows`` rows written into the ring (the kernel writes them in place)."""
+        self.head += rows
+
+    def push(self) -> None:
+        """Copy ``self.row`` into the ring. Never blocks in real time."""
+        slot = self.reserve()
+        if slot >= 0:
+            self._pack(self.buf, slot * self._row_bytes, *self.row)
+            self.commit()
 
     # -- consumer side (the writer thread) -----------------------------------------------------
     def start(self) -> None:

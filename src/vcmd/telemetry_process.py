@@ -303,8 +303,8 @@ class ProcessTelemetry(Telemetry):
         """Rows written to the present (or last) recording, not to the ones before it."""
         return max(0, self.rows_recorded - self._rows_at_start)
 
-    def push(self) -> None:
-        """Copy ``self.row`` into the shared ring and publish the new head.
+    def reserve(self) -> int:
+        """The ring slot for this tick's row, or -1 when it is lost.
 
         Never blocks unless ``lossless``; then it waits for the writer, and stops waiting
         (counting the row lost) only if the writer process is gone.
@@ -314,10 +314,18 @@ class ProcessTelemetry(Telemetry):
             self._tail_seen = self.tail
             if head - self._tail_seen >= self.capacity and not self._wait_for_room(head):
                 self.dropped += 1
-                return
-        self._pack(self.buf, (head % self.capacity) * self._row_bytes, *self.row)
-        self.head = head + 1
-        _put_word(self._ctl, 0, head + 1)
+                return -1
+        return head % self.capacity
+
+    def room(self) -> int:
+        self._tail_seen = self.tail
+        return self.capacity - (self.head - self._tail_seen)
+
+    def commit(self, rows: int = 1) -> None:
+        """Publish the new head to the writer (and an fsync request a fault left pending)."""
+        head = self.head + rows
+        self.head = head
+        _put_word(self._ctl, 0, head)
         if self._fsync_pending:
             self._fsync_pending = False
             self._fsync_requests += 1

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 from .errors import SpecError
+from .kernel import layout as K
 from .units import parse_quantity
 
 TAU = 2.0 * math.pi
@@ -87,6 +88,30 @@ def bounds_of(shape: "Shape") -> ShapeBounds | None:
     return getattr(shape, "bounds", None)
 
 
+def _compiled(shape: "Shape", kind: int, *params: float) -> "Shape":
+    """Tag ``shape`` with the kind and parameters the compiled tick evaluates it from
+    (:func:`vcmd.kernel.trajectory.shape_at`); an untagged shape is evaluated in Python."""
+    shape.kernel = (kind, tuple(float(p) for p in params))
+    return shape
+
+
+def kernel_form(shape: "Shape") -> tuple[int, tuple[float, ...]] | None:
+    return getattr(shape, "kernel", None)
+
+
+def _triangle_unit(corner: float, shift: float = 0.0):
+    """The unit triangle with ``corner``, its phase moved by ``shift`` cycles."""
+    unit = (lambda ph: _triangle(ph + shift, corner)) if shift else (lambda ph: _triangle(ph, corner))
+    unit.kernel_unit = (K.SHAPE_TRIANGLE, shift, corner)
+    return unit
+
+
+def _square_unit(edge: float):
+    unit = lambda ph: _square(ph, edge)          # noqa: E731
+    unit.kernel_unit = (K.SHAPE_SQUARE, edge, edge ** 2)
+    return unit
+
+
 # -- unit shapes: f(phase in cycles) with derivatives per cycle, amplitude 1 ------------------
 
 def _sine(ph: float) -> tuple[float, float, float]:
@@ -139,6 +164,9 @@ def periodic(unit: Callable[[float], tuple[float, float, float]], amplitude: flo
     def shape(t: float) -> tuple[float, float, float]:
         p, v, a = unit(frequency * t + phase)
         return offset + amplitude * p, af * v, aff * a
+    tag = getattr(unit, "kernel_unit", None)
+    if tag is not None:
+        _compiled(shape, tag[0], amplitude, frequency, phase, offset, af, aff, tag[1], tag[2])
     return shape
 
 
@@ -158,11 +186,12 @@ def _sinusoid(amplitude: float, frequency: float, phase_rad: float, offset: floa
         a = TAU * (frequency * t + phase)
         s = sin(a)
         return offset + amplitude * s, af * (TAU * cos(a)), aff * (tau2 * s)
-    return shape
+    return _compiled(shape, K.SHAPE_SINE, amplitude, frequency, phase, offset, af, aff)
 
 
 def constant(value: float) -> Shape:
-    return _bounded(lambda t: (value, 0.0, 0.0), ShapeBounds(value, value, 0.0, 0.0, 0.0))
+    return _compiled(_bounded(lambda t: (value, 0.0, 0.0), ShapeBounds(value, value, 0.0, 0.0, 0.0)),
+                     K.SHAPE_CONST, value)
 
 
 @dataclass
@@ -173,6 +202,15 @@ class AxisTrajectory:
     start_time: float
     start_position: float
     ramp_s: float
+
+    def kernel_params(self) -> tuple[float, ...] | None:
+        """``TR_KIND, TR_START, TR_P0, TR_RAMP, TR_PARAMS...`` for the compiled tick, or None
+        when the shape is evaluated in Python (built at run time from other shapes)."""
+        form = kernel_form(self.shape)
+        if form is None:
+            return None
+        kind, params = form
+        return (float(kind), float(self.start_time), float(self.start_position), float(self.ramp_s)) + params
 
     def at(self, t: float) -> tuple[float, float, float]:
         tau = t - self.start_time
@@ -368,6 +406,7 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
         def step_shape(t, amp=amp, at=at, rise=rise, off=off):
             w, w1, w2 = smoothstep((t - at) / rise)
             return off + amp * w, amp * w1 / rise, amp * w2 / rise ** 2
+        _compiled(step_shape, K.SHAPE_STEP, amp, at, rise, off, rise ** 2)
         shapes[axis] = _bounded(step_shape, _step_bounds(amp, at, rise, off))
         natural = at + rise + 1.0
     elif name in ("sine", "triangle", "square"):
@@ -377,10 +416,10 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
             unit, bounds = _sine, _sine_bounds(amp, f, off)
         elif name == "triangle":
             c = min(v["corner"], 0.5)
-            unit, bounds = (lambda ph, c=c: _triangle(ph, c)), _triangle_bounds(amp, f, c, off)
+            unit, bounds = _triangle_unit(c), _triangle_bounds(amp, f, c, off)
         else:
             e = min(v["edge"], 0.5)
-            unit, bounds = (lambda ph, e=e: _square(ph, e)), _square_bounds(amp, f, e, off)
+            unit, bounds = _square_unit(e), _square_bounds(amp, f, e, off)
         shapes[axis] = _bounded(periodic(unit, amp, f, v["phase"], off), bounds)
         slowest = 1.0 / f
         natural = None
@@ -403,9 +442,9 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
         a, b = _axes2(v, axes, name)
         amp_x, amp_y = _amplitudes(v, name)
         c = min(v["corner"], 0.5)
-        shapes[a] = _bounded(periodic(lambda ph: _triangle(ph, c), amp_x, v["fx"]),
+        shapes[a] = _bounded(periodic(_triangle_unit(c), amp_x, v["fx"]),
                              _triangle_bounds(amp_x, v["fx"], c))
-        shapes[b] = _bounded(periodic(lambda ph: _triangle(ph, c), amp_y, v["fy"]),
+        shapes[b] = _bounded(periodic(_triangle_unit(c), amp_y, v["fy"]),
                              _triangle_bounds(amp_y, v["fy"], c))
         slowest = 1.0 / min(v["fx"], v["fy"])
         natural = None
@@ -416,7 +455,7 @@ def _build(name: str, v: dict, axes: list[str], spec: str) -> Scan:
             raise SpecError("raster: lines must be 2 or more")
         f = v["frequency"]
         turn = min(v["turn"], 0.5)
-        shapes[a] = _bounded(periodic(lambda ph: _triangle(ph - 0.25, 0.05), v["width"] / 2.0, f),
+        shapes[a] = _bounded(periodic(_triangle_unit(0.05, -0.25), v["width"] / 2.0, f),
                              _triangle_bounds(v["width"] / 2.0, f, 0.05))
         shapes[b] = _raster_lines(v["height"], lines, f, turn)
         slowest = (lines - 1) / f
@@ -466,4 +505,4 @@ def _raster_lines(height: float, lines: int, f: float, turn: float) -> Shape:
         nxt = line_y(n + 1)
         w, w1, w2 = smoothstep((frac - (half - tt / 2)) / tt)
         return y0 + (nxt - y0) * w, (nxt - y0) * w1 / tt, (nxt - y0) * w2 / tt ** 2
-    return _bounded(shape, bounds)
+    return _compiled(_bounded(shape, bounds), K.SHAPE_RASTER, height, lines, half, tt, tt ** 2, pitch)

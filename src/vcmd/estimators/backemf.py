@@ -7,31 +7,46 @@ integrates exactly, so the current is never differentiated. It is exact
 only with perfect converters and a perfectly known, constant R: every error
 in either integrates into drift (docs/architecture.md). It is kept as the paper's
 method, as a baseline, and for stages without a spring.
+
+The per-tick step is compiled (:func:`vcmd.kernel.estimator.backemf_update`); this class is
+its Python face over an axis block (:mod:`vcmd.estimators.state`).
 """
 
 from __future__ import annotations
 
 from ..config import CoilConfig
+from ..kernel import layout as L
+from ..kernel.estimator import KIND_BACKEMF, backemf_reset, backemf_update
+from .state import KernelState, flag, scalar
 
 
-class BackEmfEstimator:
+class BackEmfEstimator(KernelState):
     kind = "backemf"
 
+    position = scalar(L.EST_POSITION)
+    velocity = scalar(L.EST_VELOCITY)
+    innovation = scalar(L.EST_INNOVATION)
+    resistance_ohm = scalar(L.EST_RESISTANCE)
+    v_offset = scalar(L.EST_V_OFFSET)
+    i_offset = scalar(L.EST_I_OFFSET)
+    v_prev = scalar(L.EST_V_PREV)
+    i_prev = scalar(L.EST_I_PREV)
+    started = flag(L.EST_STARTED)
+    dt = scalar(L.EST_STEP + 8, "the interval the next sample is integrated over [s]")
+    alpha = scalar(L.EST_ALPHA)
+    inductance = scalar(L.EST_L)
+
     def __init__(self, coil: CoilConfig, dt: float):
+        super().__init__()
+        self._ws[L.EST_KIND] = KIND_BACKEMF
+        self._ws[L.EST_DT] = dt
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
         self.resistance_ohm = coil.resistance_ohm
         self.inductance = coil.inductance_h
-        self.v_offset = 0.0
-        self.i_offset = 0.0
-        self.innovation = 0.0
-        self.velocity = 0.0
-        self.started = False
 
     def reset(self, v: float, i: float, x0: float | None = None) -> None:
-        self.position = 0.0 if x0 is None else x0
-        self.v_prev, self.i_prev = v - self.v_offset, i - self.i_offset
-        self.started = True
+        backemf_reset(self._ws, self._b, v, i, 0.0 if x0 is None else x0, x0 is not None)
 
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         self.v_offset, self.i_offset = voltage_v, current_a
@@ -42,17 +57,4 @@ class BackEmfEstimator:
         self.dt = h
 
     def update(self, v: float, i: float) -> float:
-        if not self.started:
-            self.reset(v, i)
-            return self.position
-        v -= self.v_offset
-        i -= self.i_offset
-        dt = self.dt
-        # d(alpha x) = dt/2 [(v - R i)(n) + (v - R i)(n-1)] - L (i(n) - i(n-1))
-        dpsi = 0.5 * dt * (v + self.v_prev - self.resistance_ohm * (i + self.i_prev)) \
-            - self.inductance * (i - self.i_prev)
-        step = dpsi / self.alpha
-        self.velocity = step / dt
-        self.position += step
-        self.v_prev, self.i_prev = v, i
-        return self.position
+        return backemf_update(self._ws, self._b, v, i)

@@ -45,7 +45,10 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from ..config import CoilConfig, EstimatorConfig, StageConfig
+from ..kernel import layout as L
+from ..kernel.estimator import KIND_KALMAN, kalman_reset, kalman_update, kalman_update_resistance
 from ..model import discretise_foh, discretise_noise, stage_matrices
+from .state import KernelState, counter, flag, scalar, vector
 
 
 @dataclass(frozen=True)
@@ -121,13 +124,35 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
                         resistance_innovation_var=S * window)
 
 
-class KalmanEstimator:
-    """The observer in plain floats for the per-tick path. Same results as ``reference_filter()``."""
+class KalmanEstimator(KernelState):
+    """The observer's Python face; its numbers live in an axis block (:mod:`vcmd.kernel.layout`)
+    that the compiled tick updates (:func:`vcmd.kernel.estimator.kalman_update`). Same results
+    as ``reference_filter()``."""
 
     kind = "kalman"
 
+    s = vector(L.EST_X, 4, "bias-free state [x, x', x_prev, e]")
+    V = vector(L.EST_V0, 4, "d s / d dR")
+    dr = scalar(L.EST_DR)
+    p_dr = scalar(L.EST_P_DR)
+    position = scalar(L.EST_POSITION, "the latest position estimate [m]")
+    velocity = scalar(L.EST_VELOCITY)
+    innovation = scalar(L.EST_INNOVATION)
+    resistance_ohm = scalar(L.EST_RESISTANCE, "R0 + dR: the coil resistance as tracked [ohm]")
+    v_offset = scalar(L.EST_V_OFFSET)
+    i_offset = scalar(L.EST_I_OFFSET)
+    v_prev = scalar(L.EST_V_PREV)
+    i_prev = scalar(L.EST_I_PREV)
+    started = flag(L.EST_STARTED)
+    track = flag(L.EST_TRACK)
+    _acc_n = counter(L.EST_ACC_N)
+    _acc_ss = scalar(L.EST_ACC_SS)
+    _acc_sr = scalar(L.EST_ACC_SR)
+    _block = counter(L.EST_BLOCK)
+
     def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
                  voltage_noise_v: float, current_noise_a: float):
+        super().__init__()
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
         self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for
@@ -136,42 +161,40 @@ class KalmanEstimator:
         self.r0 = coil.resistance_ohm
         self.inductance = coil.inductance_h
         F, B, K = self.d.F, self.d.B, self.d.K
-        # plain floats: arithmetic on numpy scalars costs five times more per operation
-        self._k = tuple(float(k) for k in K[:, 0])
-        #: what one model step of the nominal period needs, in the order update() unpacks it
+        ws, b = self._ws, self._b
+        ws[b + L.EST_KIND] = KIND_KALMAN
+        ws[b + L.EST_ALPHA], ws[b + L.EST_R0], ws[b + L.EST_L] = self.alpha, self.r0, self.inductance
+        ws[b + L.EST_STIFFNESS] = stage.stiffness_n_per_m
+        ws[b + L.EST_K0:b + L.EST_K3 + 1] = K[:, 0]
+        ws[b + L.EST_DT] = dt
+        #: what one model step of the nominal period needs, in the order the kernel reads it
         self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
                                                  B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt)
         self._step = self._nominal
         self._steps: dict[int, tuple[float, ...]] = {}   # other intervals, by whole microseconds
         self._a, self._b_cont = stage_matrices(stage)
         self.track = est.track_resistance
-        self._q_r = float(self.d.q_resistance)
-        self._sigma_r = float(self.d.resistance_innovation_var)
-        self._block = max(1, int(round(est.resistance_update_s / dt)))
-        self.v_offset = 0.0
-        self.i_offset = 0.0
-        self.innovation = 0.0
-        self.velocity = 0.0
+        ws[b + L.EST_Q_R] = float(self.d.q_resistance)
+        ws[b + L.EST_SIGMA_R] = float(self.d.resistance_innovation_var)
+        ws[b + L.EST_BLOCK] = max(1, int(round(est.resistance_update_s / dt)))
+        ws[b + L.EST_P_DR0] = self.d.p_resistance0
         self.resistance_ohm = self.r0
-        self.started = False
+
+    @property
+    def _step(self) -> tuple[float, ...]:
+        """The model step the next update takes: Phi, B and h for the nominal dt or a late tick's."""
+        b = self._b + L.EST_STEP
+        return tuple(float(v) for v in self._ws[b:b + 10])
+
+    @_step.setter
+    def _step(self, step: tuple[float, ...]) -> None:
+        b = self._b + L.EST_STEP
+        self._ws[b:b + 10] = step
 
     # -- state ---------------------------------------------------------------------------------
     def reset(self, v: float, i: float, x0: float | None = None) -> None:
         """Start from a sample taken with the stage at rest (x from the static deflection)."""
-        i -= self.i_offset
-        v -= self.v_offset
-        x = self.alpha * i / self.stage.stiffness_n_per_m if x0 is None else x0
-        self.s = [x, 0.0, x, 0.0]               # x, x', x_prev, e  (bias-free)
-        self.V = [0.0, 0.0, 0.0, 0.0]           # d s / d dR
-        self.dr = 0.0
-        self.resistance_ohm = self.r0
-        self.p_dr = self.d.p_resistance0
-        self._acc_n = 0
-        self._acc_ss = self._acc_sr = 0.0
-        self.v_prev, self.i_prev = v, i
-        self.position = x
-        self.velocity = 0.0
-        self.started = True
+        kalman_reset(self._ws, self._b, v, i, 0.0 if x0 is None else x0, x0 is not None)
 
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
@@ -205,63 +228,12 @@ class KalmanEstimator:
         changes over seconds, and a block of ``resistance_update_s`` costs the hot path two
         multiply-adds per tick instead of a gain computation.
         """
-        m = self.p_dr + self._q_r * self._acc_n
-        if m > 0.0:
-            p = 1.0 / (1.0 / m + self._acc_ss / self._sigma_r)            # P = (M^-1 + S'S/R)^-1
-            self.dr += p * (self._acc_sr - self.dr * self._acc_ss) / self._sigma_r
-            self.p_dr = p
-            self.resistance_ohm = self.r0 + self.dr
-        self._acc_n = 0
-        self._acc_ss = self._acc_sr = 0.0
+        kalman_update_resistance(self._ws, self._b)
 
     # -- the per-tick update -------------------------------------------------------------------
     def update(self, v: float, i: float) -> float:
         """Fold in one sample; return the position estimate [m]."""
-        if not self.started:
-            self.reset(v, i)
-            return self.position
-        v -= self.v_offset
-        i -= self.i_offset
-        v_prev, i_prev = self.v_prev, self.i_prev
-        alpha = self.alpha
-        p00, p01, p10, p11, b00, b01, b10, b11, dt, half_dt = self._step
-        k0, k1, k2, k3 = self._k
-        x, xd, xp, e = self.s
-        u_prev = alpha * i_prev
-        u = alpha * i
-        # predict: s- = F s + B [u(n-1), u(n)]
-        xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u
-        xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u
-        xpm = x
-        # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
-        c = half_dt * (i + i_prev) / alpha
-        z = (half_dt * (v + v_prev) - self.inductance * (i - i_prev)) / alpha - self.r0 * c
-        r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
-        # update: s = s- + K y
-        self.s = s = [xm + k0 * r, xdm + k1 * r, xpm + k2 * r, e + k3 * r]
-        if self.track:
-            V0, V1, V2, V3 = self.V
-            # sensitivity to dR: U = F V;  S = H U + c;  V = U - K S
-            U0 = p00 * V0 + p01 * V1
-            U1 = p10 * V0 + p11 * V1
-            U2 = V0
-            S = U0 - U2 + V3 * dt + c
-            self.V = V = [U0 - k0 * S, U1 - k1 * S, U2 - k2 * S, V3 - k3 * S]
-            # the scalar filter for dR, in information form over a block of ticks
-            self._acc_ss += S * S
-            self._acc_sr += S * r
-            self._acc_n += 1
-            if self._acc_n >= self._block:
-                self._update_resistance()
-            dr = self.dr
-            self.position = position = s[0] + V[0] * dr     # x = s + V dR
-            self.velocity = s[1] + V[1] * dr
-        else:
-            self.position = position = s[0]
-            self.velocity = s[1]
-        self.innovation = r
-        self.v_prev, self.i_prev = v, i
-        return position
+        return kalman_update(self._ws, self._b, v, i)
 
 
 #: distinct off-nominal intervals kept (a late tick and the short one after it make two)

@@ -1,0 +1,34 @@
+"""The control kernel: the per-tick numerics, compiled with numba, over explicit state.
+
+What is here and what is not (docs/architecture.md, "The tick"):
+
+* here: the simulator's plant step and converters (:mod:`.plant`), the estimators
+  (:mod:`.estimator`), trajectory evaluation (:mod:`.trajectory`), PID and feedforward
+  (:mod:`.pid`), the protection checks and the telemetry row (:mod:`.tick`), and a block of
+  virtual-time ticks in one call (:mod:`.block`);
+* not here: everything with a side effect. Driver I/O, commands, state transitions, fault
+  latching and their messages, and the writer stay in Python. The kernel *finds* a fault and
+  zeroes the outputs in the same tick; Python latches it, names it and reports it.
+
+Every function is ``@kernel``: numba's ``njit`` with ``nogil`` (the telemetry writer thread
+runs while the tick does) and ``cache`` (compiled once per machine and kept, see
+:mod:`.compile`). ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python, for a
+debugger and for coverage; the tests hold the two together.
+
+State is flat float64 arrays with the named offsets of :mod:`.layout`, so no tick allocates.
+Importing this package compiles nothing: the first call does, or :func:`.compile.warm_up`.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+
+def kernel(fn):
+    """Compile ``fn`` for the tick: no interpreter lock, cached on disk, no exceptions.
+
+    ``error_model="numpy"``: a float division by zero gives inf or NaN, as the tick's own
+    checks expect (a NaN command is caught and zeroed), instead of a Python exception in the
+    middle of a tick.
+    """
+    return njit(cache=True, nogil=True, error_model="numpy")(fn)

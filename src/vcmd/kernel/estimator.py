@@ -1,0 +1,188 @@
+"""The estimators' per-tick steps (vcmd.estimators holds their design and their Python face).
+
+Each function works on one axis block of a workspace ``ws`` at offset ``b``
+(:mod:`.layout`); the arithmetic is that of the equations in
+:mod:`vcmd.estimators.kalman` and :mod:`vcmd.estimators.backemf`, in the same order, so the
+compiled and the plain-Python runs agree to the bit.
+"""
+
+from __future__ import annotations
+
+from . import kernel
+from .layout import (EST_ACC_N, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK, EST_DR, EST_E, EST_I_OFFSET,
+                     EST_I_PREV, EST_INNOVATION, EST_K0, EST_K1, EST_K2, EST_K3, EST_KIND, EST_L, EST_P_DR, EST_P_DR0,
+                     EST_POSITION, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_R, EST_STARTED, EST_STEP,
+                     EST_STIFFNESS, EST_TRACK, EST_V0, EST_V1, EST_V2, EST_V3, EST_V_OFFSET, EST_V_PREV,
+                     EST_VELOCITY, EST_X, EST_XD, EST_XP)
+
+KIND_KALMAN = 0
+KIND_BACKEMF = 1
+
+
+@kernel
+def kalman_reset(ws, b, v, i, x0, has_x0):
+    """Start from a sample taken at rest: x from the static deflection unless ``x0`` is given."""
+    i -= ws[b + EST_I_OFFSET]
+    v -= ws[b + EST_V_OFFSET]
+    x = ws[b + EST_ALPHA] * i / ws[b + EST_STIFFNESS] if not has_x0 else x0
+    ws[b + EST_X] = x                          # s = [x, 0, x, 0]
+    ws[b + EST_XD] = 0.0
+    ws[b + EST_XP] = x
+    ws[b + EST_E] = 0.0
+    ws[b + EST_V0] = 0.0                       # V = 0
+    ws[b + EST_V1] = 0.0
+    ws[b + EST_V2] = 0.0
+    ws[b + EST_V3] = 0.0
+    ws[b + EST_DR] = 0.0
+    ws[b + EST_P_DR] = ws[b + EST_P_DR0]
+    ws[b + EST_RESISTANCE] = ws[b + EST_R0]
+    ws[b + EST_ACC_N] = 0.0
+    ws[b + EST_ACC_SS] = 0.0
+    ws[b + EST_ACC_SR] = 0.0
+    ws[b + EST_V_PREV] = v
+    ws[b + EST_I_PREV] = i
+    ws[b + EST_POSITION] = x
+    ws[b + EST_VELOCITY] = 0.0
+    ws[b + EST_STARTED] = 1.0
+
+
+@kernel
+def kalman_update_resistance(ws, b):
+    """Fold a block's innovations into dR (information form):  P = (M^-1 + S'S/R)^-1."""
+    acc_n = ws[b + EST_ACC_N]
+    acc_ss = ws[b + EST_ACC_SS]
+    sigma_r = ws[b + EST_SIGMA_R]
+    m = ws[b + EST_P_DR] + ws[b + EST_Q_R] * acc_n        # M = P + q n
+    if m > 0.0:
+        p = 1.0 / (1.0 / m + acc_ss / sigma_r)
+        dr = ws[b + EST_DR]
+        dr += p * (ws[b + EST_ACC_SR] - dr * acc_ss) / sigma_r
+        ws[b + EST_DR] = dr
+        ws[b + EST_P_DR] = p
+        ws[b + EST_RESISTANCE] = ws[b + EST_R0] + dr
+    ws[b + EST_ACC_N] = 0.0
+    ws[b + EST_ACC_SS] = 0.0
+    ws[b + EST_ACC_SR] = 0.0
+
+
+@kernel
+def kalman_update(ws, b, v, i):
+    """Fold in one sample; return the position estimate [m]."""
+    if ws[b + EST_STARTED] == 0.0:
+        kalman_reset(ws, b, v, i, 0.0, False)
+        return ws[b + EST_POSITION]
+    v -= ws[b + EST_V_OFFSET]
+    i -= ws[b + EST_I_OFFSET]
+    v_prev = ws[b + EST_V_PREV]
+    i_prev = ws[b + EST_I_PREV]
+    alpha = ws[b + EST_ALPHA]
+    st = b + EST_STEP
+    p00 = ws[st]
+    p01 = ws[st + 1]
+    p10 = ws[st + 2]
+    p11 = ws[st + 3]
+    b00 = ws[st + 4]
+    b01 = ws[st + 5]
+    b10 = ws[st + 6]
+    b11 = ws[st + 7]
+    dt = ws[st + 8]
+    half_dt = ws[st + 9]
+    x = ws[b + EST_X]
+    xd = ws[b + EST_XD]
+    e = ws[b + EST_E]
+    u_prev = alpha * i_prev
+    u = alpha * i
+    # predict: s- = F s + B [u(n-1), u(n)]
+    xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u
+    xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u
+    xpm = x
+    # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
+    c = half_dt * (i + i_prev) / alpha
+    z = (half_dt * (v + v_prev) - ws[b + EST_L] * (i - i_prev)) / alpha - ws[b + EST_R0] * c
+    r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
+    # update: s = s- + K y
+    k0 = ws[b + EST_K0]
+    k1 = ws[b + EST_K1]
+    k2 = ws[b + EST_K2]
+    k3 = ws[b + EST_K3]
+    s0 = xm + k0 * r
+    s1 = xdm + k1 * r
+    ws[b + EST_X] = s0
+    ws[b + EST_XD] = s1
+    ws[b + EST_XP] = xpm + k2 * r
+    ws[b + EST_E] = e + k3 * r
+    if ws[b + EST_TRACK] != 0.0:
+        V0 = ws[b + EST_V0]
+        V1 = ws[b + EST_V1]
+        V3 = ws[b + EST_V3]
+        # sensitivity to dR: U = F V;  S = H U + c;  V = U - K S
+        U0 = p00 * V0 + p01 * V1
+        U1 = p10 * V0 + p11 * V1
+        U2 = V0
+        S = U0 - U2 + V3 * dt + c
+        nV0 = U0 - k0 * S
+        nV1 = U1 - k1 * S
+        ws[b + EST_V0] = nV0
+        ws[b + EST_V1] = nV1
+        ws[b + EST_V2] = U2 - k2 * S
+        ws[b + EST_V3] = V3 - k3 * S
+        # the scalar filter for dR, in information form over a block of ticks
+        ws[b + EST_ACC_SS] += S * S
+        ws[b + EST_ACC_SR] += S * r
+        ws[b + EST_ACC_N] += 1.0
+        if ws[b + EST_ACC_N] >= ws[b + EST_BLOCK]:
+            kalman_update_resistance(ws, b)
+        dr = ws[b + EST_DR]
+        position = s0 + nV0 * dr                        # x = s + V dR
+        ws[b + EST_VELOCITY] = s1 + nV1 * dr
+    else:
+        position = s0
+        ws[b + EST_VELOCITY] = s1
+    ws[b + EST_POSITION] = position
+    ws[b + EST_INNOVATION] = r
+    ws[b + EST_V_PREV] = v
+    ws[b + EST_I_PREV] = i
+    return position
+
+
+@kernel
+def backemf_reset(ws, b, v, i, x0, has_x0):
+    ws[b + EST_POSITION] = x0 if has_x0 else 0.0
+    ws[b + EST_V_PREV] = v - ws[b + EST_V_OFFSET]
+    ws[b + EST_I_PREV] = i - ws[b + EST_I_OFFSET]
+    ws[b + EST_STARTED] = 1.0
+
+
+@kernel
+def backemf_update(ws, b, v, i):
+    """d(alpha x) = dt/2 [(v - R i)(n) + (v - R i)(n-1)] - L (i(n) - i(n-1))"""
+    if ws[b + EST_STARTED] == 0.0:
+        backemf_reset(ws, b, v, i, 0.0, False)
+        return ws[b + EST_POSITION]
+    v -= ws[b + EST_V_OFFSET]
+    i -= ws[b + EST_I_OFFSET]
+    dt = ws[b + EST_STEP + 8]
+    v_prev = ws[b + EST_V_PREV]
+    i_prev = ws[b + EST_I_PREV]
+    dpsi = 0.5 * dt * (v + v_prev - ws[b + EST_RESISTANCE] * (i + i_prev)) - ws[b + EST_L] * (i - i_prev)
+    step = dpsi / ws[b + EST_ALPHA]
+    ws[b + EST_VELOCITY] = step / dt
+    position = ws[b + EST_POSITION] + step
+    ws[b + EST_POSITION] = position
+    ws[b + EST_V_PREV] = v
+    ws[b + EST_I_PREV] = i
+    return position
+
+
+@kernel
+def estimator_update(ws, b, v, i):
+    if ws[b + EST_KIND] == KIND_BACKEMF:
+        return backemf_update(ws, b, v, i)
+    return kalman_update(ws, b, v, i)
+
+
+@kernel
+def estimator_run(ws, b, v, i, out):
+    """Every sample of ``v``, ``i`` through the estimator; positions into ``out`` (offline use)."""
+    for n in range(v.shape[0]):
+        out[n] = estimator_update(ws, b, v[n], i[n])

@@ -1,0 +1,227 @@
+"""Where every number of the kernel lives: named offsets into flat float64 arrays.
+
+The kernel (:mod:`vcmd.kernel`) runs over explicit state, not objects, so that one compiled
+call can do a whole tick of every axis with no allocation. Each axis owns a block of
+``AXIS_BLOCK`` floats in the controller's workspace ``ws``, at ``axis_base(k)``; inside it
+the offsets below name each value. Flags and counters are floats too (exact to 2**53).
+The Python classes (:class:`~vcmd.estimators.kalman.KalmanEstimator`,
+:class:`~vcmd.pid.PID`, :class:`~vcmd.controller.Axis`) are views onto these blocks, so the
+tick and the code that commands it read and write the same numbers.
+
+The simulator has a workspace of its own (``SIM_*`` and, per channel, ``PL_*``), because a
+real bench's plant is not in the controller's memory.
+"""
+
+from __future__ import annotations
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, size: int = 1) -> int:
+        at, self.n = self.n, self.n + size
+        return at
+
+
+_a = _Counter()
+# -- the estimator (kalman: the bias-free state s, its dR sensitivity V, the dR filter) ------
+EST_KIND = _a()           # 0 kalman, 1 backemf
+EST_STARTED = _a()
+EST_X = _a()              # s = [x, x', x_prev, e]
+EST_XD = _a()
+EST_XP = _a()
+EST_E = _a()
+EST_V0 = _a()             # V = d s / d dR
+EST_V1 = _a()
+EST_V2 = _a()
+EST_V3 = _a()
+EST_DR = _a()
+EST_P_DR = _a()
+EST_P_DR0 = _a()          # dR's variance at a reset
+EST_ACC_N = _a()
+EST_ACC_SS = _a()
+EST_ACC_SR = _a()
+EST_V_PREV = _a()
+EST_I_PREV = _a()
+EST_POSITION = _a()
+EST_VELOCITY = _a()
+EST_INNOVATION = _a()
+EST_RESISTANCE = _a()     # kalman: R0 + dR; backemf: the R it integrates with
+EST_V_OFFSET = _a()
+EST_I_OFFSET = _a()
+EST_ALPHA = _a()
+EST_R0 = _a()
+EST_L = _a()
+EST_STIFFNESS = _a()
+EST_K0 = _a()             # the steady-state gain K
+EST_K1 = _a()
+EST_K2 = _a()
+EST_K3 = _a()
+EST_STEP = _a(10)         # Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2: one model step
+EST_TRACK = _a()
+EST_Q_R = _a()
+EST_SIGMA_R = _a()
+EST_BLOCK = _a()
+EST_DT = _a()             # the nominal period
+#: the estimator's part of an axis block
+EST_FIELDS = range(EST_KIND, EST_DT + 1)
+# -- PID -------------------------------------------------------------------------------------
+PID_P = _a()
+PID_I = _a()
+PID_D = _a()
+PID_LAST = _a()
+PID_KP = _a()
+PID_KI = _a()
+PID_KD = _a()
+PID_DT = _a()
+PID_BETA = _a()
+PID_ILIM = _a()
+PID_FIELDS = range(PID_P, PID_ILIM + 1)
+# -- the axis: what the tick reads and leaves ------------------------------------------------
+AX_ENABLED = _a()
+AX_XHAT = _a()
+AX_R = _a()
+AX_U = _a()
+AX_OPEN_LOOP = _a()       # 1: an excitation drives the current (U_EXC, set by Python)
+AX_U_EXC = _a()
+AX_FF_ON = _a()
+AX_FF_M = _a()
+AX_FF_C = _a()
+AX_FF_K = _a()
+AX_I_MAX = _a()
+AX_X_LOW = _a()
+AX_X_HIGH = _a()
+AX_FOLLOW = _a()
+AX_V_RANGE = _a()
+AX_I_RANGE = _a()
+AX_SENSE_AT = _a()        # where in ws this axis's v, i, x are
+AX_DRIVE_AT = _a()        # where in ws its current command goes
+# -- protections (docs/faults.md) ------------------------------------------------------------
+PR_MC_GAIN = _a()
+PR_MC_MISS = _a()
+PR_MC_SLEW = _a()
+PR_MC_LIMIT = _a()
+PR_MC_ARMED = _a()
+PR_MC = _a()
+PR_I2T_GAIN = _a()
+PR_I2T_LIMIT = _a()
+PR_I2T = _a()
+PR_V_MAX = _a()
+PR_FROZEN_TICKS = _a()
+PR_FROZEN_N = _a()
+PR_LAST_V = _a()
+PR_LAST_I = _a()
+# -- the disabled readings' windows (offsets, and whether the stage is at rest) --------------
+RW_N = _a()
+RW_V = _a()
+RW_I = _a()
+RW_V2 = _a()
+RW_TICKS = _a()
+RW_OK = _a()              # 1: WIN_* hold the latest complete window
+RW_WIN_N = _a()
+RW_WIN_V = _a()
+RW_WIN_I = _a()
+RW_WIN_V2 = _a()
+# -- the reference: a shape the kernel evaluates, or r, r', r'' given by Python ---------------
+TR_KIND = _a()
+TR_START = _a()
+TR_P0 = _a()
+TR_RAMP = _a()
+TR_PARAMS = _a(8)
+TR_EXT = _a(3)            # TR_KIND == SHAPE_EXTERNAL: r, r', r'' for this tick
+# -- latched faults of this axis, by FaultCause.code -----------------------------------------
+LATCH = _a(16)
+AXIS_BLOCK = _a.n
+
+# the controller's workspace header
+_h = _Counter()
+WS_NAXES = _h()
+WS_CMD_AT = _h()          # the command slots of every device: one run of floats
+WS_CMD_N = _h()
+WS_EVENTS = _h()          # faults found in the last tick
+MAX_EVENTS = 16
+EVENT_SIZE = 4            # axis, cause code, two values for the message
+WS_EVENT0 = _h(MAX_EVENTS * EVENT_SIZE)
+WS_HEADER = _h.n
+
+#: per-axis telemetry columns (vcmd.telemetry.AXIS_COLUMNS) as the kernel writes them
+ROW_V, ROW_I, ROW_X, ROW_XHAT, ROW_R, ROW_U, ROW_FF, ROW_P, ROW_ITERM, ROW_D, ROW_RES, ROW_ENABLED = range(12)
+ROW_AXIS_WIDTH = 12
+
+# trajectory shapes (vcmd.trajectory tags each Shape with its kind and parameters)
+SHAPE_EXTERNAL = 0        # evaluated in Python, given in TR_EXT
+SHAPE_CONST = 1
+SHAPE_SINE = 2
+SHAPE_TRIANGLE = 3
+SHAPE_SQUARE = 4
+SHAPE_STEP = 5
+SHAPE_RASTER = 6
+
+# -- the simulator: one workspace per sim device ---------------------------------------------
+_p = _Counter()
+PL_X = _p()               # state [x, x', i, z, w]
+PL_XD = _p()
+PL_I = _p()
+PL_Z = _p()
+PL_W = _p()
+PL_V = _p()               # the coil voltage, clipped at the supply
+PL_RES = _p()             # the coil's present resistance
+PL_TEMP = _p()            # temperature rise [K]
+PL_DISC_R = _p()          # the resistance the matrices were made for
+PL_REDISC = _p()          # 1: the resistance has moved; Python rediscretises before the next step
+PL_KP = _p()
+PL_KI = _p()
+PL_SUPPLY = _p()
+PL_HEATS = _p()
+PL_R_COLD = _p()
+PL_R_TH = _p()            # thermal resistance [K/W]
+PL_TAU_TH = _p()
+PL_TEMPCO = _p()
+PL_DT = _p()
+PL_REDISC_TOL = _p()
+PL_COEF = _p(30)          # the unclipped step (hal/plant.py _linear_coefficients)
+PL_CLIP = _p(40)          # the clipped step: Phi 5x5 then Gamma 5x3, row-major
+PLANT_BLOCK = _p.n
+
+_s = _Counter()
+SIM_N = _s()              # channels
+SIM_TICKS = _s()
+SIM_AT = _s()             # where in the noise buffer the next draw is
+SIM_ENABLED = _s()
+SIM_LSB_V = _s()
+SIM_LSB_I = _s()
+SIM_NOISE_V = _s()
+SIM_NOISE_I = _s()
+SIM_OFFSET_V = _s()
+SIM_OFFSET_I = _s()
+SIM_RANGE_V = _s()
+SIM_RANGE_I = _s()
+SIM_VIB_A = _s()
+SIM_VIB_B = _s()
+SIM_PAIR_X = _s()         # -1: no XY coupling
+SIM_PAIR_Y = _s()
+SIM_COUPLING = _s()
+SIM_HEADER = _s.n
+#: per channel after the header: command, external force, vibration state, scratch force
+SIM_CMD, SIM_FORCE, SIM_VIB, SIM_SCRATCH = range(4)
+SIM_CHANNEL_WORDS = 4
+#: the noise buffer: blocks of NOISE_BLOCK draws; a refill jumps to the next block's start
+NOISE_BLOCK = 8192
+
+
+def sim_size(channels: int) -> int:
+    """Floats in a sim workspace: header, per-channel words, samples, plants."""
+    return SIM_HEADER + SIM_CHANNEL_WORDS * channels + 3 * channels + PLANT_BLOCK * channels
+
+
+def sim_sample_at(channels: int) -> int:
+    return SIM_HEADER + SIM_CHANNEL_WORDS * channels
+
+
+def sim_plant_at(channels: int, k: int) -> int:
+    return sim_sample_at(channels) + 3 * channels + PLANT_BLOCK * k
+
+
+def axis_base(k: int) -> int:
+    return WS_HEADER + k * AXIS_BLOCK

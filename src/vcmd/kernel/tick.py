@@ -1,0 +1,245 @@
+"""One control tick of every axis: estimate, reference, feedforward, PID, clamp, protect, record.
+
+::
+
+    ws[sense] -> estimator_update -> xhat
+    reference_at(t) -> r, r', r'' -> pid(r - xhat) + feedforward(r) -> u
+    clamp(u), protections -> ws[drive] = u ; ring[slot] = the telemetry row
+
+The samples are in the workspace already (Python copied each device's read() there), and
+the commands are left in it for Python to write. A protection that trips records an event
+(axis, cause code, two values for the message) and does at once what the fault means:
+every axis disabled, every output zero in this very tick (docs/faults.md). Python latches
+the events as :class:`~vcmd.supervisor.Fault` after the call. A cause already latched for an
+axis is not reported again (limits and reading checks stay true tick after tick).
+"""
+
+from __future__ import annotations
+
+import math
+
+from . import kernel
+from .estimator import estimator_update
+from .layout import (AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
+                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_X_HIGH,
+                     AX_X_LOW, AX_XHAT, AXIS_BLOCK, EST_INNOVATION, EST_POSITION, EST_RESISTANCE,
+                     EST_STARTED, EST_VELOCITY, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
+                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V,
+                     PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, ROW_AXIS_WIDTH,
+                     ROW_ENABLED, ROW_U, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N,
+                     RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
+from .pid import pid_update
+from .trajectory import reference_at
+
+# FaultCause.code of the causes the kernel finds (vcmd.supervisor; a test holds them equal)
+POSITION_LIMIT = 1
+FOLLOWING_ERROR = 2
+COMMAND_NAN = 3
+READING_NAN = 4
+READING_RANGE = 5
+I2T = 6
+OVERSPEED = 7
+FROZEN = 8
+MODEL = 9
+DAQ_TIMEOUT = 10
+LINK_LOST = 11
+FRAME_ERROR = 12
+DRIVER_ERROR = 13
+
+
+@kernel
+def trip_all(ws):
+    """What a fault does to the loop, in the tick it is found: every axis disabled, every
+    command zero, and no earlier disabled window may say the stage is at rest."""
+    for k in range(int(ws[WS_NAXES])):
+        b = WS_HEADER + k * AXIS_BLOCK
+        ws[b + AX_ENABLED] = 0.0
+        ws[b + AX_U] = 0.0
+        ws[b + RW_N] = 0.0
+        ws[b + RW_V] = 0.0
+        ws[b + RW_I] = 0.0
+        ws[b + RW_V2] = 0.0
+        ws[b + RW_OK] = 0.0
+    c0 = int(ws[WS_CMD_AT])
+    for j in range(c0, c0 + int(ws[WS_CMD_N])):
+        ws[j] = 0.0
+
+
+@kernel
+def report(ws, k, code, a, b2, once):
+    """A fault of axis ``k``: an event for Python, then :func:`trip_all`. ``once``: not if this
+    axis has this cause latched already."""
+    b = WS_HEADER + k * AXIS_BLOCK
+    if once and ws[b + LATCH + code] != 0.0:
+        return
+    ws[b + LATCH + code] = 1.0
+    n = int(ws[WS_EVENTS])
+    if n < MAX_EVENTS:
+        e = WS_EVENT0 + n * EVENT_SIZE
+        ws[e] = k
+        ws[e + 1] = code
+        ws[e + 2] = a
+        ws[e + 3] = b2
+        ws[WS_EVENTS] = n + 1
+    trip_all(ws)
+
+
+@kernel
+def _accumulate_rest(ws, b, v, i):
+    """Disabled: sum the readings over windows (the converters' offsets; at rest or not)."""
+    ws[b + RW_N] += 1.0
+    ws[b + RW_V] += v
+    ws[b + RW_I] += i
+    ws[b + RW_V2] += v * v
+    if ws[b + RW_N] >= ws[b + RW_TICKS]:
+        ws[b + RW_WIN_N] = ws[b + RW_N]
+        ws[b + RW_WIN_V] = ws[b + RW_V]
+        ws[b + RW_WIN_I] = ws[b + RW_I]
+        ws[b + RW_WIN_V2] = ws[b + RW_V2]
+        ws[b + RW_OK] = 1.0
+        ws[b + RW_N] = 0.0
+        ws[b + RW_V] = 0.0
+        ws[b + RW_I] = 0.0
+        ws[b + RW_V2] = 0.0
+
+
+@kernel
+def _check_model(ws, b, k, v, i):
+    """The enabled axis's model-consistency, over-speed and frozen-reading checks.
+
+    Model consistency is an exponential average of "innovation beyond k sigma" (0 or 1),
+    the threshold widened while the current slews (docs/faults.md).
+    """
+    inn = ws[b + EST_INNOVATION]
+    di = i - ws[b + PR_LAST_I]
+    miss = inn * inn > ws[b + PR_MC_MISS] + ws[b + PR_MC_SLEW] * di * di
+    mc = ws[b + PR_MC]
+    mc = mc + ((1.0 if miss else 0.0) - mc) * ws[b + PR_MC_GAIN]
+    ws[b + PR_MC] = mc
+    if mc > ws[b + PR_MC_LIMIT]:
+        report(ws, k, MODEL, mc, 0.0, True)
+    vel = ws[b + EST_VELOCITY]
+    v_max = ws[b + PR_V_MAX]
+    if not -v_max <= vel <= v_max:
+        report(ws, k, OVERSPEED, abs(vel), v_max, True)
+    if v == ws[b + PR_LAST_V] and i == ws[b + PR_LAST_I]:
+        ws[b + PR_FROZEN_N] += 1.0
+        if ws[b + PR_FROZEN_N] >= ws[b + PR_FROZEN_TICKS]:
+            report(ws, k, FROZEN, ws[b + PR_FROZEN_N], 0.0, True)
+    else:
+        ws[b + PR_FROZEN_N] = 0.0
+
+
+@kernel
+def _driver_failed(ws, b):
+    return (ws[b + LATCH + DAQ_TIMEOUT] + ws[b + LATCH + LINK_LOST] + ws[b + LATCH + FRAME_ERROR]
+            + ws[b + LATCH + DRIVER_ERROR]) != 0.0
+
+
+@kernel
+def control_tick(ws, ring, slot, t):
+    """One control period of every axis at time ``t``; the row goes to ``ring[slot]``.
+
+    Returns the number of faults found (their events are in ``ws[WS_EVENT0:]``).
+    """
+    ws[WS_EVENTS] = 0.0
+    row = ring[slot]
+    row[0] = t
+    base = 1
+    for k in range(int(ws[WS_NAXES])):
+        b = WS_HEADER + k * AXIS_BLOCK
+        at = int(ws[b + AX_SENSE_AT])
+        v = ws[at]
+        i = ws[at + 1]
+        x_true = ws[at + 2]
+        # a NaN fails every comparison, so this one test also catches NaN and inf
+        v_range = ws[b + AX_V_RANGE]
+        i_range = ws[b + AX_I_RANGE]
+        if -v_range < v < v_range and -i_range < i < i_range:
+            xhat = estimator_update(ws, b, v, i)
+            valid = True
+        else:
+            xhat = ws[b + EST_POSITION] if ws[b + EST_STARTED] != 0.0 else 0.0   # never feed a bad sample
+            valid = False
+            if not _driver_failed(ws, b):     # a failed driver's NaN placeholders are not another fault
+                code = READING_NAN if not (math.isfinite(v) and math.isfinite(i)) else READING_RANGE
+                report(ws, k, code, v, i, True)
+        ws[b + AX_XHAT] = xhat
+        if ws[b + AX_ENABLED] != 0.0:
+            i_max = ws[b + AX_I_MAX]
+            if ws[b + AX_OPEN_LOOP] != 0.0:
+                # open loop: commissioning drives the current (no PID, no following error)
+                r = xhat
+                u = ws[b + AX_U_EXC]
+                ff = 0.0
+                p_term = 0.0
+                i_term = 0.0
+                d_term = 0.0
+            else:
+                r, rd, rdd = reference_at(ws, b, t)
+                ff = (ws[b + AX_FF_M] * rdd + ws[b + AX_FF_C] * rd + ws[b + AX_FF_K] * r) \
+                    if ws[b + AX_FF_ON] != 0.0 else 0.0
+                u = ff + pid_update(ws, b, r, xhat, -i_max - ff, i_max - ff, rd)
+                p_term = ws[b + PID_P]
+                i_term = ws[b + PID_I]
+                d_term = ws[b + PID_D]
+                follow = ws[b + AX_FOLLOW]
+                if not -follow <= r - xhat <= follow:
+                    report(ws, k, FOLLOWING_ERROR, abs(r - xhat), follow, False)
+            if not -i_max <= u <= i_max:
+                if u != u:                    # NaN passes every clamp: never send it
+                    u = 0.0
+                    report(ws, k, COMMAND_NAN, r, xhat, False)
+                else:
+                    u = i_max if u > 0.0 else -i_max
+            row[base + 4] = r
+            row[base + 5] = u
+            row[base + 6] = ff
+            row[base + 7] = p_term
+            row[base + 8] = i_term
+            row[base + 9] = d_term
+            row[base + 11] = 1.0
+        else:
+            r = xhat
+            u = 0.0
+            if valid:
+                _accumulate_rest(ws, b, v, i)
+            row[base + 4] = r
+            row[base + 5] = 0.0
+            row[base + 6] = 0.0
+            row[base + 7] = 0.0
+            row[base + 8] = 0.0
+            row[base + 9] = 0.0
+            row[base + 11] = 0.0
+        row[base] = v
+        row[base + 1] = i
+        row[base + 2] = x_true
+        row[base + 3] = xhat
+        row[base + 10] = ws[b + EST_RESISTANCE]
+        ws[b + AX_R] = r
+        ws[b + AX_U] = u
+        if valid:
+            # protections (docs/faults.md): a few multiply-adds per tick
+            i2t = ws[b + PR_I2T]
+            i2t = i2t + (i * i - i2t) * ws[b + PR_I2T_GAIN]
+            ws[b + PR_I2T] = i2t
+            if i2t > ws[b + PR_I2T_LIMIT]:
+                report(ws, k, I2T, i2t, ws[b + PR_I2T_LIMIT], True)
+            if ws[b + AX_ENABLED] != 0.0:     # (not if a trip earlier in this tick disabled it)
+                _check_model(ws, b, k, v, i)
+            ws[b + PR_LAST_V] = v
+            ws[b + PR_LAST_I] = i
+        if not ws[b + AX_X_LOW] <= xhat <= ws[b + AX_X_HIGH]:
+            report(ws, k, POSITION_LIMIT, xhat, 0.0, True)
+        ws[int(ws[b + AX_DRIVE_AT])] = u
+        base += ROW_AXIS_WIDTH
+    n = int(ws[WS_EVENTS])
+    if n:
+        # a trip anywhere this tick: every output is zero in this very tick, and the row says so
+        for k in range(int(ws[WS_NAXES])):
+            row[k * ROW_AXIS_WIDTH + 1 + ROW_U] = 0.0
+            row[k * ROW_AXIS_WIDTH + 1 + ROW_ENABLED] = 0.0
+        c0 = int(ws[WS_CMD_AT])
+        for j in range(c0, c0 + int(ws[WS_CMD_N])):
+            ws[j] = 0.0
+    return n
