@@ -85,6 +85,12 @@ class Driver(ABC):
     def write(self, amps: Sequence[float]) -> None:
         """Command current [A] per bound channel, in bound order."""
 
+    def read_into(self, workspace, at: int) -> None:
+        """``read()`` into ``workspace[at:at + 3 * len(bound)]`` (the controller's, a float64
+        array). A driver may do it without the intermediate list; the simulator does it in
+        one compiled call."""
+        workspace[at:at + 3 * len(self.bound)] = self.read()
+
     def enable(self) -> None:
         """Energise the outputs (amplifier enable chain). Default: nothing to do."""
 

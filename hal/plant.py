@@ -178,7 +178,7 @@ class AxisPlant:
     # -- stepping ----------------------------------------------------------------------------
     def step(self, i_cmd: float, force_n: float) -> None:
         """Advance one tick with ``i_cmd`` and the external ``force_n`` held: ``s = Phi s + Gamma u``."""
-        plant_step(self._pw, self._at, i_cmd, force_n)
+        plant_step(self._pw, self._at, float(i_cmd), float(force_n))
         self.rediscretise_if_needed()
 
     @property

@@ -52,7 +52,7 @@ from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from vcmd.kernel import layout as L
-from vcmd.kernel.plant import noise_room, sim_read, sim_sample, sim_step
+from vcmd.kernel.plant import noise_room, sim_read, sim_read_into, sim_sample, sim_step
 
 from .base import Driver, SenseSpec
 from .plant import AxisPlant
@@ -389,6 +389,18 @@ class SimDriver(Driver):
         if self._heats:
             self.after_block()
         return self.sample
+
+    def read_into(self, workspace, at: int) -> None:
+        if self._faults or type(self).read is not SimDriver.read \
+                or type(self)._step_plants is not SimDriver._step_plants:
+            workspace[at:at + 3 * len(self.bound)] = self.read()
+            return
+        if self._next_fault is not None and self.ticks >= self._next_fault:
+            self._switch_faults()
+        self.ensure_noise()
+        sim_read_into(self.workspace, self._noise, workspace, at)
+        if self._heats:
+            self.after_block()
 
     def _step_plants(self, noise, at: int) -> int:
         """Advance every plant one tick under its command and external force

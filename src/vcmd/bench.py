@@ -24,6 +24,7 @@ import numpy as np
 from .clock import RealClock, apply_realtime, release_realtime
 from .config import Config
 from .controller import Controller, build_devices
+from .kernel.tick import control_tick
 from .job import REALTIME_SWITCH_INTERVAL_S
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
@@ -83,29 +84,40 @@ def virtual_part(config: Config, ticks: int, spec: str | None = None, *, stages:
     try:
         _start(controller, spec)
         device_list = list(devices.values())
-        reads = {id(d): d.read for d in device_list}
+        reads = {id(d): d.read_into for d in device_list}
+        writes = {id(d): d.write for d in device_list}
         read_time = np.zeros(ticks)
+        write_time = np.zeros(ticks)
         clock = time.perf_counter
 
-        # time the device reads from inside the tick without changing it: wrap them
-        def timed(dev):
+        # time the device I/O from inside the tick without changing it: wrap it
+        def timed_read(dev):
             inner = reads[id(dev)]
 
-            def read():
+            def read_into(workspace, at):
                 t0 = clock()
-                out = inner()
+                inner(workspace, at)
                 read_time[k] += clock() - t0
-                return out
-            return read
+            return read_into
+
+        def timed_write(dev):
+            inner = writes[id(dev)]
+
+            def write(amps):
+                t0 = clock()
+                inner(amps)
+                write_time[k] += clock() - t0
+            return write
         for dev in device_list:
-            dev.read = timed(dev)
+            dev.read_into = timed_read(dev)
+            dev.write = timed_write(dev)
         total = np.empty(ticks)
         for k in range(ticks):
             t0 = clock()
             controller.tick()
             total[k] = clock() - t0
         for dev in device_list:
-            dev.read = reads[id(dev)]
+            del dev.read_into, dev.write                # the class's own again
         breakdown = _stages(controller, device_list, telemetry, min(ticks, 20_000)) if stages else {}
     finally:
         telemetry.stop()
@@ -113,53 +125,38 @@ def virtual_part(config: Config, ticks: int, spec: str | None = None, *, stages:
             dev.close()
     out = {"ticks": ticks, "axes": len(controller.axes), "scan": spec,
            "tick_cost_us": _pct(total), "tick_cost_excluding_read_us": _pct(total - read_time),
-           "read_us": _pct(read_time), "stages_us": breakdown,
+           "tick_cost_excluding_io_us": _pct(total - read_time - write_time),
+           "read_us": _pct(read_time), "write_us": _pct(write_time), "stages_us": breakdown,
            "faults": [f.as_dict() for f in controller.faults]}
     if samples:
         out["tick_s"], out["tick_excluding_read_s"] = total, total - read_time
+        out["tick_excluding_io_s"] = total - read_time - write_time
     return out
 
 
 def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int) -> dict:
-    """Each stage alone, on the live objects, summed over the axes (p50, in us)."""
-    axes = controller.axes
+    """Each part of a tick alone, on the live objects (p50, in us): the devices' I/O, the one
+    compiled call that does every axis (vcmd.kernel.tick), and the ring's bookkeeping."""
+    ws = controller.ws
+    spare = np.zeros((1, telemetry.width))      # the kernel's row goes here, not into the ring
     t = controller.t
-    samples = [d.read() for d in devices]
-    inputs = []
-    for a in axes:
-        s = samples[a.sense_index]
-        inputs.append((s[a.sense_at], s[a.sense_at + 1]))
 
-    def estimate():
-        for a, (v, i) in zip(axes, inputs):
-            a.est.update(v, i)
+    def read():
+        for dev, at, _ in controller._reads:
+            dev.read_into(ws, at)
 
-    def trajectory():
-        for a in axes:
-            a.trajectory.at(t)
+    def kernel():
+        control_tick(ws, spare, 0, t)
 
-    refs = [a.trajectory.at(t) for a in axes]
-
-    def feedforward():
-        for a, (r, rd, rdd) in zip(axes, refs):
-            _ = a.ff_m * rdd + a.ff_c * rd + a.ff_k * r
-
-    def pid():
-        for a, (r, rd, _) in zip(axes, refs):
-            a.pid.update(r, a.xhat, -a.i_max, a.i_max, rd)
-
-    def supervise():
-        for a, (r, _, _) in zip(axes, refs):
-            _ = (-a.v_range < 0.1 < a.v_range and -a.follow_max <= r - a.xhat <= a.follow_max
-                 and a.x_low <= a.xhat <= a.x_high)
+    def ring():
+        telemetry.reserve()
+        telemetry.commit(0)
 
     def write():
         for dev, commands in controller._writes:
             dev.write(commands)
 
-    parts = {"driver read": lambda: [d.read() for d in devices], "estimator": estimate,
-             "trajectory": trajectory, "feedforward": feedforward, "pid": pid, "supervisor": supervise,
-             "telemetry push": telemetry.push, "driver write": write}
+    parts = {"driver read": read, "control kernel (all axes)": kernel, "ring slot": ring, "driver write": write}
     return {name: float(np.median(_time_each(fn, n)) * 1e6) for name, fn in parts.items()}
 
 
@@ -224,7 +221,9 @@ def format_report(r: dict) -> str:
         return f"{label:34s} {p['p50']:8.2f} {p['p99']:8.2f} {p['p999']:8.2f} {p['max']:8.1f}"
     rows.append(line("tick, whole", v["tick_cost_us"]))
     rows.append(line("tick, excluding driver read", v["tick_cost_excluding_read_us"]))
+    rows.append(line("tick, excluding driver read and write", v["tick_cost_excluding_io_us"]))
     rows.append(line("driver read (sim: plant + ADC)", v["read_us"]))
+    rows.append(line("driver write", v["write_us"]))
     rows.append("stages alone, all axes (p50 us): " + ", ".join(f"{k} {x:.2f}" for k, x in v["stages_us"].items()))
     rt = r.get("realtime")
     if rt:

@@ -496,7 +496,7 @@ class Controller:
         ws = self.ws
         for dev, at, width in self._reads:
             try:
-                ws[at:at + width] = dev.read()
+                dev.read_into(ws, at)
             except DriverError as err:
                 ws[at:at + width] = math.nan
                 self._driver_fault(dev, err)

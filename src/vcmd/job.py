@@ -257,8 +257,18 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                         controller.set_excitation(name, lambda t, f=f, t0=controller.t: f(t - t0))
                     enabled_at = n
                     total = stop_at = n + scan_ticks
-            controller.tick(sampled_at)
-            n += 1
+            if realtime:
+                controller.tick(sampled_at)
+                n += 1
+            else:
+                # virtual time: a block of ticks up to the next thing this loop does (the enable,
+                # a progress report, the end), inside the kernel when it can (Controller.run_virtual)
+                until = stop_at
+                if enabled_at is None and not supervisor.faults:
+                    until = min(until, max(settle, n + 1))
+                if progress is not None:
+                    until = min(until, (n | 1023) + 1)
+                n += controller.run_virtual(until - n)
             if supervisor.faults and not faulted:
                 faulted = True
                 stop_at = min(stop_at, n + int(AFTER_FAULT_S / dt)) if enabled_at is not None else n

@@ -60,9 +60,10 @@ class PID(KernelState):
         self.kp, self.ki, self.kd = kp, ki, kd
 
     def reset(self, measurement: float) -> None:
-        pid_reset(self._ws, self._b, measurement)
+        pid_reset(self._ws, self._b, float(measurement))
 
     def update(self, setpoint: float, measurement: float, low: float = -math.inf,
                high: float = math.inf, setpoint_rate: float = 0.0) -> float:
         """One tick. ``low``/``high`` bound the PID's own share of the output."""
-        return pid_update(self._ws, self._b, setpoint, measurement, low, high, setpoint_rate)
+        return pid_update(self._ws, self._b, float(setpoint), float(measurement), float(low), float(high),
+                          float(setpoint_rate))

@@ -46,7 +46,7 @@ class BackEmfEstimator(KernelState):
         self.inductance = coil.inductance_h
 
     def reset(self, v: float, i: float, x0: float | None = None) -> None:
-        backemf_reset(self._ws, self._b, v, i, 0.0 if x0 is None else x0, x0 is not None)
+        backemf_reset(self._ws, self._b, float(v), float(i), 0.0 if x0 is None else float(x0), x0 is not None)
 
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         self.v_offset, self.i_offset = voltage_v, current_a
@@ -57,4 +57,4 @@ class BackEmfEstimator(KernelState):
         self.dt = h
 
     def update(self, v: float, i: float) -> float:
-        return backemf_update(self._ws, self._b, v, i)
+        return backemf_update(self._ws, self._b, float(v), float(i))

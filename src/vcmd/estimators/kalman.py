@@ -194,7 +194,7 @@ class KalmanEstimator(KernelState):
     # -- state ---------------------------------------------------------------------------------
     def reset(self, v: float, i: float, x0: float | None = None) -> None:
         """Start from a sample taken with the stage at rest (x from the static deflection)."""
-        kalman_reset(self._ws, self._b, v, i, 0.0 if x0 is None else x0, x0 is not None)
+        kalman_reset(self._ws, self._b, float(v), float(i), 0.0 if x0 is None else float(x0), x0 is not None)
 
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
@@ -233,7 +233,7 @@ class KalmanEstimator(KernelState):
     # -- the per-tick update -------------------------------------------------------------------
     def update(self, v: float, i: float) -> float:
         """Fold in one sample; return the position estimate [m]."""
-        return kalman_update(self._ws, self._b, v, i)
+        return kalman_update(self._ws, self._b, float(v), float(i))
 
 
 #: distinct off-nominal intervals kept (a late tick and the short one after it make two)

@@ -187,3 +187,13 @@ def sim_read(sw, noise):
     if sw[SIM_TICKS] != 0.0:
         sim_step(sw, noise)
     sim_sample(sw, noise)
+
+
+@kernel
+def sim_read_into(sw, noise, ws, at):
+    """:func:`sim_read`, and the sample copied into the controller's workspace at ``at``."""
+    sim_read(sw, noise)
+    n = int(sw[SIM_N])
+    out = SIM_HEADER + SIM_CHANNEL_WORDS * n
+    for j in range(3 * n):
+        ws[at + j] = sw[out + j]

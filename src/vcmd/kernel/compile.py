@@ -1,0 +1,110 @@
+"""Compiling the kernel before the loop needs it, once per machine, and saying so once.
+
+numba compiles each kernel function at its first call and, with ``cache=True``, keeps the
+machine code on disk: next to the source when that is writable, else in ``NUMBA_CACHE_DIR``
+or the user's cache (the systemd unit sets ``NUMBA_CACHE_DIR`` to its ``CacheDirectory``,
+the one place ``ProtectSystem=strict`` leaves writable). A first call in the middle of a
+real-time tick would cost seconds, so :func:`warm_up` calls every entry point once, on
+small arrays of the types the loop uses, before any device opens: ``vcmd run`` does it first
+(and prints one line while a first run compiles), ``vcmd serve`` before it sends READY=1.
+
+Loading from the cache still costs about a second per process (numba builds its typing
+context); :func:`warm_up` reports both figures.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import block, estimator, layout, pid, plant, tick, trajectory
+
+#: printed on a terminal while a first run compiles
+COMPILING_MESSAGE = "compiling the control kernel, first run only"
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    seconds: float
+    compiled: bool        # False: every entry point came from the cache (or JIT is disabled)
+
+
+def _entry_points() -> list[tuple[Callable, tuple]]:
+    """Every function Python calls, with arguments of the types it calls them with."""
+    n = 2
+    ws = np.zeros(layout.WS_HEADER + n * layout.AXIS_BLOCK + 4 * n)
+    ws[layout.WS_NAXES] = n
+    ws[layout.WS_CMD_AT] = layout.WS_HEADER + n * layout.AXIS_BLOCK + 3 * n
+    ws[layout.WS_CMD_N] = n
+    for k in range(n):
+        b = layout.axis_base(k)
+        ws[b + layout.AX_SENSE_AT] = layout.WS_HEADER + n * layout.AXIS_BLOCK + 3 * k
+        ws[b + layout.AX_DRIVE_AT] = ws[layout.WS_CMD_AT] + k
+        ws[b + layout.EST_ALPHA] = ws[b + layout.EST_STIFFNESS] = ws[b + layout.EST_STEP + 8] = 1.0
+        ws[b + layout.PID_DT] = 1.0
+    ring = np.zeros((4, 1 + layout.ROW_AXIS_WIDTH * n))
+    sw = np.zeros(layout.sim_size(n))
+    sw[layout.SIM_N] = n
+    sw[layout.SIM_PAIR_X] = sw[layout.SIM_PAIR_Y] = -1
+    noise = np.zeros(3 * layout.NOISE_BLOCK)
+    series = np.zeros(3)
+    b = layout.axis_base(0)
+    return [
+        (tick.control_tick, (ws, ring, 0, 0.0)),
+        (tick.trip_all, (ws,)),
+        (block.run_block, (sw.copy(), noise, ws.copy(), ring, 0, 4, 0, 2, 1e-4, int(ws[b + layout.AX_SENSE_AT]),
+                           int(ws[layout.WS_CMD_AT]))),
+        (plant.sim_read, (sw.copy(), noise)),
+        (plant.sim_read_into, (sw.copy(), noise, ws.copy(), int(ws[b + layout.AX_SENSE_AT]))),
+        (plant.sim_step, (sw.copy(), noise)),
+        (plant.sim_sample, (sw.copy(), noise)),
+        (plant.noise_room, (sw, noise)),
+        (plant.plant_step, (np.zeros(layout.PLANT_BLOCK), 0, 0.0, 0.0)),
+        (estimator.kalman_update, (ws.copy(), b, 0.0, 0.0)),
+        (estimator.kalman_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
+        (estimator.kalman_update_resistance, (ws.copy(), b)),
+        (estimator.backemf_update, (ws.copy(), b, 0.0, 0.0)),
+        (estimator.backemf_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
+        (estimator.estimator_run, (ws.copy(), b, series, series, series.copy())),
+        (pid.pid_update, (ws.copy(), b, 0.0, 0.0, -1.0, 1.0, 0.0)),
+        (pid.pid_reset, (ws.copy(), b, 0.0)),
+        (trajectory.reference_at, (ws.copy(), b, 0.0)),
+    ]
+
+
+def _is_cached(fn) -> bool:
+    """Whether numba's on-disk cache holds a current build of ``fn`` (its index matches the
+    source). Reads numba's cache index; any surprise there counts as "not cached"."""
+    try:
+        return bool(fn._cache._cache_file._load_index())
+    except Exception:                          # a numba without these internals: say so once
+        return False
+
+
+def jit_enabled() -> bool:
+    """False under ``NUMBA_DISABLE_JIT=1``: the kernel runs as plain Python."""
+    from numba import config
+    return not config.DISABLE_JIT
+
+
+def needs_compiling() -> bool:
+    if not jit_enabled():
+        return False
+    return not all(_is_cached(fn) for fn, _ in _entry_points())
+
+
+def warm_up(announce: Callable[[str], None] | None = None) -> WarmUp:
+    """Compile, or load from the cache, every kernel entry point. ``announce`` is called with
+    :data:`COMPILING_MESSAGE` first when something must be compiled."""
+    t0 = time.perf_counter()
+    if not jit_enabled():
+        return WarmUp(0.0, False)
+    compiling = needs_compiling()
+    if compiling and announce is not None:
+        announce(COMPILING_MESSAGE)
+    for fn, args in _entry_points():
+        fn(*args)
+    return WarmUp(time.perf_counter() - t0, compiling)
