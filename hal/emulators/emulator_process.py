@@ -49,6 +49,10 @@ def run_like_firmware(prog: str, args: argparse.Namespace, emit: Callable[..., N
     """Pin, raise the priority and freeze the heap; call before the emulator starts its threads,
     which inherit the scheduling. A CPU that cannot be had is fatal (the user asked for it by
     number); a refused priority is an event, as on a machine without LimitRTPRIO."""
+    # firmware is compiled before it runs: the plant's compiled step is loaded (or built) now,
+    # not at the first SYNC or frame, which would then be answered a second late
+    from vcmd.kernel.compile import warm_up
+    warm_up()
     if args.cpu is not None:
         try:
             os.sched_setaffinity(0, {args.cpu})

@@ -31,6 +31,7 @@ def cmd_serve(args) -> int:
     from ..journal import Journal
     from ..notify import Notifier
     from ..server import Server
+    from .common import prepare_kernel
 
     journal = Journal(prefix=bool(os.environ.get("JOURNAL_STREAM") or os.environ.get("NOTIFY_SOCKET")
                                   or os.environ.get("VCMD_LOG_PRIORITY")))
@@ -39,6 +40,9 @@ def cmd_serve(args) -> int:
         # only reachable through daemon.unsafe_world_writable_socket: say so where the admin looks
         journal.write(jl.WARNING, f"socket mode {cfg.daemon.socket_mode:04o}: every local user may command "
                                   "the stage (daemon.unsafe_world_writable_socket)")
+    # compiled (first run) or loaded before the daemon exists: READY=1 means the loop is ready
+    warm = prepare_kernel(lambda message: journal.write(jl.NOTICE, message))
+    journal.write(jl.INFO, f"control kernel {'compiled' if warm.compiled else 'loaded'} in {warm.seconds:.2f} s")
     daemon = Daemon(cfg, journal=journal, notifier=Notifier(), recordings_dir=args.recordings)
     socket_path = args.socket or cfg.daemon.socket_path
     return daemon.run(lambda d: Server(d, socket_path, mode=cfg.daemon.socket_mode,

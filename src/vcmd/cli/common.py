@@ -6,7 +6,8 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-from typing import Iterator
+import sys
+from typing import Callable, Iterator
 
 from ..errors import VcmdError
 
@@ -46,3 +47,17 @@ def signals_interrupt() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def prepare_kernel(announce: Callable[[str], None] | None = None):
+    """Compile (first run) or load the control kernel before anything opens a device.
+
+    On a terminal, a first run prints one line while it compiles, and later runs print
+    nothing: the cache is kept (vcmd.kernel.compile). Returns the :class:`WarmUp` figures.
+    """
+    from ..kernel.compile import warm_up
+
+    if announce is None and sys.stderr.isatty():
+        def announce(message: str) -> None:
+            print(message, file=sys.stderr, flush=True)
+    return warm_up(announce)

@@ -18,7 +18,8 @@ import sys
 from .. import __version__
 from ..errors import VcmdError
 from ..protocol import finite_or_null
-from .common import EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
+from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, prepare_kernel,
+                     signals_interrupt)
 
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
@@ -148,6 +149,7 @@ def cmd_run(args) -> int:
         raise VcmdError(f"--duration must be a positive number of seconds, got {args.duration}")
     scan = resolve_scan(cfg, args.scan, args.duration)
     check_writable(args.record, "the recording")
+    prepare_kernel()
     bar = Progress("vcmd run", unit="s")
     try:
         with signals_interrupt():
