@@ -28,13 +28,14 @@ from .config import AxisConfig, Config, LimitsConfig
 from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
 from .estimators import make_estimator
 from .pid import PID
-from .supervisor import Fault, Supervisor
+from .supervisor import Fault, FaultCause, Supervisor
 from .telemetry import AXIS_COLUMNS, Telemetry
 from .trajectory import AxisTrajectory, Scan
 from .units import format_milli, format_milli_range
 
-_DRIVER_CAUSE = {DaqTimeout: "daq timeout", LinkLost: "link lost", FrameError: "frame error"}
-_DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {"driver error"}
+_DRIVER_CAUSE = {DaqTimeout: FaultCause.DAQ_TIMEOUT, LinkLost: FaultCause.LINK_LOST,
+                 FrameError: FaultCause.FRAME_ERROR}
+_DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {FaultCause.DRIVER_ERROR}
 _WIDTH = len(AXIS_COLUMNS)
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
@@ -299,7 +300,7 @@ class Controller:
         return s[k], s[k + 1]
 
     # -- faults --------------------------------------------------------------------------------
-    def trip(self, axis: str, cause: str, detail: str = "") -> Fault:
+    def trip(self, axis: str, cause: FaultCause, detail: str = "") -> Fault:
         """The one fault path: latch, then zero and disable every output in this tick."""
         fault = self.supervisor.trip(axis, cause, detail, self.n, self.t)
         for a in self.axes:
@@ -374,12 +375,12 @@ class Controller:
                     p_term, i_term, d_term = pid.p, pid.i, pid.d
                     follow = axis.follow_max
                     if not -follow <= r - xhat <= follow:
-                        self.trip(axis.name, "following error",
+                        self.trip(axis.name, FaultCause.FOLLOWING_ERROR,
                                   f"|r - xhat| = {abs(r - xhat) * 1e6:.1f} um > {follow * 1e6:.1f} um")
                 if not -i_max <= u <= i_max:
                     if u != u:                 # NaN passes every clamp: never send it
                         u = 0.0
-                        self.trip(axis.name, "command not a number", f"r={r!r}, xhat={xhat!r}")
+                        self.trip(axis.name, FaultCause.COMMAND_NAN, f"r={r!r}, xhat={xhat!r}")
                     else:
                         u = i_max if u > 0.0 else -i_max
                 row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, p_term, i_term, d_term,
@@ -398,7 +399,7 @@ class Controller:
                 i2t = axis.i2t
                 axis.i2t = i2t = i2t + (i * i - i2t) * axis.i2t_gain
                 if i2t > axis.i2t_limit:
-                    self._protection_fault(axis, "coil I2t",
+                    self._protection_fault(axis, FaultCause.I2T,
                                            f"rms current {math.sqrt(axis.i2t):.3f} A over the rating "
                                            f"{math.sqrt(axis.i2t_limit):.3f} A")
                 if axis.enabled:               # (not if a trip earlier in this tick disabled it)
@@ -441,19 +442,19 @@ class Controller:
         mc = axis.mc
         axis.mc = mc = mc + ((1.0 if miss else 0.0) - mc) * axis.mc_gain
         if mc > axis.mc_limit:
-            self._protection_fault(axis, "model inconsistent",
+            self._protection_fault(axis, FaultCause.MODEL,
                                    f"innovation beyond {axis.cfg.protection.model_check_sigma:g} "
                                    f"sigma in {axis.mc * 100:.0f} % of recent ticks: "
                                    "stuck, disconnected or mis-wired")
         vel = est.velocity
         v_max = axis.v_max
         if not -v_max <= vel <= v_max:
-            self._protection_fault(axis, "over-speed",
+            self._protection_fault(axis, FaultCause.OVERSPEED,
                                    f"|v| = {format_milli(abs(vel), 'm/s', '.1f')} > {format_milli(v_max, 'm/s')}")
         if v == axis.last_v and i == axis.last_i:
             axis.frozen_n += 1
             if axis.frozen_n >= axis.frozen_ticks:
-                self._protection_fault(axis, "frozen reading",
+                self._protection_fault(axis, FaultCause.FROZEN,
                                        f"v and i unchanged for {axis.frozen_n} ticks")
         else:
             axis.frozen_n = 0
@@ -479,29 +480,29 @@ class Controller:
             setter(interval)
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
-        cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), "driver error")
+        cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), FaultCause.DRIVER_ERROR)
         for axis in self.axes:
             if (axis.sense is dev or axis.drive is dev) and not self._has_fault(axis.name, cause):
                 self.trip(axis.name, cause, str(err))
 
     def _bad_reading(self, axis: Axis, v: float, i: float) -> None:
-        cause = "reading not a number" if not (math.isfinite(v) and math.isfinite(i)) else "reading out of range"
+        cause = FaultCause.READING_NAN if not (math.isfinite(v) and math.isfinite(i)) else FaultCause.READING_RANGE
         if any(f.axis == axis.name and f.cause in _DRIVER_CAUSES for f in self.supervisor.faults):
             return      # the driver failed: the NaN placeholders that follow are not another fault
         if not self._has_fault(axis.name, cause):
             self.trip(axis.name, cause, f"v={v:.6g} V, i={i:.6g} A")
 
     def _position_fault(self, axis: Axis, xhat: float) -> None:
-        if not self._has_fault(axis.name, "position limit"):
-            self.trip(axis.name, "position limit",
+        if not self._has_fault(axis.name, FaultCause.POSITION_LIMIT):
+            self.trip(axis.name, FaultCause.POSITION_LIMIT,
                       f"xhat = {format_milli(xhat, 'm', '.4f')} outside "
                       f"{format_milli_range(axis.x_low, axis.x_high, 'm')}")
 
-    def _protection_fault(self, axis: Axis, cause: str, detail: str) -> None:
+    def _protection_fault(self, axis: Axis, cause: FaultCause, detail: str) -> None:
         if not self._has_fault(axis.name, cause):
             self.trip(axis.name, cause, detail)
 
-    def _has_fault(self, axis: str, cause: str) -> bool:
+    def _has_fault(self, axis: str, cause: FaultCause) -> bool:
         return any(f.axis == axis and f.cause == cause for f in self.supervisor.faults)
 
 

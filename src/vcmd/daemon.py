@@ -46,6 +46,7 @@ from .job import DevicePacedClock
 from .motion import blend_to
 from .notify import Notifier
 from .preflight import check_rate
+from .supervisor import FaultCause
 from .telemetry_process import ProcessTelemetry
 from .trajectory import AxisTrajectory
 
@@ -174,7 +175,7 @@ class Daemon:
                                   key="overrun-run", interval=30.0)
             if self.monitor.consecutive >= self.trip_after_overruns and not ctl.faults \
                     and any(a.enabled for a in ctl.axes):
-                ctl.trip("all", "loop overrun", f"{self.monitor.consecutive} ticks in a row started over a "
+                ctl.trip("all", FaultCause.LOOP_OVERRUN, f"{self.monitor.consecutive} ticks in a row started over a "
                                                 f"period late (latest {late * 1e3:.2f} ms)")
             if late > resync_s and isinstance(clock, RealClock):
                 missed = int(late / dt)

@@ -33,6 +33,7 @@ from .controller import Controller, build_devices
 from .errors import VcmdError
 from .preflight import check_rate
 from .scan_check import check_scan
+from .supervisor import FaultCause
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
 from .trajectory import Scan, parse_scan
@@ -238,7 +239,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                 late = clock.wait(n)
                 lost_rate = monitor.observe(n, late)
                 if lost_rate and not supervisor.faults:
-                    controller.trip("all", "loop overrun", lost_rate)
+                    controller.trip("all", FaultCause.LOOP_OVERRUN, lost_rate)
                 # host deadlines: a late tick reads its (host-polled) converters late, and the
                 # estimators are told when (Controller.tick); a device-paced clock's samples
                 # are not late, and it has no woke_at

@@ -87,7 +87,7 @@ class Supervisor:
     def tripped(self) -> bool:
         return bool(self.faults)
 
-    def trip(self, axis: str, cause: str, detail: str, tick: int, t_s: float) -> Fault:
+    def trip(self, axis: str, cause: FaultCause, detail: str, tick: int, t_s: float) -> Fault:
         """Latch a fault. The caller zeroes the outputs in the same tick."""
         fault = Fault(axis, cause, detail, tick, t_s)
         self.faults.append(fault)
@@ -98,10 +98,10 @@ class Supervisor:
         return cleared
 
     @staticmethod
-    def reading_problem(v: float, i: float, v_range: float, i_range: float) -> str | None:
+    def reading_problem(v: float, i: float, v_range: float, i_range: float) -> FaultCause | None:
         """Why a (v, i) sample cannot be trusted, or None."""
         if not (math.isfinite(v) and math.isfinite(i)):
-            return "reading not a number"
+            return FaultCause.READING_NAN
         if abs(v) >= v_range or abs(i) >= i_range:
-            return "reading out of range"
+            return FaultCause.READING_RANGE
         return None
