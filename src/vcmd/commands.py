@@ -34,13 +34,12 @@ from .errors import ConfigError, RecordingError, Refused, VcmdError
 from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
 from .record_path import BadName, check_name
+from .row import ENABLED, I, R, RES, U, V, X, XHAT, axis_base
 from .scan_check import check_current, check_position, check_scan, current_bound
 from .schema import LineMap, build
 from .stability import unstable_reason
-from .telemetry import AXIS_COLUMNS, I, R, RES, U, V, X, XHAT, ENABLED
 from .trajectory import AxisTrajectory, bounds_of, parse_scan
 
-_W = len(AXIS_COLUMNS)
 #: a reference slower than this counts as at rest
 REST_SPEED_M_PER_S = 1e-9
 RECENT_WINDOW_S = 0.1
@@ -100,7 +99,7 @@ class Commands:
             now_age = time.monotonic() - st.last_tick_wall
         axes = {}
         for k, ax in enumerate(ctl.axes):
-            base = 1 + k * _W
+            base = axis_base(k)
             r = row[0] if len(row) else np.full(d.telemetry.width, math.nan)
             x_true = float(r[base + X])
             entry = {

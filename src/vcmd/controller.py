@@ -28,15 +28,15 @@ from .config import AxisConfig, Config, LimitsConfig
 from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
 from .estimators import make_estimator
 from .pid import PID
+from .row import AXIS_WIDTH, ENABLED, FIRST_AXIS, T, U, axis_base
 from .supervisor import Fault, FaultCause, Supervisor
-from .telemetry import AXIS_COLUMNS, Telemetry
+from .telemetry import Telemetry
 from .trajectory import AxisTrajectory, Scan
 from .units import format_milli, format_milli_range
 
 _DRIVER_CAUSE = {DaqTimeout: FaultCause.DAQ_TIMEOUT, LinkLost: FaultCause.LINK_LOST,
                  FrameError: FaultCause.FRAME_ERROR}
 _DRIVER_CAUSES = frozenset(_DRIVER_CAUSE.values()) | {FaultCause.DRIVER_ERROR}
-_WIDTH = len(AXIS_COLUMNS)
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
 #: the fewest identical (v, i) samples in a row that make a frozen reading, at any rate. A quiet
@@ -341,8 +341,8 @@ class Controller:
                 samples[k] = [math.nan] * (3 * len(dev.bound))
                 self._driver_fault(dev, err)
         row = self.telemetry.row
-        row[0] = t
-        base = 1
+        row[T] = t
+        base = FIRST_AXIS
         for axis in self.axes:
             s = samples[axis.sense_index]
             k = axis.sense_at
@@ -383,14 +383,14 @@ class Controller:
                         self.trip(axis.name, FaultCause.COMMAND_NAN, f"r={r!r}, xhat={xhat!r}")
                     else:
                         u = i_max if u > 0.0 else -i_max
-                row[base:base + 12] = (v, i, x_true, xhat, r, u, ff, p_term, i_term, d_term,
+                row[base:base + AXIS_WIDTH] = (v, i, x_true, xhat, r, u, ff, p_term, i_term, d_term,
                                        est.resistance_ohm, 1.0)
             else:
                 r = xhat
                 u = 0.0
                 if valid:
                     self._accumulate_rest(axis, v, i)
-                row[base:base + 12] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
+                row[base:base + AXIS_WIDTH] = (v, i, x_true, xhat, r, 0.0, 0.0, 0.0, 0.0, 0.0, est.resistance_ohm,
                                        0.0)
             axis.r = r
             axis.u = u
@@ -408,13 +408,13 @@ class Controller:
             if not axis.x_low <= xhat <= axis.x_high:
                 self._position_fault(axis, xhat)
             axis.drive_commands[axis.drive_slot] = u
-            base += _WIDTH
+            base += AXIS_WIDTH
         if len(faults) != faults_before:
             # a trip anywhere this tick: every output is zero in this very tick, and the
             # recording says so
             for k in range(len(self.axes)):
-                row[k * _WIDTH + 6] = 0.0
-                row[k * _WIDTH + 12] = 0.0
+                row[axis_base(k) + U] = 0.0
+                row[axis_base(k) + ENABLED] = 0.0
             for _, commands in self._device_commands:
                 for k in range(len(commands)):
                     commands[k] = 0.0

@@ -54,7 +54,7 @@ from . import protocol as pr
 from .commands import Commands, Deferred, Later
 from .errors import VcmdError
 from .protocol import RequestError
-from .telemetry import AXIS_COLUMNS, ENABLED, R, U, X, XHAT
+from .row import ENABLED, R, T, U, X, XHAT, axis_base
 
 MAX_OUTPUT_BYTES = 4 * 1024 * 1024
 WATCH_BUFFER_BYTES = 256 * 1024
@@ -69,7 +69,6 @@ ACCEPT_PER_PASS = 64
 #: 64 KiB of ``{}`` lines kept a fifth one's ``status`` waiting 6-7 s (2 kHz sim-xy, loaded
 #: 2-CPU VM): one recv's worth of lines, thousands of requests, was answered in one go.
 REQUESTS_PER_PASS = 32
-_W = len(AXIS_COLUMNS)
 
 
 class Connection:
@@ -463,11 +462,11 @@ class Server:
             for row in picked:
                 axes = {}
                 for k, name in enumerate(self.d.axis_names):
-                    b = 1 + k * _W
+                    b = axis_base(k)
                     axes[name] = [float(row[b + XHAT]), float(row[b + R]), float(row[b + U]),
                                   float(row[b + X]), bool(row[b + ENABLED] > 0.5)]
                 out += pr.encode({"version": pr.VERSION,
-                                  "watch": {"t_s": float(row[0]), "axes": axes, "fault": fault}})
+                                  "watch": {"t_s": float(row[T]), "axes": axes, "fault": fault}})
             if out:
                 conn.outbuf += out
                 self._flush(conn)

@@ -31,15 +31,13 @@ from typing import Sequence
 import numpy as np
 
 from .errors import RecordingError
+# the row layout is vcmd.row's; its names are re-exported here for the modules that import them
+# from the ring
+from .row import (AXIS_COLUMNS, AXIS_WIDTH, D, ENABLED, FF, ITERM, RES, U, I, P, R, V, X, XHAT, axis_base,
+                  column, header, row_width)
 
-#: per-axis columns, ``{axis}.{name}_{unit}`` in the CSV header
-AXIS_COLUMNS = ("v_V", "i_A", "x_m", "xhat_m", "r_m", "u_A", "ff_A", "p_A", "iterm_A", "d_A",
-                "R_ohm", "enabled")
-V, I, X, XHAT, R, U, FF, P, ITERM, D, RES, ENABLED = range(len(AXIS_COLUMNS))
-
-
-def header(axes: Sequence[str]) -> list[str]:
-    return ["t_s"] + [f"{a}.{c}" for a in axes for c in AXIS_COLUMNS]
+__all__ = ["AXIS_COLUMNS", "AXIS_WIDTH", "AxisStats", "D", "ENABLED", "FF", "I", "ITERM", "P", "R", "RES",
+           "Telemetry", "U", "V", "X", "XHAT", "axis_base", "column", "header", "row_width"]
 
 
 class AxisStats:
@@ -99,7 +97,7 @@ class Telemetry:
 
     def __init__(self, axes: Sequence[str], capacity_rows: int, *, lossless: bool):
         self.axes = list(axes)
-        self.width = 1 + len(AXIS_COLUMNS) * len(self.axes)
+        self.width = row_width(len(self.axes))
         self.capacity = max(1024, int(capacity_rows))
         self.buf = array("d", bytes(8 * self.width * self.capacity))
         self._view = np.frombuffer(self.buf, dtype=np.float64).reshape(self.capacity, self.width)
@@ -189,7 +187,7 @@ class Telemetry:
             block = self._view[start:start + n].copy()
             self.tail = tail + n
             for k, axis in enumerate(self.axes):
-                self.stats[axis].add(block, 1 + k * len(AXIS_COLUMNS))
+                self.stats[axis].add(block, axis_base(k))
             if self._file is not None:
                 try:
                     self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
