@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from vcmd.config import CoilConfig, EstimatorConfig, StageConfig
+from vcmd.error_stats import rms_max
 from vcmd.estimators import BackEmfEstimator, KalmanEstimator
 from vcmd.validation import voltage_driven_recording
 
@@ -115,7 +116,7 @@ def run_case(stage, f, x_amp, duration, conv, r_scale, heat=0.0, seed=1):
             xs[n] = est.update(vl[n], il[n])
         scored = slice(lead + int(SKIP_S * RATE), None)
         err = xs[scored] - ref.x[scored]
-        out[kind] = (float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err))))
+        out[kind] = rms_max(err)                     # as vcmd run and vcmd plot report it
     return out
 
 

@@ -30,6 +30,7 @@ import numpy as np
 from . import journal as jl
 from . import protocol as pr
 from .config import LimitsConfig, PidConfig, to_plain
+from .error_stats import rms_max
 from .errors import ConfigError, RecordingError, Refused, VcmdError
 from .motion import move_duration, move_shape, stop_duration, stop_shape
 from .protocol import RequestError
@@ -121,8 +122,8 @@ class Commands:
                 if on.any() and np.isfinite(xs).all():
                     entry["recent"] = {
                         "window_s": len(recent) * d.dt,
-                        "tracking_error_max_m": float(np.max(np.abs(recent[on, base + R] - xs))),
-                        "estimate_error_max_m": float(np.max(np.abs(recent[on, base + XHAT] - xs))),
+                        "tracking_error_max_m": rms_max(recent[on, base + R] - xs)[1],
+                        "estimate_error_max_m": rms_max(recent[on, base + XHAT] - xs)[1],
                     }
             axes[ax.name] = entry
         tel = d.telemetry

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .error_stats import accuracy_percent, rms_max
 from .errors import RecordingError, VcmdError
 from .recording import Recording
 
@@ -175,10 +176,8 @@ def axis_data(rec: Recording, axis: str | None) -> AxisData:
 
 
 def _rms_max(err: np.ndarray) -> tuple[float | None, float | None]:
-    err = err[np.isfinite(err)]
-    if not len(err):
-        return None, None
-    return math.sqrt(float(err @ err) / len(err)), float(np.abs(err).max())
+    """vcmd.error_stats's figures over the finite errors (a recording's x may have gaps)."""
+    return rms_max(err[np.isfinite(err)])
 
 
 def statistics(a: AxisData, rows: slice | np.ndarray = slice(None)) -> Stats:
@@ -202,10 +201,8 @@ def statistics(a: AxisData, rows: slice | np.ndarray = slice(None)) -> Stats:
     if x is not None and r is not None:
         s.tracking_rms_m, s.tracking_max_m = _rms_max(r - x)
         finite_r = r[np.isfinite(r)]
-        if s.tracking_max_m is not None and len(finite_r):
-            amplitude = 0.5 * float(finite_r.max() - finite_r.min())
-            if amplitude > 0:
-                s.accuracy_percent = 100.0 * (1.0 - s.tracking_max_m / amplitude)
+        if len(finite_r):
+            s.accuracy_percent = accuracy_percent(s.tracking_max_m, float(finite_r.min()), float(finite_r.max()))
     if r is not None and xhat is not None:
         s.following_rms_m, s.following_max_m = _rms_max(r - xhat)
     return s

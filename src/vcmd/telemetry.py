@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .error_stats import ErrorStats, accuracy_percent
 from .errors import RecordingError
 # the row layout is vcmd.row's; its names are re-exported here for the modules that import them
 # from the ring
@@ -41,15 +42,12 @@ __all__ = ["AXIS_COLUMNS", "AXIS_WIDTH", "AxisStats", "D", "ENABLED", "FF", "I",
 
 
 class AxisStats:
-    """Running error statistics of one axis over the ticks it was enabled."""
+    """Running error statistics of one axis over the ticks it was enabled (vcmd.error_stats)."""
 
     def __init__(self) -> None:
         self.n = 0
-        self.n_est = 0
-        self.est_sq = 0.0
-        self.est_max = 0.0
-        self.trk_sq = 0.0
-        self.trk_max = 0.0
+        self.est = ErrorStats()                # xhat - x, where x is known
+        self.trk = ErrorStats()                # r - x, on the same rows
         self.r_min = math.inf
         self.r_max = -math.inf
 
@@ -65,31 +63,37 @@ class AxisStats:
         self.n += len(rows)
         known = np.isfinite(x)
         if known.any():
-            est = rows[known, base + XHAT] - x[known]
-            trk = r[known] - x[known]
-            self.n_est += int(known.sum())
-            self.est_sq += float(est @ est)
-            self.est_max = max(self.est_max, float(np.abs(est).max()))
-            self.trk_sq += float(trk @ trk)
-            self.trk_max = max(self.trk_max, float(np.abs(trk).max()))
+            self.est.add(rows[known, base + XHAT] - x[known])
+            self.trk.add(r[known] - x[known])
 
     def summary(self) -> dict:
         """Errors against the true (or encoder) position; None where there is none."""
-        if not self.n_est:
+        if not self.est.n:
             return {"estimate_error_rms_m": None, "estimate_error_max_m": None,
                     "tracking_error_rms_m": None, "tracking_error_max_m": None,
                     "accuracy_percent": None, "samples": self.n}
-        amplitude = 0.5 * (self.r_max - self.r_min)
-        accuracy = 100.0 * (1.0 - self.trk_max / amplitude) if amplitude > 0 else None
         return {
-            "estimate_error_rms_m": math.sqrt(self.est_sq / self.n_est),
-            "estimate_error_max_m": self.est_max,
-            "tracking_error_rms_m": math.sqrt(self.trk_sq / self.n_est),
-            "tracking_error_max_m": self.trk_max,
-            "accuracy_percent": accuracy,
-            "reference_amplitude_m": amplitude,
-            "samples": self.n_est,
+            "estimate_error_rms_m": self.est.rms,
+            "estimate_error_max_m": self.est.max,
+            "tracking_error_rms_m": self.trk.rms,
+            "tracking_error_max_m": self.trk.max,
+            "accuracy_percent": accuracy_percent(self.trk.max, self.r_min, self.r_max),
+            "reference_amplitude_m": 0.5 * (self.r_max - self.r_min),
+            "samples": self.est.n,
         }
+
+    def as_dict(self) -> dict:
+        """Plain numbers, for the recorder process's answer (JSON)."""
+        return {"n": self.n, "r_min": self.r_min, "r_max": self.r_max,
+                "est": [self.est.n, self.est.sum_sq, self.est.max_abs],
+                "trk": [self.trk.n, self.trk.sum_sq, self.trk.max_abs]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AxisStats":
+        st = cls()
+        st.n, st.r_min, st.r_max = d["n"], d["r_min"], d["r_max"]
+        st.est, st.trk = ErrorStats(*d["est"]), ErrorStats(*d["trk"])
+        return st
 
 
 class Telemetry:

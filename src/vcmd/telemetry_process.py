@@ -473,9 +473,7 @@ class ProcessTelemetry(Telemetry):
                     self.write_error = reply.get("write_error")
                     self.fsyncs = reply.get("fsyncs", 0)
                     for axis, values in reply["stats"].items():
-                        st = AxisStats()
-                        st.__dict__.update(values)
-                        self.stats[axis] = st
+                        self.stats[axis] = AxisStats.from_dict(values)
                 except (OSError, RecordingError, KeyError, TypeError):
                     pass                          # a dead or stuck writer: nothing more to collect
         finally:
@@ -651,7 +649,7 @@ def _writer_main(ring_fd: int, size: int, capacity: int, axes: list[str], parent
                     request = None
                 if isinstance(request, dict) and request.get("cmd") == "stop":
                     ring.record_to(None)
-                    reply({"stats": {a: vars(s) for a, s in ring.stats.items()}, "rows": ring.rows_recorded,
+                    reply({"stats": {a: s.as_dict() for a, s in ring.stats.items()}, "rows": ring.rows_recorded,
                            "write_error": ring.write_error, "fsyncs": ring.fsyncs})
                     return 0
                 reply(_handle(ring, line))
