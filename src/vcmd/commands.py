@@ -32,7 +32,7 @@ from . import protocol as pr
 from .config import LimitsConfig, PidConfig, to_plain
 from .error_stats import rms_max
 from .errors import ConfigError, RecordingError, Refused, VcmdError
-from .motion import move_duration, move_shape, stop_duration, stop_shape
+from .motion import move_duration, move_shape
 from .protocol import RequestError
 from .record_path import BadName, check_name
 from .row import ENABLED, I, R, RES, U, V, X, XHAT, axis_base
@@ -166,17 +166,15 @@ class Commands:
             sel = names or self.axes
             for a in sel:
                 self.d.cancel(a)
-                self.ctl.by_name[a].excitation = None
                 self.d.activity[a] = "disabled"
-            self.ctl.disable(sel)
+            self.ctl.disable(sel)                         # open loop ends with it
             return pr.ok(req, enabled=[a.name for a in self.ctl.axes if a.enabled])
         return Deferred(apply)
 
     def cmd_clear(self, req: dict) -> Deferred:
         def apply() -> dict:
-            cleared = self.ctl.clear_faults()
+            cleared = self.ctl.clear()                    # disabled, closed loop: no test resumes
             for ax in self.ctl.axes:
-                ax.excitation = None
                 self.d.cancel(ax.name)
                 self.d.activity[ax.name] = "disabled"
             return pr.ok(req, cleared=[f.as_dict() for f in cleared])
@@ -192,7 +190,7 @@ class Commands:
                     raise RequestError("refused", f"axis {a} is not enabled: FAULT {self.ctl.faults[0]} is "
                                                   "latched; `vcmctl clear`, then `vcmctl enable`")
                 raise RequestError("refused", f"axis {a} is not enabled (`vcmctl enable`)")
-            if ax.excitation is not None or self.d.activity[a] not in ("hold",):
+            if self.ctl.open_loop(a) or self.d.activity[a] not in ("hold",):
                 raise RequestError("refused", f"axis {a} is busy ({self.d.activity[a]}); stop it first")
             _, rd, _ = self.d.reference(a)
             if abs(rd) > REST_SPEED_M_PER_S:
@@ -234,8 +232,7 @@ class Commands:
             for a, p in goals.items():
                 self._check_position(a, p, "move")          # limits may have changed since
                 r0 = self.d.reference(a)[0]
-                ax = self.ctl.by_name[a]
-                ax.trajectory = AxisTrajectory(move_shape(r0, p, v, acc), t, r0, 1e-9)
+                self.ctl.set_trajectory(a, AxisTrajectory(move_shape(r0, p, v, acc), t, r0, 1e-9))
                 span = move_duration(p - r0, v, acc)
                 self.d.activity[a] = "move"
                 self.d.at(a, t + span, lambda a=a: self.d.activity.__setitem__(a, "hold"))
@@ -271,7 +268,7 @@ class Commands:
                     raise RequestError("refused", f"scan: axis {a} moved since its blend-in was checked; "
                                                   "send the scan again")
             for a, traj in scan.start(t, starts).items():
-                self.ctl.by_name[a].trajectory = traj
+                self.ctl.set_trajectory(a, traj)
                 self.d.activity[a] = "scan"
                 if duration > 0:
                     self.d.at(a, t + duration, lambda a=a: self._stop_axis(a))
@@ -280,19 +277,15 @@ class Commands:
 
     def _stop_axis(self, a: str) -> float:
         """Loop thread: bring axis ``a``'s reference smoothly to rest; return how long it takes."""
-        ax = self.ctl.by_name[a]
         self.d.cancel(a)
-        if not ax.enabled:
+        if not self.ctl.by_name[a].enabled:
             return 0.0
-        if ax.excitation is not None:
-            self.ctl.set_excitation(a, None)
+        if self.ctl.open_loop(a):
+            self.ctl.hold(a)                              # the excitation ends: hold at the estimate
             self.d.activity[a] = "hold"
             return 0.0
-        r, rd, _ = self.d.reference(a)
-        acc = self.d.config.daemon.move_acceleration_m_per_s2
         t = self.ctl.t
-        ax.trajectory = AxisTrajectory(stop_shape(r, rd, acc), t, r, 1e-9)
-        span = stop_duration(rd, acc)
+        span = self.ctl.stop(a, self.d.config.daemon.move_acceleration_m_per_s2)
         self.d.activity[a] = "stop"
         self.d.at(a, t + span, lambda: self.d.activity.__setitem__(a, "hold"))
         return span

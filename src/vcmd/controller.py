@@ -14,7 +14,11 @@ business (:mod:`vcmd.loop`), so the same controller runs in virtual time for
 Safety (docs/architecture.md): every axis starts disabled; :meth:`enable` starts the
 reference at the estimate and the integrator at zero; a fault zeroes and
 disables every output in the tick it is found and stays latched until
-:meth:`clear_faults`, after which every axis is still disabled.
+:meth:`clear` (or :meth:`clear_faults`), after which every axis is still disabled.
+
+Everything else changes an axis through the methods of the "commands" section (enable,
+set_trajectory, hold, stop, set_limits, set_gains, set_excitation, clear); the daemon's
+commands never assign an :class:`Axis` field.
 """
 
 from __future__ import annotations
@@ -25,9 +29,10 @@ from typing import Callable, Mapping, Sequence
 from vcmd.hal.base import Driver
 
 from .config import AxisConfig, Config, LimitsConfig
-from .errors import DaqTimeout, DriverError, FrameError, LinkLost, SafetyTrip
+from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip
 from .estimators import make_estimator
 from .pid import PID
+from .motion import blend_to, stop_duration, stop_shape
 from .row import AXIS_WIDTH, ENABLED, FIRST_AXIS, T, U, axis_base
 from .supervisor import Fault, FaultCause, Supervisor
 from .telemetry import Telemetry
@@ -188,8 +193,12 @@ class Controller:
         self._off_nominal = False              # the estimators were last set to an interval != dt
 
     # -- commands (called between ticks, from the loop's thread or under its lock) -------------
+    # The only way in: nothing outside this class assigns an Axis field (tests/test_controller_api.py
+    # holds that), so each change keeps what goes with it together - a new reference with the PID
+    # that follows it, the limits with what derives from them, open loop with the model check.
     @property
     def t(self) -> float:
+        """The time [s] of the next tick: the one a command applied now takes effect at."""
         return self.n * self.dt
 
     def enable(self, names: Sequence[str] | None = None) -> None:
@@ -215,7 +224,7 @@ class Controller:
                 est.reset(v_last, i_last, x0=0.0)
                 axis.xhat = est.position
             axis.window = None                 # spent: the next enable needs a fresh one
-            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            self._hold_at(axis, axis.xhat)
             axis.pid.reset(axis.xhat)
             axis.mc = 0.0
             axis.frozen_n = 0
@@ -224,8 +233,11 @@ class Controller:
             dev.enable()
 
     def disable(self, names: Sequence[str] | None = None) -> None:
+        """Disable axes: zero current from the next tick. A disabled axis is closed loop again,
+        so an enable never resumes an excitation that was running."""
         for axis in self._select(names):
             axis.enabled = False
+            self._end_excitation(axis)
             axis.off_n, axis.off_v, axis.off_i, axis.off_v2 = 0, 0.0, 0.0, 0.0
             axis.window = None
         if all(not a.enabled for a in self.axes):
@@ -236,7 +248,81 @@ class Controller:
         """Start ``scan`` now from where each enabled axis is (no jump at the start)."""
         positions = {a.name: a.xhat for a in self.axes if a.enabled}
         for name, traj in scan.start(self.t, positions).items():
-            self.by_name[name].trajectory = traj
+            self.set_trajectory(name, traj)
+
+    def set_trajectory(self, name: str, trajectory: AxisTrajectory) -> None:
+        """Make ``trajectory`` axis ``name``'s reference from the next tick (at :attr:`t`) on.
+
+        The caller starts it where the reference is (``Scan.start``, ``AxisTrajectory``'s
+        start position from :meth:`reference`): the controller does not blend a jump. Refused
+        on a disabled axis (enable puts the reference at the estimate) and open loop (the end
+        of an excitation does), where it would be dropped unseen.
+        """
+        axis = self._select([name])[0]
+        if not axis.enabled:
+            raise Refused(f"axis {name} is not enabled")
+        if axis.excitation is not None:
+            raise Refused(f"axis {name} is driven open loop; stop it first")
+        axis.trajectory = trajectory
+
+    def reference(self, name: str) -> tuple[float, float, float]:
+        """Axis ``name``'s reference ``(r, r', r'')`` at the next tick; the estimate, at rest,
+        when the axis is disabled or open loop (what an enable or the excitation's end holds)."""
+        axis = self._select([name])[0]
+        if not axis.enabled or axis.trajectory is None or axis.excitation is not None:
+            return axis.xhat, 0.0, 0.0
+        return axis.trajectory.at(self.t)
+
+    def open_loop(self, name: str) -> bool:
+        """Whether axis ``name`` is driven by an excitation rather than PID and feedforward."""
+        return self._select([name])[0].excitation is not None
+
+    def hold(self, name: str) -> float:
+        """Hold axis ``name`` where its reference is; returns that position [m].
+
+        Bumpless: the next tick's reference is the one it would have had, and the PID (its
+        integrator carrying the load) goes on untouched. A moving reference stops dead, a step
+        in velocity: bring a moving axis to rest with :meth:`stop`. Open loop, the excitation
+        ends and the axis holds at the estimate (``set_excitation(name, None)``). A disabled
+        axis has nothing to hold.
+        """
+        axis = self._select([name])[0]
+        if axis.excitation is not None:
+            self.set_excitation(name, None)
+            return axis.xhat
+        r = self.reference(name)[0]
+        if axis.enabled:
+            self._hold_at(axis, r)
+        return r
+
+    def stop(self, name: str, acceleration_m_per_s2: float) -> float:
+        """A controlled stop of axis ``name``; returns how long it takes [s].
+
+        The reference goes from its present position and velocity to rest with a deceleration
+        of at most ``acceleration_m_per_s2`` (:func:`vcmd.motion.stop_shape`), continuous in
+        position and velocity. Open loop, the excitation ends at once (:meth:`hold`); a
+        disabled axis is stopped already.
+        """
+        axis = self._select([name])[0]
+        if not axis.enabled:
+            return 0.0
+        if axis.excitation is not None:
+            self.hold(name)
+            return 0.0
+        r, rd, _ = self.reference(name)
+        axis.trajectory = AxisTrajectory(stop_shape(r, rd, acceleration_m_per_s2), self.t, r, 1e-9)
+        return stop_duration(rd, acceleration_m_per_s2)
+
+    def blend_to(self, name: str, target: float, span_s: float) -> None:
+        """Take axis ``name``'s running reference to rest at ``target`` over ``span_s``
+        (:func:`vcmd.motion.blend_to`): continuous in position and velocity even mid-scan, which
+        is how a shutdown brings a moving stage to the flexure's rest."""
+        axis = self._select([name])[0]
+        if not axis.enabled or axis.excitation is not None or axis.trajectory is None:
+            raise Refused(f"axis {name} has no closed-loop reference to blend")
+        t = self.t
+        old = axis.trajectory
+        axis.trajectory = AxisTrajectory(blend_to(old.at, target, t, span_s), t, old.at(t)[0], 1e-9)
 
     def set_excitation(self, name: str, excitation: Callable[[float], float] | None) -> None:
         """Drive axis ``name`` open loop with ``excitation(t)`` [A], or back to closed loop (None).
@@ -251,7 +337,7 @@ class Controller:
         axis.mc_limit = math.inf if excitation is not None else axis.mc_armed
         axis.mc = 0.0
         if excitation is None and axis.enabled:
-            axis.trajectory = AxisTrajectory(lambda t, p=axis.xhat: (p, 0.0, 0.0), self.t, axis.xhat, 1.0)
+            self._hold_at(axis, axis.xhat)
             axis.pid.reset(axis.xhat)
 
     def at_rest(self) -> bool:
@@ -276,8 +362,16 @@ class Controller:
             rated = pr.rated_current_a or limits.current_a
             axis.i2t_limit = rated * rated
 
+    def clear(self) -> list[Fault]:
+        """Clear the latched faults and start clean: every axis disabled and closed loop, so an
+        enable after a clear never resumes a test. Returns the faults cleared."""
+        cleared = self.clear_faults()
+        for axis in self.axes:
+            self._end_excitation(axis)
+        return cleared
+
     def clear_faults(self) -> list[Fault]:
-        """Reset latched faults. Every axis stays disabled."""
+        """Reset latched faults. Every axis stays disabled (:meth:`clear` also ends excitations)."""
         for axis in self.axes:
             axis.enabled = False
         return self.supervisor.clear()
@@ -285,6 +379,16 @@ class Controller:
     @property
     def faults(self) -> list[Fault]:
         return self.supervisor.faults
+
+    def _hold_at(self, axis: Axis, p: float) -> None:
+        axis.trajectory = AxisTrajectory(lambda t, p=p: (p, 0.0, 0.0), self.t, p, 1.0)
+
+    def _end_excitation(self, axis: Axis) -> None:
+        """Back to closed loop, model check armed again, for an axis that is disabled."""
+        if axis.excitation is not None:
+            axis.excitation = None
+            axis.mc_limit = axis.mc_armed
+            axis.mc = 0.0
 
     def _select(self, names: Sequence[str] | None) -> list[Axis]:
         if names is None:

@@ -43,12 +43,10 @@ from .config import Config
 from .controller import Controller, build_devices
 from .errors import VcmdError
 from .job import DevicePacedClock
-from .motion import blend_to
 from .notify import Notifier
 from .preflight import check_rate
 from .supervisor import FaultCause
 from .telemetry_process import ProcessTelemetry
-from .trajectory import AxisTrajectory
 
 COMMANDS_PER_TICK = 2
 #: a tick later than this is not "good": no watchdog ping for it
@@ -263,18 +261,17 @@ class Daemon:
 
     def reference(self, axis: str) -> tuple[float, float, float]:
         """The axis's reference (r, r', r'') at the present time (loop thread)."""
-        ax = self.controller.by_name[axis]
-        if not ax.enabled or ax.trajectory is None or ax.excitation is not None:
-            return ax.xhat, 0.0, 0.0
-        return ax.trajectory.at(self.controller.t)
+        return self.controller.reference(axis)
 
     def _on_fault(self, fault) -> None:
         """Loop thread: log it (rate-limited per cause), and every axis is now disabled."""
         self.journal.post(jl.ERR, f"FAULT {fault}", key=f"fault:{fault.axis}:{fault.cause}", interval=5.0)
         self._timers.clear()
         self._set_all("disabled")
-        for ax in self.controller.axes:
-            ax.excitation = None          # a clear, then an enable, must not resume a test
+        ctl = self.controller
+        for ax in ctl.axes:
+            if ctl.open_loop(ax.name):    # a clear, then an enable, must not resume a test
+                ctl.set_excitation(ax.name, None)
 
     # -- shutdown (loop thread) ----------------------------------------------------------------
     def _begin_shutdown(self) -> None:
@@ -287,10 +284,8 @@ class Daemon:
             if not ax.enabled:
                 continue
             self.activity[ax.name] = "shutdown"
-            if ax.excitation is None:
-                old = ax.trajectory
-                target = min(max(0.0, ax.x_low), ax.x_high)
-                ax.trajectory = AxisTrajectory(blend_to(old.at, target, t, 0.8 * ramp), t, ax.r, 1e-9)
+            if not ctl.open_loop(ax.name):
+                ctl.blend_to(ax.name, min(max(0.0, ax.x_low), ax.x_high), 0.8 * ramp)
                 self.at(ax.name, t + 0.8 * ramp, lambda ax=ax: self._ramp_current(ax, 0.2 * ramp))
             else:
                 self._ramp_current(ax, ramp)
