@@ -44,12 +44,13 @@ __all__ = ["AXIS_COLUMNS", "AXIS_WIDTH", "AxisStats", "D", "ENABLED", "FF", "I",
 class AxisStats:
     """Running error statistics of one axis over the ticks it was enabled (vcmd.error_stats)."""
 
-    def __init__(self) -> None:
-        self.n = 0
-        self.est = ErrorStats()                # xhat - x, where x is known
-        self.trk = ErrorStats()                # r - x, on the same rows
-        self.r_min = math.inf
-        self.r_max = -math.inf
+    def __init__(self, n: int = 0, est: ErrorStats | None = None, trk: ErrorStats | None = None,
+                 r_min: float = math.inf, r_max: float = -math.inf) -> None:
+        self.n = n
+        self.est = est or ErrorStats()         # xhat - x, where x is known
+        self.trk = trk or ErrorStats()         # r - x, on the same rows
+        self.r_min = r_min
+        self.r_max = r_max
 
     def add(self, block: np.ndarray, base: int) -> None:
         enabled = block[:, base + ENABLED] > 0.5
@@ -90,10 +91,7 @@ class AxisStats:
 
     @classmethod
     def from_dict(cls, d: dict) -> "AxisStats":
-        st = cls()
-        st.n, st.r_min, st.r_max = d["n"], d["r_min"], d["r_max"]
-        st.est, st.trk = ErrorStats(*d["est"]), ErrorStats(*d["trk"])
-        return st
+        return cls(d["n"], ErrorStats(*d["est"]), ErrorStats(*d["trk"]), d["r_min"], d["r_max"])
 
 
 class Telemetry:
