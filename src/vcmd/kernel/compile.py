@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..row import row_width
 from . import block, estimator, layout, pid, plant, tick, trajectory
 
 #: printed on a terminal while a first run compiles
@@ -45,7 +46,7 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
         ws[b + layout.AX_DRIVE_AT] = ws[layout.WS_CMD_AT] + k
         ws[b + layout.EST_ALPHA] = ws[b + layout.EST_STIFFNESS] = ws[b + layout.EST_STEP + 8] = 1.0
         ws[b + layout.PID_DT] = 1.0
-    ring = np.zeros((4, 1 + layout.ROW_AXIS_WIDTH * n))
+    ring = np.zeros((4, row_width(n)))
     sw = np.zeros(layout.sim_size(n))
     sw[layout.SIM_N] = n
     sw[layout.SIM_PAIR_X] = sw[layout.SIM_PAIR_Y] = -1

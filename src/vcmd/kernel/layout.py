@@ -145,9 +145,7 @@ EVENT_SIZE = 4            # axis, cause code, two values for the message
 WS_EVENT0 = _h(MAX_EVENTS * EVENT_SIZE)
 WS_HEADER = _h.n
 
-#: per-axis telemetry columns (vcmd.telemetry.AXIS_COLUMNS) as the kernel writes them
-ROW_V, ROW_I, ROW_X, ROW_XHAT, ROW_R, ROW_U, ROW_FF, ROW_P, ROW_ITERM, ROW_D, ROW_RES, ROW_ENABLED = range(12)
-ROW_AXIS_WIDTH = 12
+# the telemetry row is vcmd.row's layout, the one the ring, the recording and the daemon read
 
 # trajectory shapes (vcmd.trajectory tags each Shape with its kind and parameters)
 SHAPE_EXTERNAL = 0        # evaluated in Python, given in TR_EXT

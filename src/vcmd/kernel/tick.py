@@ -25,9 +25,11 @@ from .layout import (AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_O
                      AX_X_LOW, AX_XHAT, AXIS_BLOCK, EST_INNOVATION, EST_POSITION, EST_RESISTANCE,
                      EST_STARTED, EST_VELOCITY, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
                      PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V,
-                     PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, ROW_AXIS_WIDTH,
-                     ROW_ENABLED, ROW_U, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N,
+                     PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N,
                      RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
+from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
+from ..row import I as I_
+from ..row import R as R_
 from .pid import pid_update
 from .trajectory import reference_at
 
@@ -144,8 +146,8 @@ def control_tick(ws, ring, slot, t):
     """
     ws[WS_EVENTS] = 0.0
     row = ring[slot]
-    row[0] = t
-    base = 1
+    row[T] = t
+    base = FIRST_AXIS
     for k in range(int(ws[WS_NAXES])):
         b = WS_HEADER + k * AXIS_BLOCK
         at = int(ws[b + AX_SENSE_AT])
@@ -192,30 +194,30 @@ def control_tick(ws, ring, slot, t):
                     report(ws, k, COMMAND_NAN, r, xhat, False)
                 else:
                     u = i_max if u > 0.0 else -i_max
-            row[base + 4] = r
-            row[base + 5] = u
-            row[base + 6] = ff
-            row[base + 7] = p_term
-            row[base + 8] = i_term
-            row[base + 9] = d_term
-            row[base + 11] = 1.0
+            row[base + R_] = r
+            row[base + U] = u
+            row[base + FF] = ff
+            row[base + P] = p_term
+            row[base + ITERM] = i_term
+            row[base + D] = d_term
+            row[base + ENABLED] = 1.0
         else:
             r = xhat
             u = 0.0
             if valid:
                 _accumulate_rest(ws, b, v, i)
-            row[base + 4] = r
-            row[base + 5] = 0.0
-            row[base + 6] = 0.0
-            row[base + 7] = 0.0
-            row[base + 8] = 0.0
-            row[base + 9] = 0.0
-            row[base + 11] = 0.0
-        row[base] = v
-        row[base + 1] = i
-        row[base + 2] = x_true
-        row[base + 3] = xhat
-        row[base + 10] = ws[b + EST_RESISTANCE]
+            row[base + R_] = r
+            row[base + U] = 0.0
+            row[base + FF] = 0.0
+            row[base + P] = 0.0
+            row[base + ITERM] = 0.0
+            row[base + D] = 0.0
+            row[base + ENABLED] = 0.0
+        row[base + V] = v
+        row[base + I_] = i
+        row[base + X] = x_true
+        row[base + XHAT] = xhat
+        row[base + RES] = ws[b + EST_RESISTANCE]
         ws[b + AX_R] = r
         ws[b + AX_U] = u
         if valid:
@@ -232,13 +234,13 @@ def control_tick(ws, ring, slot, t):
         if not ws[b + AX_X_LOW] <= xhat <= ws[b + AX_X_HIGH]:
             report(ws, k, POSITION_LIMIT, xhat, 0.0, True)
         ws[int(ws[b + AX_DRIVE_AT])] = u
-        base += ROW_AXIS_WIDTH
+        base += AXIS_WIDTH
     n = int(ws[WS_EVENTS])
     if n:
         # a trip anywhere this tick: every output is zero in this very tick, and the row says so
         for k in range(int(ws[WS_NAXES])):
-            row[k * ROW_AXIS_WIDTH + 1 + ROW_U] = 0.0
-            row[k * ROW_AXIS_WIDTH + 1 + ROW_ENABLED] = 0.0
+            row[FIRST_AXIS + k * AXIS_WIDTH + U] = 0.0
+            row[FIRST_AXIS + k * AXIS_WIDTH + ENABLED] = 0.0
         c0 = int(ws[WS_CMD_AT])
         for j in range(c0, c0 + int(ws[WS_CMD_N])):
             ws[j] = 0.0
