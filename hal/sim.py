@@ -229,7 +229,7 @@ class SimDriver(Driver):
     def runs_in_blocks(self) -> bool:
         """Whether a block of ticks may run inside one kernel call (vcmd.kernel.block): the
         plain simulator, with no fault injected (faults switch and act in Python)."""
-        return type(self) is SimDriver and not self._faults
+        return type(self) is SimDriver and not self._faults and "read" not in self.__dict__
 
     def ensure_noise(self) -> None:
         """Draw the next noise blocks when the buffer is down to its last one."""
@@ -391,8 +391,9 @@ class SimDriver(Driver):
         return self.sample
 
     def read_into(self, workspace, at: int) -> None:
-        if self._faults or type(self).read is not SimDriver.read \
+        if self._faults or type(self).read is not SimDriver.read or "read" in self.__dict__ \
                 or type(self)._step_plants is not SimDriver._step_plants:
+            # faults, and a read() replaced (a subclass, a test): read() itself, then the copy
             workspace[at:at + 3 * len(self.bound)] = self.read()
             return
         if self._next_fault is not None and self.ticks >= self._next_fault:

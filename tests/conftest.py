@@ -46,3 +46,12 @@ def assert_outputs_zero_from(fault_tick: int, rec, summary: dict) -> None:
     for axis in rec.axes():
         assert np.all(rec.find("u", axis)[fault_tick:] == 0.0), axis
         assert np.all(rec.find("enabled", axis)[fault_tick:] == 0.0), axis
+
+
+def pytest_sessionstart(session):
+    """Compile the control kernel once, before any test (vcmd.kernel.compile). The tests that
+    start vcmd as a process read its output line by line; what they test is not a first run's
+    compile (tests/test_kernel_cache.py is about that)."""
+    from vcmd.kernel.compile import warm_up
+
+    warm_up()

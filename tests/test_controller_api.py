@@ -252,6 +252,14 @@ def _axis_fields() -> set[str]:
             for el in (t.elts if isinstance(t, ast.Tuple) else [t]):
                 if isinstance(el, ast.Attribute) and isinstance(el.value, ast.Name) and el.value.id == "self":
                     fields.add(el.attr)
+    # and the fields that are views onto the kernel's workspace: class-level descriptors
+    # (``enabled = _switch(...)``) and properties with a setter (``trajectory``)
+    for node in axis.body:
+        if isinstance(node, ast.Assign):
+            fields.update(t.id for t in node.targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.FunctionDef) and any(
+                isinstance(d, ast.Attribute) and d.attr == "setter" for d in node.decorator_list):
+            fields.add(node.name)
     return fields
 
 

@@ -42,7 +42,8 @@ def cmd_serve(args) -> int:
                                   "the stage (daemon.unsafe_world_writable_socket)")
     # compiled (first run) or loaded before the daemon exists: READY=1 means the loop is ready
     warm = prepare_kernel(lambda message: journal.write(jl.NOTICE, message))
-    journal.write(jl.INFO, f"control kernel {'compiled' if warm.compiled else 'loaded'} in {warm.seconds:.2f} s")
+    if warm.compiled:
+        journal.write(jl.NOTICE, f"control kernel compiled in {warm.seconds:.1f} s; cached for the next start")
     daemon = Daemon(cfg, journal=journal, notifier=Notifier(), recordings_dir=args.recordings)
     socket_path = args.socket or cfg.daemon.socket_path
     return daemon.run(lambda d: Server(d, socket_path, mode=cfg.daemon.socket_mode,

@@ -182,12 +182,13 @@ class KalmanEstimator(KernelState):
 
     @property
     def _step(self) -> tuple[float, ...]:
-        """The model step the next update takes: Phi, B and h for the nominal dt or a late tick's."""
-        b = self._b + L.EST_STEP
-        return tuple(float(v) for v in self._ws[b:b + 10])
+        """The model step the next update takes: Phi, B and h for the nominal dt or a late tick's
+        (the tuple set last; the kernel reads its copy in the axis block)."""
+        return self._step_now
 
     @_step.setter
     def _step(self, step: tuple[float, ...]) -> None:
+        self._step_now = step
         b = self._b + L.EST_STEP
         self._ws[b:b + 10] = step
 
