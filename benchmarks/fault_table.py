@@ -1,0 +1,43 @@
+"""Re-measure docs/faults.md's table: each injected fault, what latched, and how many ticks it took.
+
+Runs every case of tests/test_faults.py (the same configs, scan and injection time) through
+``vcmd run`` in virtual time and prints the detection latency beside the documented budget.
+Virtual time makes the figures exact and repeatable: the same on any machine.
+
+    python benchmarks/fault_table.py
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from tests.test_faults import AT_S, CASES, DT, faulted_config, run_faulted  # noqa: E402
+
+
+def main() -> int:
+    start = int(round(AT_S / DT))
+    print(f"{'fault':18s} {'detected as':22s} {'ticks':>6s} {'budget':>6s}  held")
+    held = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind, axis, extra, cause, budget in CASES:
+            result, _ = run_faulted(faulted_config(kind, axis, extra), Path(tmp))
+            first = next((f for f in result.faults if f.axis == axis), None)
+            if first is None:
+                print(f"{kind:18s} {'(not detected)':22s} {'-':>6s} {budget:6d}  NO")
+                held = False
+                continue
+            ticks = first.tick - start
+            ok = str(first.cause) == cause and 0 <= ticks <= budget
+            held &= ok
+            print(f"{kind:18s} {str(first.cause):22s} {ticks:6d} {budget:6d}  {'yes' if ok else 'NO'}")
+    print("every budget held" if held else "a budget was NOT held")
+    return 0 if held else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
