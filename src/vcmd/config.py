@@ -1,8 +1,8 @@
 """The configuration: YAML in, frozen dataclasses out, SI units in every key name.
 
 The dataclasses below are the whole schema (see :mod:`vcmd.schema`). The
-``coil`` and ``stage`` keys are fixed by DESIGN.md: tools outside vcmd read
-and write them (``vcmd identify`` writes sections you can paste back here).
+``coil`` and ``stage`` keys are a contract (docs/commissioning.md): tools outside vcmd
+read and write them (``vcmd identify`` writes sections you can paste back here).
 
 Loading never executes anything from the file (a safe loader only, see :func:`vcmd.schema.load_yaml`),
 rejects unknown keys, checks every bound, and reports the first problem as one

@@ -7,7 +7,7 @@ Continuous time, states ``[x, x']``, input the coil force ``u = alpha i``::
 Sampled with a *first-order hold* of the input: the measured current is
 taken as a straight line between samples, so the prediction of x(n) uses
 i(n) as well as i(n-1). A zero-order hold would lag the current by half a
-sample, which costs about 17 um at 10 Hz and 5.5 mm (docs/architecture.md).
+sample, which costs about 17 um at 10 Hz and 5.5 mm (docs/estimator.md, "Prediction").
 
 Also here: the paper's section 4 identification formulas, corrected.
 """
