@@ -78,8 +78,10 @@ class VibrationOptions:
     bandwidth_hz: float = bounds(gt=0, le=1e5, default=20.0)
 
 
-#: noise blocks the simulator keeps drawn ahead (one is the block being drawn from)
+#: the noise buffer, in blocks of vcmd.kernel.layout.NOISE_BLOCK draws
 NOISE_BLOCKS = 16
+#: draws added at a time while ticking one by one (a few microseconds of the generator)
+NOISE_TOP_UP = 128
 
 FAULT_KINDS = ("stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
                "out_of_range", "daq_timeout", "frozen", "supply_collapse", "disturbance", "stall")
@@ -185,10 +187,10 @@ class SimDriver(Driver):
         sw[L.SIM_OFFSET_V], sw[L.SIM_OFFSET_I] = adc.voltage_offset_v, adc.current_offset_a
         self._range_v, self._range_i = adc.voltage_range_v, adc.current_range_a
         sw[L.SIM_RANGE_V], sw[L.SIM_RANGE_I] = adc.voltage_range_v, adc.current_range_a
-        # every random number comes from one seeded generator, drawn in blocks of NOISE_BLOCK;
-        # the buffer holds NOISE_BLOCKS of them so that a block of ticks runs without Python
+        # every random number comes from one seeded generator, as one stream (drawn a little at
+        # a time in real time, a whole buffer at a time in virtual time: the same numbers)
         self._rng = np.random.default_rng(options.seed)
-        self._noise = self._rng.standard_normal(NOISE_BLOCKS * L.NOISE_BLOCK)
+        self._noise = np.empty(NOISE_BLOCKS * L.NOISE_BLOCK)
         vib = options.vibration
         sw[L.SIM_VIB_A] = vib_a = math.exp(-2.0 * math.pi * vib.bandwidth_hz * dt)
         sw[L.SIM_VIB_B] = vib.force_rms_n * math.sqrt(1.0 - vib_a ** 2)
@@ -231,13 +233,23 @@ class SimDriver(Driver):
         plain simulator, with no fault injected (faults switch and act in Python)."""
         return type(self) is SimDriver and not self._faults and "read" not in self.__dict__
 
-    def ensure_noise(self) -> None:
-        """Draw the next noise blocks when the buffer is down to its last one."""
-        if not noise_room(self.workspace, self._noise):
-            last = (NOISE_BLOCKS - 1) * L.NOISE_BLOCK
-            self._noise[:L.NOISE_BLOCK] = self._noise[last:]
-            self.workspace[L.SIM_AT] -= last
-            self._noise[L.NOISE_BLOCK:] = self._rng.standard_normal(last)
+    def ensure_noise(self, whole_buffer: bool = False) -> None:
+        """Have the next tick's draws in the buffer (``whole_buffer``: as many as it holds, for a
+        block of ticks). Drawn :data:`NOISE_TOP_UP` at a time, so a real-time tick never waits
+        for thousands of draws."""
+        sw, noise, B = self.workspace, self._noise, L.NOISE_BLOCK
+        at, filled = int(sw[L.SIM_AT]), int(sw[L.SIM_FILLED])
+        if not whole_buffer and filled >= (at // B + 3) * B:
+            return
+        if at >= B and filled + (len(noise) if whole_buffer else NOISE_TOP_UP) > len(noise):
+            drop = (at // B) * B                       # whole blocks behind the next draw
+            noise[:filled - drop] = noise[drop:filled]
+            at, filled = at - drop, filled - drop
+            sw[L.SIM_AT] = at
+        end = len(noise) if whole_buffer else min(len(noise), max(filled + NOISE_TOP_UP, (at // B + 3) * B))
+        if end > filled:
+            self._rng.standard_normal(out=noise[filled:end])
+            sw[L.SIM_FILLED] = end
 
     def after_block(self) -> None:
         """What a block of compiled ticks leaves for Python: a plant to rediscretise."""

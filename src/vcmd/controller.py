@@ -35,6 +35,7 @@ from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, Safe
 from .estimators import make_estimator
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
+from .kernel.compile import warm_up
 from .kernel.tick import control_tick, trip_all
 from .motion import blend_to, stop_duration, stop_shape
 from .pid import PID
@@ -288,6 +289,7 @@ class Axis:
 
 class Controller:
     def __init__(self, config: Config, devices: Mapping[str, Driver], telemetry: Telemetry):
+        warm_up()                              # the kernel ready (and not stale) before any tick
         self.config = config
         self.dt = config.dt
         self.devices = dict(devices)
@@ -655,7 +657,7 @@ class Controller:
                 if len(self.supervisor.faults) != faults:
                     return done
                 continue
-            sim.ensure_noise()
+            sim.ensure_noise(whole_buffer=True)
             ran, why = run_block(sim.workspace, sim._noise, ws, telemetry._view, telemetry.head, room,
                                  self.n, count - done, self.dt, sense_at, cmd_at)
             telemetry.commit(ran)

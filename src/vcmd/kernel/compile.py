@@ -10,12 +10,20 @@ small arrays of the types the loop uses, before any device opens: ``vcmd run`` d
 
 Loading from the cache still costs about a second per process (numba builds its typing
 context); :func:`warm_up` reports both figures.
+
+numba checks a cached function against its own source file only: a change to a function it
+calls in another module, or to :mod:`.layout`'s offsets, would leave stale machine code in
+use. So the cache carries a fingerprint of every kernel source (and numba's version), and a
+cache made from other sources is flushed before anything loads from it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -76,6 +84,61 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
     ]
 
 
+def _dispatchers() -> list:
+    """Every compiled function of the kernel, entry points and the functions they call."""
+    from numba.core.registry import CPUDispatcher
+
+    out = []
+    for mod in (block, estimator, pid, plant, tick, trajectory):
+        out += [v for v in vars(mod).values() if isinstance(v, CPUDispatcher) and v.__module__ == mod.__name__]
+    return out
+
+
+def fingerprint() -> str:
+    """What the machine code is made from: the kernel's sources, the row layout, numba."""
+    import numba
+
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256(numba.__version__.encode())
+    for path in sorted(here.glob("*.py")) + [here.parent / "row.py"]:
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def _marker(fns) -> Path | None:
+    try:
+        return Path(fns[0]._cache._cache_path) / "vcmd-kernel.fingerprint"
+    except (AttributeError, IndexError):
+        return None
+
+
+def _flush_if_stale(fns) -> None:
+    """Drop every cached function when the cache was made from other kernel sources."""
+    marker = _marker(fns)
+    if marker is None:
+        return
+    try:
+        if marker.read_text().strip() == fingerprint():
+            return
+    except OSError:
+        pass
+    for fn in fns:
+        try:
+            fn._cache.flush()
+        except (AttributeError, OSError):
+            pass
+
+
+def _mark(fns) -> None:
+    marker = _marker(fns)
+    if marker is not None:
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(fingerprint() + "\n")
+        except OSError:                        # a read-only cache: numba does not write it either
+            pass
+
+
 def _is_cached(fn) -> bool:
     """Whether numba's on-disk cache holds a current build of ``fn`` (its index matches the
     source). Reads numba's cache index; any surprise there counts as "not cached"."""
@@ -97,15 +160,27 @@ def needs_compiling() -> bool:
     return not all(_is_cached(fn) for fn, _ in _entry_points())
 
 
+_done: WarmUp | None = None
+
+
 def warm_up(announce: Callable[[str], None] | None = None) -> WarmUp:
-    """Compile, or load from the cache, every kernel entry point. ``announce`` is called with
-    :data:`COMPILING_MESSAGE` first when something must be compiled."""
+    """Compile, or load from the cache, every kernel entry point (once per process: later calls
+    return the first's figures). ``announce`` is called with :data:`COMPILING_MESSAGE` first
+    when something must be compiled."""
+    global _done
+    if _done is not None:
+        return _done
     t0 = time.perf_counter()
     if not jit_enabled():
         return WarmUp(0.0, False)
+    fns = _dispatchers()
+    _flush_if_stale(fns)
     compiling = needs_compiling()
     if compiling and announce is not None:
         announce(COMPILING_MESSAGE)
     for fn, args in _entry_points():
         fn(*args)
-    return WarmUp(time.perf_counter() - t0, compiling)
+    if compiling:
+        _mark(fns)
+    _done = WarmUp(time.perf_counter() - t0, compiling)
+    return _done

@@ -186,6 +186,7 @@ _s = _Counter()
 SIM_N = _s()              # channels
 SIM_TICKS = _s()
 SIM_AT = _s()             # where in the noise buffer the next draw is
+SIM_FILLED = _s()         # how much of the noise buffer holds draws
 SIM_ENABLED = _s()
 SIM_LSB_V = _s()
 SIM_LSB_I = _s()
@@ -204,7 +205,8 @@ SIM_HEADER = _s.n
 #: per channel after the header: command, external force, vibration state, scratch force
 SIM_CMD, SIM_FORCE, SIM_VIB, SIM_SCRATCH = range(4)
 SIM_CHANNEL_WORDS = 4
-#: the noise buffer: blocks of NOISE_BLOCK draws; a refill jumps to the next block's start
+#: the noise stream is cut in blocks of NOISE_BLOCK draws; a sample that would straddle two
+#: jumps to the next block's start (the rest of the block is left unused)
 NOISE_BLOCK = 8192
 
 

@@ -6,10 +6,10 @@ in the same order, drawing from the same noise buffer, so a compiled run and a p
 give the same recording to the bit.
 
 The kernel cannot call the random generator or rediscretise the plant (scipy's ``expm``);
-it asks Python to. The noise buffer holds several blocks of ``NOISE_BLOCK`` draws, and a
-refill is a jump to the next block's start (the rest of a block is left unused, as the
-Python simulator does); :func:`noise_room` says whether a whole tick fits before the last
-block. A plant whose resistance has moved raises ``PL_REDISC`` for Python.
+it asks Python to. The noise stream is cut in blocks of ``NOISE_BLOCK`` draws, and a sample
+that would straddle two jumps to the next block's start (the rest is left unused);
+:func:`noise_room` says whether the buffer holds a whole tick's draws, and Python draws more
+(``SimDriver.ensure_noise``). A plant whose resistance has moved raises ``PL_REDISC``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from . import kernel
 from .layout import (NOISE_BLOCK, PL_CLIP, PL_COEF, PL_DISC_R, PL_HEATS, PL_I, PL_KI, PL_KP, PL_R_COLD,
                      PL_R_TH, PL_REDISC, PL_REDISC_TOL, PL_RES, PL_SUPPLY, PL_TAU_TH, PL_TEMP, PL_TEMPCO,
                      PL_V, PL_W, PL_X, PL_XD, PL_Z, PL_DT, PLANT_BLOCK, SIM_AT, SIM_CHANNEL_WORDS, SIM_CMD,
-                     SIM_COUPLING, SIM_FORCE, SIM_HEADER, SIM_LSB_I, SIM_LSB_V, SIM_N, SIM_NOISE_I,
+                     SIM_COUPLING, SIM_FILLED, SIM_FORCE, SIM_HEADER, SIM_LSB_I, SIM_LSB_V, SIM_N, SIM_NOISE_I,
                      SIM_NOISE_V, SIM_OFFSET_I, SIM_OFFSET_V, SIM_PAIR_X, SIM_PAIR_Y, SIM_RANGE_I,
                      SIM_RANGE_V, SIM_SCRATCH, SIM_TICKS, SIM_VIB, SIM_VIB_A, SIM_VIB_B)
 
@@ -97,8 +97,9 @@ def plant_step(pw, p, i_cmd, force_n):
 
 @kernel
 def noise_room(sw, noise):
-    """True when a whole tick's draws fit before the noise buffer's last block."""
-    return int(sw[SIM_AT]) // NOISE_BLOCK + 1 < noise.shape[0] // NOISE_BLOCK
+    """True when a whole tick's draws are in the buffer: the block being drawn from and the
+    next (a sample that jumps lands at its start)."""
+    return (int(sw[SIM_AT]) // NOISE_BLOCK + 2) * NOISE_BLOCK <= int(sw[SIM_FILLED])
 
 
 @kernel
