@@ -52,7 +52,7 @@ from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from vcmd.kernel import layout as L
-from vcmd.kernel.plant import noise_room, sim_read, sim_read_into, sim_sample, sim_step
+from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, noise_room, sim_read, sim_read_into, sim_sample, sim_step
 
 from .base import Driver, SenseSpec
 from .plant import AxisPlant
@@ -199,6 +199,9 @@ class SimDriver(Driver):
             sw[L.SIM_PAIR_X], sw[L.SIM_PAIR_Y] = self.bound.index("x"), self.bound.index("y")
             sw[L.SIM_COUPLING] = options.xy_coupling_n_per_m
         self._heats = any(p.p.thermal_resistance_k_per_w > 0.0 for p in self.plants)
+        self._enabled = False
+        #: read() and the plant step are this class's own: read_into may take one compiled call
+        self._plain_read = type(self).read is SimDriver.read and type(self)._step_plants is SimDriver._step_plants
         self._faults: list[_Active] = []
         self._next_fault = None        # the tick at which a fault starts or ends next (None: never)
         for f in options.faults:
@@ -217,10 +220,11 @@ class SimDriver(Driver):
 
     @property
     def enabled(self) -> bool:
-        return self.workspace[L.SIM_ENABLED] != 0.0
+        return self._enabled
 
     @enabled.setter
     def enabled(self, on: bool) -> None:
+        self._enabled = bool(on)
         self.workspace[L.SIM_ENABLED] = 1.0 if on else 0.0
 
     @property
@@ -239,14 +243,14 @@ class SimDriver(Driver):
         for thousands of draws."""
         sw, noise, B = self.workspace, self._noise, L.NOISE_BLOCK
         at, filled = int(sw[L.SIM_AT]), int(sw[L.SIM_FILLED])
-        if not whole_buffer and filled >= (at // B + 3) * B:
+        if not whole_buffer and filled - at >= NOISE_AHEAD + NOISE_TOP_UP:
             return
         if at >= B and filled + (len(noise) if whole_buffer else NOISE_TOP_UP) > len(noise):
             drop = (at // B) * B                       # whole blocks behind the next draw
             noise[:filled - drop] = noise[drop:filled]
             at, filled = at - drop, filled - drop
             sw[L.SIM_AT] = at
-        end = len(noise) if whole_buffer else min(len(noise), max(filled + NOISE_TOP_UP, (at // B + 3) * B))
+        end = len(noise) if whole_buffer else min(len(noise), max(filled + NOISE_TOP_UP, at + NOISE_AHEAD))
         if end > filled:
             self._rng.standard_normal(out=noise[filled:end])
             sw[L.SIM_FILLED] = end
@@ -374,7 +378,7 @@ class SimDriver(Driver):
         self.disable()
 
     def write(self, amps: Sequence[float]) -> None:
-        if self.enabled:
+        if self._enabled:
             self._commands[:len(amps)] = amps
         # disabled: commands stay zero whatever is asked
 
@@ -403,15 +407,15 @@ class SimDriver(Driver):
         return self.sample
 
     def read_into(self, workspace, at: int) -> None:
-        if self._faults or type(self).read is not SimDriver.read or "read" in self.__dict__ \
-                or type(self)._step_plants is not SimDriver._step_plants:
+        if self._faults or not self._plain_read or "read" in self.__dict__:
             # faults, and a read() replaced (a subclass, a test): read() itself, then the copy
             workspace[at:at + 3 * len(self.bound)] = self.read()
             return
-        if self._next_fault is not None and self.ticks >= self._next_fault:
-            self._switch_faults()
-        self.ensure_noise()
-        sim_read_into(self.workspace, self._noise, workspace, at)
+        done = sim_read_into(self.workspace, self._noise, workspace, at)
+        if done != READ:
+            self.ensure_noise()                 # a few more draws (or, at the start, the first)
+            if done == NO_NOISE:
+                sim_read_into(self.workspace, self._noise, workspace, at)
         if self._heats:
             self.after_block()
 

@@ -342,6 +342,7 @@ class Controller:
         self._off_nominal = False              # the estimators were last set to an interval != dt
         self._python_axes: list[Axis] = []     # axes whose enabled ticks need Python (see tick)
         self._lost_row = np.zeros((1, telemetry.width))   # where a row the ring cannot take goes
+        self._ring, self._reserve, self._commit = telemetry._view, telemetry.reserve, telemetry.commit
         sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
         self._block_sim = sims[0] if len(sims) == 1 and len(self._device_list) == 1 else None
 
@@ -606,18 +607,21 @@ class Controller:
             except DriverError as err:
                 ws[at:at + width] = math.nan
                 self._driver_fault(dev, err)
-        for axis in self._python_axes:
-            if axis.enabled:
-                self._python_reference(axis, t)
-        telemetry = self.telemetry
-        slot = telemetry.reserve()
-        found = control_tick(ws, telemetry._view if slot >= 0 else self._lost_row, max(slot, 0), t)
+        if self._python_axes:
+            for axis in self._python_axes:
+                if axis.enabled:
+                    self._python_reference(axis, t)
+        slot = self._reserve()
+        if slot >= 0:
+            found = control_tick(ws, self._ring, slot, t)
+        else:
+            found = control_tick(ws, self._lost_row, 0, t)
         if found:
             self._latch_events(found)
         for dev, commands in self._writes:
             dev.write(commands)
         if slot >= 0:
-            telemetry.commit()
+            self._commit()
         self.n += 1
 
     def _python_reference(self, axis: Axis, t: float) -> None:

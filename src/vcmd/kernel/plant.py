@@ -190,11 +190,23 @@ def sim_read(sw, noise):
     sim_sample(sw, noise)
 
 
+#: what sim_read_into returns: nothing done (the buffer lacks this tick's draws), done, and
+#: done with the buffer running low (Python draws a few more now, not a block mid-tick later)
+NO_NOISE, READ, READ_LOW = 0, 1, 2
+#: draws kept ahead while ticking one by one (noise_room needs two blocks at most)
+NOISE_AHEAD = 3 * NOISE_BLOCK
+
+
 @kernel
 def sim_read_into(sw, noise, ws, at):
     """:func:`sim_read`, and the sample copied into the controller's workspace at ``at``."""
+    if not noise_room(sw, noise):
+        return NO_NOISE
     sim_read(sw, noise)
     n = int(sw[SIM_N])
     out = SIM_HEADER + SIM_CHANNEL_WORDS * n
     for j in range(3 * n):
         ws[at + j] = sw[out + j]
+    if int(sw[SIM_FILLED]) - int(sw[SIM_AT]) < NOISE_AHEAD:
+        return READ_LOW
+    return READ
