@@ -1,0 +1,99 @@
+"""The compiled kernel's cache, as a user meets it: compiled once, said once, then invisible.
+
+Each test points ``NUMBA_CACHE_DIR`` at an empty directory, so it sees a first run whatever the
+developer's own cache holds. A first compile takes seconds (tens on a slow machine): these
+tests pay for two.
+"""
+
+from __future__ import annotations
+
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
+
+from vcmd.kernel.compile import COMPILING_MESSAGE
+
+from .conftest import CONFIG, ROOT
+from .daemon_rig import Conn, NotifyListener
+
+#: a first compile on a slow machine, with margin (about 17 s on the 2-CPU development VM, loaded)
+COMPILE_TIMEOUT_S = 300
+
+
+def _run_on_a_terminal(cache_dir, *args) -> str:
+    """``vcmd run`` with stderr on a pseudo-terminal (what a person at a shell sees); returns
+    everything written to it."""
+    master, slave = pty.openpty()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+    proc = subprocess.Popen([sys.executable, "-m", "vcmd.cli.main", "run", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    out = b""
+    deadline = time.monotonic() + COMPILE_TIMEOUT_S
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.5)
+        if ready:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:                    # the child closed its end
+                break
+            if not chunk:
+                break
+            out += chunk
+        elif proc.poll() is not None:
+            break
+    proc.wait(10)
+    os.close(master)
+    assert proc.returncode == 0, out.decode(errors="replace")
+    return out.decode(errors="replace")
+
+
+def test_a_first_run_says_it_compiles_once_and_later_runs_say_nothing(tmp_path):
+    cache = tmp_path / "numba-cache"
+    args = (str(CONFIG / "sim-dpf.yaml"), "--duration", "0.05")
+    first = _run_on_a_terminal(cache, *args)
+    assert first.count(COMPILING_MESSAGE) == 1, first
+    assert any(cache.rglob("*.nbi")), "nothing was cached"
+    again = _run_on_a_terminal(cache, *args)
+    assert COMPILING_MESSAGE not in again, again
+
+
+def test_serve_is_ready_only_once_the_kernel_is_compiled(tmp_path):
+    """READY=1 comes after the compile: the journal line that the compile is done is written
+    before it, and the loop ticks at once (no first tick waiting seconds for numba)."""
+    cache = tmp_path / "numba-cache"
+    listener = NotifyListener(str(tmp_path / "notify.sock"))
+    config = tmp_path / "sim-dpf.yaml"
+    config.write_text((CONFIG / "sim-dpf.yaml").read_text().replace("rate_hz: 10000", "rate_hz: 2000"))
+    log = open(tmp_path / "serve.log", "w")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "NOTIFY_SOCKET": listener.path, "VCMD_LOG_PRIORITY": "1"}
+    sock = str(tmp_path / "vcmd.sock")
+    proc = subprocess.Popen([sys.executable, "-m", "vcmd.cli.main", "serve", str(config), "--socket", sock,
+                             "--recordings", str(tmp_path)], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        assert listener.has("READY=1", wait_s=COMPILE_TIMEOUT_S), (tmp_path / "serve.log").read_text()
+        text = (tmp_path / "serve.log").read_text()
+        assert COMPILING_MESSAGE in text and "control kernel compiled in" in text, text
+        c = Conn(sock)
+        try:
+            status = c.request("status")
+        finally:
+            c.close()
+        assert status["state"] == "running"
+        # a compile inside the loop would have made a tick seconds late
+        assert status["loop"]["worst_lateness_s"] < 0.5, status["loop"]
+    finally:
+        proc.terminate()
+        proc.wait(30)
+        log.close()
+        listener.close()
+
+
+def test_the_unit_keeps_the_cache_where_protectsystem_strict_lets_it_write():
+    unit = (ROOT / "systemd" / "vcmd.service").read_text()
+    assert "CacheDirectory=vcmd" in unit
+    assert "Environment=NUMBA_CACHE_DIR=/var/cache/vcmd" in unit
+    assert "ProtectSystem=strict" in unit
