@@ -1,27 +1,27 @@
-"""The loop's clock: real time with absolute deadlines, or virtual time.
+"""The loop's clocks: virtual time, host deadlines, or a device's own sample clock.
 
-Both clocks answer the same two questions for the loop: *what time is tick
-n* and *wait until tick n is due*. In virtual time the wait returns at once,
-so a simulated run is as fast as the machine allows and exactly repeatable.
-In real time the deadline of tick n is ``t0 + n dt`` - never "now + dt" - so
-lateness does not accumulate as drift; the clock sleeps until shortly
-before the deadline and spins for the last stretch, because ``sleep`` on a
-stock kernel overshoots by tens of microseconds.
+Every clock answers the same questions for the loop: *wait until tick n is due, and how
+late is it*, *when was it sampled* (``woke_at``), and *give up so many missed deadlines*
+(``resync``). :func:`make_clock` picks the one a config needs; :class:`vcmd.realtime.
+RealtimeSession` owns it while the loop runs.
 
-:func:`apply_realtime` asks the kernel for what a control loop wants
-(SCHED_FIFO, locked memory, minimal timer slack) and reports what it got,
-so a run on an unprivileged laptop says so instead of silently jittering.
+* :class:`VirtualClock`: the wait returns at once, so a simulated run is as fast as the
+  machine allows and exactly repeatable.
+* :class:`RealClock`: the deadline of tick n is ``t0 + n dt``, never "now + dt", so lateness
+  does not accumulate as drift; it sleeps until shortly before the deadline and spins for the
+  last stretch, because ``sleep`` on a stock kernel overshoots by tens of microseconds.
+* :class:`DevicePacedClock`: a board that streams one frame per tick paces the loop itself.
 """
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import os
 import time
-from dataclasses import dataclass, field
 
 from .config import RealtimeConfig
+# Kept importable from here: the emulators (vcmd.hal.emulators) and older callers use these
+# names from vcmd.clock. They live with the session that uses them.
+from .realtime import OverrunMonitor  # noqa: F401
+from .scheduling import SchedulingReport, apply_realtime, release_realtime  # noqa: F401
 
 
 class VirtualClock:
@@ -41,6 +41,10 @@ class VirtualClock:
     def wait(self, n: int) -> float:
         """Return lateness of tick ``n`` [s]: always zero in virtual time."""
         return 0.0
+
+    def resync(self, periods: int) -> int:
+        """Nothing is ever late in virtual time: nothing to give up."""
+        return 0
 
 
 class RealClock:
@@ -71,146 +75,58 @@ class RealClock:
                 self.woke_at = now
                 return now - deadline
 
+    def resync(self, periods: int) -> int:
+        """Give up ``periods`` deadlines: every later tick is due that much later, in phase."""
+        self.t0 += periods * self.dt
+        return periods
 
-class OverrunMonitor:
-    """Counts late ticks, keeps their sizes, and says when the loop has lost its rate.
 
-    An overrun is a tick that started more than one period after its deadline. With
-    absolute deadlines the loop catches up by itself, so one late tick is a blemish, but a
-    run of them means the stage is being controlled at a lower rate than it was tuned for
-    (or not at all): after ``max_consecutive`` in a row, :meth:`observe` returns the reason
-    for a fault. Every overrun is kept in a histogram by size, and the first ``keep`` with
-    their tick numbers.
+class DevicePacedClock:
+    """Real time paced by a device's own sample clock (a board streaming one frame per tick).
+
+    The samples are taken on the board's clock, one nominal period apart however late the
+    host comes for them, so the estimators keep their nominal dt (no ``woke_at``).
+
+    Such a device's ``read()`` blocks until its next frame, so that read *is*
+    the wait. Sleeping to host deadlines as well would make two free-running
+    clocks fight: the board's crystal and CLOCK_MONOTONIC differ by tens of
+    ppm, so frames would either pile up (stale samples, a delay that grows
+    for the whole run) or arrive ever later than the host's deadlines
+    (overruns that are not the host's fault). A tick's lateness is how long
+    its frame had already waited when the loop came for it, which the device
+    measures. Once a device stops pacing (its link failed), the clock falls
+    back to host deadlines so the after-fault recording keeps its rate.
     """
 
-    EDGES_S = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 0.1, 0.2, 0.5, 1.0)
+    realtime = True
+    woke_at = None                        # the samples are the board's, on its clock
 
-    def __init__(self, dt: float, max_consecutive: int, keep: int = 1000):
+    def __init__(self, dt: float, devices: list):
         self.dt = dt
-        self.max_consecutive = max_consecutive
-        self.keep = keep
-        self.count = 0
-        self.consecutive = 0
-        self.worst_s = 0.0
-        self.events: list[tuple[int, float]] = []
-        self.histogram = [0] * (len(self.EDGES_S) + 1)
+        self.devices = devices
+        self._fallback = None
 
-    def observe(self, n: int, late_s: float) -> str | None:
-        if late_s > self.worst_s:
-            self.worst_s = late_s
-        if late_s <= self.dt:
-            self.consecutive = 0
-            return None
-        self.count += 1
-        self.consecutive += 1
-        if len(self.events) < self.keep:
-            self.events.append((n, late_s))
-        k = 0
-        while k < len(self.EDGES_S) and late_s > self.EDGES_S[k]:
-            k += 1
-        self.histogram[k] += 1
-        if self.consecutive == self.max_consecutive:
-            return (f"{self.consecutive} ticks in a row started over a period late "
-                    f"(latest {late_s * 1e3:.2f} ms)")
-        return None
+    def start(self) -> None:
+        self._fallback = None
 
-    def as_dict(self) -> dict:
-        labels = [f"<={e * 1e3:g}ms" for e in self.EDGES_S] + [f">{self.EDGES_S[-1] * 1e3:g}ms"]
-        return {"count": self.count, "worst_s": self.worst_s,
-                "histogram": {lab: c for lab, c in zip(labels, self.histogram) if c},
-                "first": [{"tick": n, "late_s": late} for n, late in self.events[:50]]}
+    def wait(self, n: int) -> float:
+        if self._fallback is None:
+            if all(d.pacing for d in self.devices):
+                return max(d.frame_lateness_s() for d in self.devices)
+            self._fallback = RealClock(self.dt, RealtimeConfig().spin_s)
+            self._fallback.t0 = time.monotonic() - n * self.dt
+        return self._fallback.wait(n)
+
+    def resync(self, periods: int) -> int:
+        """While the board paces, its frames are the ticks and none can be skipped here; on
+        the host-deadline fallback, as :meth:`RealClock.resync`."""
+        return self._fallback.resync(periods) if self._fallback is not None else 0
 
 
-def make_clock(virtual: bool, dt: float, rt: RealtimeConfig):
-    return VirtualClock(dt) if virtual else RealClock(dt, rt.spin_s)
-
-
-@dataclass
-class SchedulingReport:
-    """What the kernel granted. ``notes`` says, in words, what was refused and why."""
-
-    policy: str = "SCHED_OTHER"
-    priority: int = 0
-    memory_locked: bool = False
-    timer_slack_ns: int | None = None
-    cpus: list[int] | None = None            # the loop thread's CPUs, when the config pinned it
-    notes: list[str] = field(default_factory=list)
-    previous_cpus: set[int] | None = field(default=None, repr=False)   # to restore on release
-
-    def as_dict(self) -> dict:
-        return {"policy": self.policy, "priority": self.priority, "memory_locked": self.memory_locked,
-                "timer_slack_ns": self.timer_slack_ns, "cpus": self.cpus, "notes": list(self.notes)}
-
-    @property
-    def other_cpus(self) -> list[int] | None:
-        """The CPUs the process had that the loop was not pinned to (for its helpers), or None."""
-        if self.cpus is None or self.previous_cpus is None:
-            return None
-        return sorted(self.previous_cpus - set(self.cpus)) or None
-
-
-_PR_SET_TIMERSLACK = 29
-_PR_GET_TIMERSLACK = 30
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
-
-
-def _libc():
-    name = ctypes.util.find_library("c")
-    return ctypes.CDLL(name, use_errno=True) if name else None
-
-
-def apply_realtime(rt: RealtimeConfig) -> SchedulingReport:
-    """Ask for the CPUs, SCHED_FIFO, mlockall and a small timer slack, for the calling thread.
-
-    Never raises: each refusal becomes a note in the report.
-    """
-    report = SchedulingReport()
-    libc = _libc()
-    if rt.cpus:
-        # Pinned first, so that a refused pin is not left running at SCHED_FIFO on a busy CPU.
-        try:
-            previous = os.sched_getaffinity(0)
-            os.sched_setaffinity(0, set(rt.cpus))
-            report.previous_cpus = previous
-            report.cpus = sorted(os.sched_getaffinity(0))
-        except (OSError, ValueError) as err:
-            report.notes.append(f"CPU affinity {list(rt.cpus)} refused ({getattr(err, 'strerror', None) or err}); "
-                                f"this machine offers CPUs {sorted(os.sched_getaffinity(0))}")
-    if rt.priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
-            report.policy, report.priority = "SCHED_FIFO", rt.priority
-        except (PermissionError, OSError, AttributeError) as err:
-            report.notes.append(f"SCHED_FIFO {rt.priority} refused ({getattr(err, 'strerror', err)}); "
-                                "give the user LimitRTPRIO or CAP_SYS_NICE")
-    if rt.lock_memory:
-        if libc is not None and libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
-            report.memory_locked = True
-        else:
-            err = ctypes.get_errno() if libc is not None else 0
-            report.notes.append(f"mlockall refused ({os.strerror(err) if err else 'no libc'}); "
-                                "raise LimitMEMLOCK")
-    if libc is not None:
-        if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(rt.timer_slack_ns), 0, 0, 0) == 0:
-            report.timer_slack_ns = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
-        else:
-            report.notes.append("timer slack could not be set")
-    return report
-
-
-def release_realtime(report: SchedulingReport) -> None:
-    """Undo :func:`apply_realtime` for the calling thread (for tools that run once and go on)."""
-    if report.policy == "SCHED_FIFO":
-        try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
-    if report.memory_locked:
-        libc = _libc()
-        if libc is not None:
-            libc.munlockall()
-    if report.previous_cpus is not None:
-        try:
-            os.sched_setaffinity(0, report.previous_cpus)
-        except OSError:
-            pass
+def make_clock(virtual: bool, dt: float, rt: RealtimeConfig, devices=()):
+    """The clock a loop needs: virtual time; else a device's own sample clock when any device
+    paces the loop (``paces_loop``); else host deadlines."""
+    if virtual:
+        return VirtualClock(dt)
+    paced = [d for d in devices if getattr(d, "paces_loop", False)]
+    return DevicePacedClock(dt, paced) if paced else RealClock(dt, rt.spin_s)
