@@ -28,6 +28,7 @@ class SchedulingReport:
     cpus: list[int] | None = None            # the loop thread's CPUs, when the config pinned it
     notes: list[str] = field(default_factory=list)
     previous_cpus: set[int] | None = field(default=None, repr=False)   # to restore on release
+    previous_timer_slack_ns: int | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         return {"policy": self.policy, "priority": self.priority, "memory_locked": self.memory_locked,
@@ -83,8 +84,10 @@ def apply_realtime(rt: RealtimeConfig) -> SchedulingReport:
             report.notes.append(f"mlockall refused ({os.strerror(err) if err else 'no libc'}); "
                                 "raise LimitMEMLOCK")
     if libc is not None:
+        previous_slack = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
         if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(rt.timer_slack_ns), 0, 0, 0) == 0:
             report.timer_slack_ns = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+            report.previous_timer_slack_ns = previous_slack
         else:
             report.notes.append("timer slack could not be set")
     return report
@@ -97,10 +100,11 @@ def release_realtime(report: SchedulingReport) -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             pass
-    if report.memory_locked:
-        libc = _libc()
-        if libc is not None:
-            libc.munlockall()
+    libc = _libc()
+    if report.memory_locked and libc is not None:
+        libc.munlockall()
+    if report.previous_timer_slack_ns is not None and libc is not None:
+        libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(report.previous_timer_slack_ns), 0, 0, 0)
     if report.previous_cpus is not None:
         try:
             os.sched_setaffinity(0, report.previous_cpus)
