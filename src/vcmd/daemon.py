@@ -27,43 +27,37 @@ process exits 0.
 from __future__ import annotations
 
 import collections
-import gc
+import contextlib
 import math
 import os
 import signal
-import sys
 import threading
 import time
 import traceback
 from typing import Any, Callable
 
 from . import journal as jl
-from .clock import OverrunMonitor, RealClock, apply_realtime, make_clock
+from .clock import make_clock
 from .config import Config
 from .controller import Controller, build_devices
 from .errors import VcmdError
-from .job import DevicePacedClock
 from .motion import blend_to
 from .notify import Notifier
 from .preflight import check_rate
+# RESYNC_PERIODS: named here too, for the tests that account for the ticks the loop gives up
+from .realtime import RESYNC_PERIODS, RealtimeSession  # noqa: F401
 from .telemetry_process import ProcessTelemetry
 from .trajectory import AxisTrajectory
 
 COMMANDS_PER_TICK = 2
 #: a tick later than this is not "good": no watchdog ping for it
 GOOD_TICK_LATENESS_S = 0.02
-#: further behind than this many periods (5 ms at 10 kHz), the loop gives up the missed
-#: deadlines (counted as missed ticks) instead of racing through them: a long stall would
-#: otherwise be followed by a long run of back-to-back ticks, which is not control at the tuned
-#: rate either, and which the overrun rule below would take for a loop that lost its rate. A
-#: loop that is really too slow never gets back on time, so that rule still trips.
-RESYNC_PERIODS = 50
 #: after the shutdown ramp: ticks held disabled, so the recording's last ticks show zero current
 TAIL_TICKS = 20
 RATE_WINDOW_S = 0.5
 STATUS_EVERY_S = 5.0
 #: how long another thread may hold the GIL once the loop wants it. Shorter than vcmd run's
-#: (vcmd.job.REALTIME_SWITCH_INTERVAL_S) because the daemon has a server thread that may be
+#: (vcmd.realtime.SWITCH_INTERVAL_S) because the daemon has a server thread that may be
 #: busy for seconds (a request flood): at 200 us the fuzz test missed ~1000 ticks, at 50 us 0-100.
 DAEMON_SWITCH_INTERVAL_S = 0.00005
 #: how long a client's record start or stop waits for the recorder process (a stalled disk, a
@@ -113,13 +107,15 @@ class Daemon:
         self.activity = {a: "disabled" for a in self.axis_names}
         self._timers: dict[str, tuple[float, Callable[[], None]]] = {}   # axis -> (t, action)
         self.stats = LoopStats()
-        #: vcmd run's rule, here too: a run of loop.max_consecutive_overruns late ticks (200 by
-        #: default, 20 ms at 10 kHz) means the stage is no longer controlled at the rate it was
-        #: tuned for: the run is logged, and while an axis is enabled it latches a fault.
-        #: (With the telemetry writer in the loop's interpreter, runs of ~20 late ticks were
-        #: measured on a loaded 2-CPU VM; the writer now has its own process.)
-        self.monitor = OverrunMonitor(self.dt, config.loop.max_consecutive_overruns)
-        self.trip_after_overruns = config.loop.max_consecutive_overruns
+        #: the loop's clock, scheduling and overrun rule, as in vcmd run (vcmd.realtime): a run
+        #: of loop.max_consecutive_overruns late ticks is logged, and trips while an axis is
+        #: enabled; entered by run() on the main thread, so every thread inherits its scheduling
+        self.session = RealtimeSession(
+            make_clock(False, self.dt, config.loop.realtime, self.devices.values()),
+            realtime=config.loop.realtime, max_consecutive_overruns=config.loop.max_consecutive_overruns,
+            switch_interval_s=DAEMON_SWITCH_INTERVAL_S, controller=self.controller,
+            on_rate_lost=self._rate_lost)
+        self.monitor = self.session.monitor
         self.inbox: collections.deque = collections.deque()
         self.events: collections.deque = collections.deque()   # loop -> main (identify finished...)
         self.simulated = all(getattr(d.driver_class, "simulated", False) for d in config.devices.values())
@@ -137,11 +133,8 @@ class Daemon:
         self.enable_refusal: str | None = None
 
     # -- the loop thread -----------------------------------------------------------------------
-    def _make_clock(self):
-        paced = [d for d in self.devices.values() if getattr(d, "paces_loop", False)]
-        if paced:
-            return DevicePacedClock(self.dt, paced)
-        return make_clock(False, self.dt, self.config.loop.realtime)
+    def _rate_lost(self, reason: str) -> None:
+        self.journal.post(jl.WARNING, f"loop: {reason}", key="overrun-run", interval=30.0)
 
     def _loop(self) -> None:
         try:
@@ -157,29 +150,17 @@ class Daemon:
         ctl, stats, inbox, dt = self.controller, self.stats, self.inbox, self.dt
         notifier = self.notifier
         ping_every = notifier.ping_interval_s
-        clock = self._make_clock()
-        clock.start()
+        session = self.session
+        clock = session.clock
+        session.start()
         mono = time.monotonic
-        resync_s = RESYNC_PERIODS * dt
         window_n, window_t = 0, mono()
         next_ping = mono()
         n = 0
         shutdown_started = False
         tail = -1
         while True:
-            late = clock.wait(n)
-            if self.monitor.observe(n, late):
-                self.journal.post(jl.WARNING, f"loop: {self.monitor.consecutive} ticks in a row started over "
-                                              f"a period late (latest {late * 1e3:.2f} ms)",
-                                  key="overrun-run", interval=30.0)
-            if self.monitor.consecutive >= self.trip_after_overruns and not ctl.faults \
-                    and any(a.enabled for a in ctl.axes):
-                ctl.trip("all", "loop overrun", f"{self.monitor.consecutive} ticks in a row started over a "
-                                                f"period late (latest {late * 1e3:.2f} ms)")
-            if late > resync_s and isinstance(clock, RealClock):
-                missed = int(late / dt)
-                clock.t0 += missed * dt           # give the missed deadlines up, keep the phase
-                stats.missed_ticks += missed
+            late = session.wait(n)                # counts, resyncs, trips a lost rate (vcmd.realtime)
             # host deadlines: a late tick is a late sample, and the estimators step over the
             # time that really passed; a device-paced clock's samples are on the board's clock
             # (nominal), and it has no woke_at
@@ -188,7 +169,8 @@ class Daemon:
             now = mono()
             stats.ticks = n
             stats.last_tick_wall = now
-            stats.overruns = self.monitor.count
+            stats.overruns = session.monitor.count
+            stats.missed_ticks = session.missed_ticks
             if late > stats.window_worst_lateness_s:
                 stats.window_worst_lateness_s = late
             if n - window_n >= RATE_WINDOW_S / dt:
@@ -326,7 +308,7 @@ class Daemon:
             signal.signal(sig, lambda *_: self.request_stop())
         server = None
         loop_thread = None
-        switch_interval = sys.getswitchinterval()
+        realtime_held = contextlib.ExitStack()    # the session's settings, given back in finally
         code = EXIT_OK
         try:
             server = server_factory(self)          # bind the socket before READY (and a bad path
@@ -336,16 +318,11 @@ class Daemon:
                 self._opened.append(dev)
             # before any thread starts, so all inherit it: a thread left at SCHED_OTHER holding
             # the GIL behind other processes would stall the loop (see vcmd.job)
-            self.scheduling = apply_realtime(cfg.loop.realtime)
+            self.scheduling = realtime_held.enter_context(self.session).scheduling
             self.telemetry.writer_cpus = self.scheduling.other_cpus
             for note in self.scheduling.notes:
                 journal.write(jl.WARNING, f"scheduling: {note}")
-            sys.setswitchinterval(DAEMON_SWITCH_INTERVAL_S)
             threading.stack_size(4 * 1024 * 1024)  # mlockall(MCL_FUTURE) locks each thread's stack
-            # everything loaded so far (numpy, scipy, the config) lives for the whole run: take it
-            # out of the collector's sight, so a full collection stays short (it holds the GIL)
-            gc.collect()
-            gc.freeze()
             self.telemetry.start()
             loop_thread = threading.Thread(target=self._loop, name="vcmd-loop", daemon=True)
             loop_thread.start()
@@ -404,7 +381,7 @@ class Daemon:
                     dev.close()
                 except VcmdError as err:
                     journal.write(jl.WARNING, f"closing a device: {err}")
-            sys.setswitchinterval(switch_interval)
+            realtime_held.close()
             if self._loop_error is not None:
                 journal.write(jl.CRIT, "the control loop crashed (a bug in vcmd; please report): "
                               + " | ".join(traceback.format_exception_only(self._loop_error)).strip())
