@@ -21,10 +21,10 @@ from typing import Callable
 
 import numpy as np
 
-from .clock import RealClock, apply_realtime, release_realtime
+from .clock import RealClock, make_clock
 from .config import Config
 from .controller import Controller, build_devices
-from .job import REALTIME_SWITCH_INTERVAL_S
+from .realtime import SWITCH_INTERVAL_S, RealtimeSession
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
 from .trajectory import parse_scan
@@ -164,46 +164,51 @@ def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int)
 
 
 def realtime_part(config: Config, seconds: float, spec: str | None = None, *,
-                  switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S, chunk_rows: int = 256,
+                  switch_interval_s: float = SWITCH_INTERVAL_S, chunk_rows: int = 256,
                   record: str | None = None, writer_process: bool = True) -> dict:
     """``writer_process`` (vcmd's default in real time) moves the telemetry writer off the loop's
     interpreter lock; ``switch_interval_s`` and ``chunk_rows`` matter for a writer thread.
-    benchmarks/bench_gil.py runs this all three ways."""
-    import sys
+    benchmarks/bench_gil.py runs this all three ways.
 
+    The loop runs in a :class:`vcmd.realtime.RealtimeSession`, as in ``vcmd run``: the same
+    clock, scheduling, and overrun rule (a lost rate trips, and a long stall resyncs). The bare
+    loop runs inside the same session on host deadlines, with the same resync, so the two
+    are measured alike."""
     spec = spec or default_scan(config)
     dt = config.dt
+    rt = config.loop.realtime
     n = max(1, int(round(seconds / dt)))
     controller, devices, telemetry = _controller(config, virtual=False, writer_process=writer_process)
-    sched = apply_realtime(config.loop.realtime)
-    telemetry.writer_cpus = sched.other_cpus       # a thread writer (writer_process=False) ignores it
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(switch_interval_s)
-    telemetry.chunk_rows = chunk_rows
-    telemetry.record_to(record)
-    telemetry.start()
+    session = RealtimeSession(make_clock(False, dt, rt, devices.values()), realtime=rt,
+                              max_consecutive_overruns=config.loop.max_consecutive_overruns,
+                              switch_interval_s=switch_interval_s, controller=controller)
+    bare_session = RealtimeSession(RealClock(dt, rt.spin_s),
+                                   max_consecutive_overruns=config.loop.max_consecutive_overruns)
     try:
-        _start(controller, spec)
-        clock = RealClock(dt, config.loop.realtime.spin_s)
-        late = np.empty(n)
-        clock.start()
-        for k in range(n):
-            late[k] = clock.wait(k)
-            controller.tick(clock.woke_at)         # as vcmd run does on host deadlines
-        bare_clock = RealClock(dt, config.loop.realtime.spin_s)
-        bare = np.empty(n)
-        bare_clock.start()
-        for k in range(n):
-            bare[k] = bare_clock.wait(k)
+        with session:
+            telemetry.writer_cpus = session.scheduling.other_cpus   # a thread writer ignores it
+            telemetry.chunk_rows = chunk_rows
+            telemetry.record_to(record)
+            telemetry.start()
+            _start(controller, spec)
+            clock = session.clock
+            late = np.empty(n)
+            session.start()
+            for k in range(n):
+                late[k] = session.wait(k)
+                controller.tick(clock.woke_at)     # as vcmd run does on host deadlines
+            bare = np.empty(n)
+            bare_session.start()
+            for k in range(n):
+                bare[k] = bare_session.wait(k)
     finally:
         telemetry.stop()
         for dev in devices.values():
             dev.close()
-        sys.setswitchinterval(switch)
-        release_realtime(sched)
     return {"rate_hz": config.loop.rate_hz, "seconds": n * dt, "lateness_us": _pct(late),
-            "bare_lateness_us": _pct(bare), "overruns": int(np.sum(late > dt)),
-            "bare_overruns": int(np.sum(bare > dt)), "scheduling": sched.as_dict(),
+            "bare_lateness_us": _pct(bare), "overruns": session.overruns,
+            "bare_overruns": bare_session.overruns, "missed_ticks": session.missed_ticks,
+            "bare_missed_ticks": bare_session.missed_ticks, "scheduling": session.scheduling.as_dict(),
             "faults": [f.as_dict() for f in controller.faults]}
 
 
