@@ -18,20 +18,20 @@ recording shows what the stage did, then stops.
 
 from __future__ import annotations
 
-import gc
+import contextlib
 import math
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from .clock import OverrunMonitor, SchedulingReport, apply_realtime, make_clock, release_realtime
-from .config import Config, RealtimeConfig
+from .clock import make_clock
+from .config import Config
 from .controller import Controller, build_devices
 from .errors import VcmdError
 from .preflight import check_rate
+from .realtime import RealtimeSession
 from .scan_check import check_scan
 from .telemetry import Telemetry
 from .telemetry_process import ProcessTelemetry
@@ -40,8 +40,6 @@ from .trajectory import Scan, parse_scan
 AFTER_FAULT_S = 0.2
 #: how long a job waits, disabled, for a stage still ringing from a previous job to come to rest
 MAX_REST_WAIT_S = 30.0
-#: how long another Python thread may hold the GIL before the loop can take it back
-REALTIME_SWITCH_INTERVAL_S = 0.0002
 DEFAULT_SCAN = "hold"
 #: the signals that end a job (Ctrl-C; SIGTERM and SIGHUP under vcmd.cli.common.signals_interrupt)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -88,43 +86,6 @@ class _HeldSignals:
         return False
 
 
-class DevicePacedClock:
-    """Real time paced by a device's own sample clock (a board streaming one frame per tick).
-
-    The samples are taken on the board's clock, one nominal period apart however late the
-    host comes for them, so the estimators keep their nominal dt (no ``woke_at``).
-
-    Such a device's ``read()`` blocks until its next frame, so that read *is*
-    the wait. Sleeping to host deadlines as well would make two free-running
-    clocks fight: the board's crystal and CLOCK_MONOTONIC differ by tens of
-    ppm, so frames would either pile up (stale samples, a delay that grows
-    for the whole run) or arrive ever later than the host's deadlines
-    (overruns that are not the host's fault). A tick's lateness is how long
-    its frame had already waited when the loop came for it, which the device
-    measures. Once a device stops pacing (its link failed), the clock falls
-    back to host deadlines so the after-fault recording keeps its rate.
-    """
-
-    realtime = True
-    woke_at = None                        # the samples are the board's, on its clock
-
-    def __init__(self, dt: float, devices: list):
-        self.dt = dt
-        self.devices = devices
-        self._fallback = None
-
-    def start(self) -> None:
-        self._fallback = None
-
-    def wait(self, n: int) -> float:
-        if self._fallback is None:
-            if all(d.pacing for d in self.devices):
-                return max(d.frame_lateness_s() for d in self.devices)
-            self._fallback = make_clock(False, self.dt, RealtimeConfig())
-            self._fallback.t0 = time.monotonic() - n * self.dt
-        return self._fallback.wait(n)
-
-
 @dataclass
 class JobResult:
     summary: dict
@@ -156,20 +117,16 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
     devices = build_devices(config)
     rows = int(config.telemetry.ring_s / dt)
     axes = list(config.axes)
-    paced = [d for d in devices.values() if getattr(d, "paces_loop", False)]
-    clock = DevicePacedClock(dt, paced) if paced and not virtual else make_clock(virtual, dt, config.loop.realtime)
-    sched = SchedulingReport(policy="virtual time")
+    clock = make_clock(virtual, dt, config.loop.realtime, devices.values())
     scan_ticks = int(round(scan.duration_s / dt))
     rest_wait = int(round(MAX_REST_WAIT_S / dt))
     enabled_at = None
     notes: list[str] = []
-    monitor = OverrunMonitor(dt, config.loop.max_consecutive_overruns)
     opened = []
     interrupted = False
     faulted = False
     wall0 = time.perf_counter()
-    switch_interval = sys.getswitchinterval()   # restored in finally, even when open() fails
-    frozen = False
+    realtime_held = contextlib.ExitStack()    # the session's settings, given back in finally
     # From the shared-memory ring on, the stop signals are held until the try below, whose
     # finally releases the ring: one arriving in between is taken there, as an interrupt.
     held = _HeldSignals()
@@ -185,6 +142,11 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             telemetry = Telemetry(axes, rows, lossless=True)
         try:
             controller = Controller(config, devices, telemetry)
+            # scheduling, switch interval, gc.freeze, the clock and the overrun rule
+            # (vcmd.realtime); nothing is applied until the session is entered
+            session = RealtimeSession(clock, realtime=config.loop.realtime,
+                                      max_consecutive_overruns=config.loop.max_consecutive_overruns,
+                                      controller=controller)
             # refused before any device opens, with the daemon's own check: the stage starts at
             # rest, at its flexure's rest position (or the nearest limit), and blends in from there
             check_scan(scan, controller.by_name, rate_hz=config.loop.rate_hz,
@@ -213,21 +175,13 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             dev.open()
             opened.append(dev)
         telemetry.record_to(record)
-        if not virtual:
-            # before telemetry.start(): the writer process is told which CPUs the loop left it
-            # (it gives up the loop's SCHED_FIFO itself, having no interpreter lock to share)
-            sched = apply_realtime(config.loop.realtime)
-            telemetry.writer_cpus = sched.other_cpus
-            switch_interval = sys.getswitchinterval()
-            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-            # everything loaded so far lives for the whole job: out of the collector's sight, so
-            # a full collection in the loop stays short, as in vcmd serve. It matters most where
-            # the heap is big: run_job inside pytest, whose full collections took up to 203 ms
-            # (a 1 kHz loop then trips "loop overrun"); given back in finally
-            gc.freeze()
-            frozen = True
+        # after the devices open (an emulator they start must not inherit the loop's scheduling)
+        # and before telemetry.start(): the writer process is told which CPUs the loop left it
+        # (it gives up the loop's SCHED_FIFO itself, having no interpreter lock to share)
+        realtime_held.enter_context(session)
+        telemetry.writer_cpus = session.scheduling.other_cpus
         telemetry.start()
-        clock.start()
+        session.start()
         realtime = clock.realtime
         supervisor = controller.supervisor
         sampled_at = None
@@ -235,10 +189,7 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
         while n < stop_at:
             if realtime:
                 # (virtual time: every tick is on time; nothing to wait for, no overrun to count)
-                late = clock.wait(n)
-                lost_rate = monitor.observe(n, late)
-                if lost_rate and not supervisor.faults:
-                    controller.trip("all", "loop overrun", lost_rate)
+                session.wait(n)                   # counts, resyncs, trips a lost rate (vcmd.realtime)
                 # host deadlines: a late tick reads its (host-polled) converters late, and the
                 # estimators are told when (Controller.tick); a device-paced clock's samples
                 # are not late, and it has no woke_at
@@ -277,13 +228,11 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
             try:
                 telemetry.stop()
             finally:
-                for dev in opened:
-                    dev.close()
-                if not virtual:
-                    release_realtime(sched)
-                    sys.setswitchinterval(switch_interval)
-                if frozen:
-                    gc.unfreeze()
+                try:
+                    for dev in opened:
+                        dev.close()
+                finally:
+                    realtime_held.close()
         finally:
             if held.release():
                 interrupted = True
@@ -298,14 +247,15 @@ def run_job(config: Config, scan: Scan, *, record: str | None = None,
                  for name, a in controller.by_name.items()},
         "ticks": controller.n,
         "rate_hz": config.loop.rate_hz,
-        "overruns": monitor.count,
-        "max_lateness_s": monitor.worst_s,
-        "overrun_detail": monitor.as_dict(),
+        "overruns": session.monitor.count,
+        "missed_ticks": session.missed_ticks,
+        "max_lateness_s": session.monitor.worst_s,
+        "overrun_detail": session.monitor.as_dict(),
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "realtime_factor": sim_time / wall if wall > 0 else None,
         "virtual_time": virtual,
-        "scheduling": sched.as_dict(),
+        "scheduling": session.scheduling.as_dict(),
         "rate_check": rate_check.as_dict() if rate_check else None,
         "telemetry_dropped_rows": telemetry.dropped,
         "recording": record,
