@@ -236,9 +236,11 @@ def format_report(r: dict) -> str:
         rows.append(f"real time at {rt['rate_hz']:g} Hz for {rt['seconds']:.1f} s "
                     f"({rt['scheduling']['policy']}, memory locked: {rt['scheduling']['memory_locked']}, "
                     f"timer slack {rt['scheduling']['timer_slack_ns']} ns)")
-        rows.append(line("lateness, vcmd loop", rt["lateness_us"]) + f"   overruns {rt['overruns']}")
+        rows.append(line("lateness, vcmd loop", rt["lateness_us"]) + f"   overruns {rt['overruns']}"
+                    + (f", {rt['missed_ticks']} given up" if rt.get("missed_ticks") else ""))
         rows.append(line("lateness, bare loop (same deadlines)", rt["bare_lateness_us"])
-                    + f"   overruns {rt['bare_overruns']}")
+                    + f"   overruns {rt['bare_overruns']}"
+                    + (f", {rt['bare_missed_ticks']} given up" if rt.get("bare_missed_ticks") else ""))
         ratio = rt["lateness_us"]["p99"] / max(rt["bare_lateness_us"]["p99"], 1e-9)
         rows.append(f"p99 lateness, vcmd / bare: {ratio:.2f}")
         rows += [f"note: {n}" for n in rt["scheduling"]["notes"]]

@@ -185,7 +185,8 @@ def format_summary(s: dict) -> str:
                      f"{_um(a['tracking_error_max_m'])} {acc:>9s} {res:>8s}")
     if not s["virtual_time"]:
         sched = s["scheduling"]
-        lines.append(f"real time: {s['overruns']} overruns, worst lateness {s['max_lateness_s'] * 1e6:.0f} us, "
+        missed = f", {s['missed_ticks']} ticks given up after stalls" if s.get("missed_ticks") else ""
+        lines.append(f"real time: {s['overruns']} overruns{missed}, worst lateness {s['max_lateness_s'] * 1e6:.0f} us, "
                      f"{sched['policy']}" + "".join(f"\n  note: {n}" for n in sched["notes"]))
     if s.get("telemetry_dropped_rows"):
         lines.append(f"telemetry: {s['telemetry_dropped_rows']} rows dropped (ring full)")
