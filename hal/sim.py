@@ -52,7 +52,7 @@ from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from vcmd.kernel import layout as L
-from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, noise_room, sim_read, sim_read_into, sim_sample, sim_step
+from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, sim_read, sim_read_into, sim_sample, sim_step
 
 from .base import Driver, SenseSpec
 from .plant import AxisPlant

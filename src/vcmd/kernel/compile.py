@@ -20,7 +20,6 @@ cache made from other sources is flushed before anything loads from it.
 from __future__ import annotations
 
 import hashlib
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
