@@ -9,7 +9,7 @@ a. **Virtual time.** ``vcmd run CONFIG --scan SCAN --duration D --json`` as a su
    figures, so interpreter start-up is not in it). Default: sim-xy at its 10 kHz, a 2 mm circle at
    0.15 Hz, 10 s.
 b. **Tick cost, two axes, excluding driver I/O.** ``vcmd bench CONFIG --realtime-seconds 0 --json``
-   (``virtual.tick_cost_excluding_read_us``: the whole tick minus the device read, so minus the
+   (``virtual.tick_cost_excluding_io_us`` where it exists, else ``tick_cost_excluding_read_us``: the whole tick minus the device I/O, so minus the
    simulator's plant integration), and in this same run the plain filterpy ``KalmanFilter`` plus
    simple-pid loop of benchmarks/bench_tick.py (its ``record`` and ``plain_loop``, imported, on
    samples recorded from a closed-loop run). Printed: both p50/p99 and plain / vcmd at p50.
@@ -214,11 +214,14 @@ def part_tick(vcmd: list[str], config: Path, ticks: int) -> dict:
     v = r["virtual"]
     out = {"command": f"vcmd bench {config} --ticks {ticks} --realtime-seconds 0 --json",
            "vcmd_excluding_read_us": v["tick_cost_excluding_read_us"], "vcmd_whole_us": v["tick_cost_us"],
+           # the figure: excluding the driver I/O, read and write (a vcmd bench that
+           # times the write apart; before it did, the read only)
+           "vcmd_excluding_io_us": v.get("tick_cost_excluding_io_us", v["tick_cost_excluding_read_us"]),
            "read_us": v["read_us"], "stages_us": v.get("stages_us"), "axes": v["axes"], "scan": v["scan"],
            "faults": v.get("faults"), "raw": r}
     try:
         out["plain"] = plain_tick(config, ticks)
-        out["plain_over_vcmd_p50"] = out["plain"]["p50"] / out["vcmd_excluding_read_us"]["p50"]
+        out["plain_over_vcmd_p50"] = out["plain"]["p50"] / out["vcmd_excluding_io_us"]["p50"]
     except Exception as err:  # noqa: BLE001 - the plain loop needs simple-pid and vcmd internals
         out["plain"] = {"error": f"{type(err).__name__}: {err}"}
         out["plain_over_vcmd_p50"] = None
@@ -400,12 +403,14 @@ def table(r: dict) -> str:
         t = r["tick"]
         e = t["vcmd_excluding_read_us"]
         row(f"b. tick excl. driver read, vcmd bench ({t['axes']} axes), p50 / p99 us", f"{e['p50']:.2f} / {e['p99']:.1f}")
+        io = t.get("vcmd_excluding_io_us", e)
+        row("   tick excl. driver read and write, p50 / p99 us", f"{io['p50']:.2f} / {io['p99']:.1f}")
         p = t["plain"]
         if "error" in p:
             row(f"   plain filterpy + simple-pid: {p['error'][:40]}", "-")
         else:
             row("   plain filterpy + simple-pid loop, p50 / p99 us", f"{p['p50']:.2f} / {p['p99']:.1f}")
-            row("   plain / vcmd at p50", f"{t['plain_over_vcmd_p50']:.2f}x")
+            row("   plain / vcmd (excl. I/O) at p50", f"{t['plain_over_vcmd_p50']:.2f}x")
     if "realtime" in r:
         rt = r["realtime"]
         runs = ([("main", rt["main"])] if rt["main"] else []) + [("sweep", s) for s in rt["sweep"]]

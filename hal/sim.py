@@ -52,6 +52,7 @@ from vcmd.errors import ConfigError, DaqTimeout
 from vcmd.schema import bounds
 
 from vcmd.kernel import layout as L
+from vcmd.kernel.compile import direct
 from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, sim_read, sim_read_into, sim_sample, sim_step
 
 from .base import Driver, SenseSpec
@@ -200,6 +201,7 @@ class SimDriver(Driver):
             sw[L.SIM_COUPLING] = options.xy_coupling_n_per_m
         self._heats = any(p.p.thermal_resistance_k_per_w > 0.0 for p in self.plants)
         self._enabled = False
+        self._read_for, self._read = None, sim_read_into
         #: read() and the plant step are this class's own: read_into may take one compiled call
         self._plain_read = type(self).read is SimDriver.read and type(self)._step_plants is SimDriver._step_plants
         self._faults: list[_Active] = []
@@ -411,11 +413,13 @@ class SimDriver(Driver):
             # faults, and a read() replaced (a subclass, a test): read() itself, then the copy
             workspace[at:at + 3 * len(self.bound)] = self.read()
             return
-        done = sim_read_into(self.workspace, self._noise, workspace, at)
+        if workspace is not self._read_for:     # the controller's workspace: its entry point, once
+            self._read_for, self._read = workspace, direct(sim_read_into, self.workspace, self._noise, workspace, at)
+        done = self._read(self.workspace, self._noise, workspace, at)
         if done != READ:
             self.ensure_noise()                 # a few more draws (or, at the start, the first)
             if done == NO_NOISE:
-                sim_read_into(self.workspace, self._noise, workspace, at)
+                self._read(self.workspace, self._noise, workspace, at)
         if self._heats:
             self.after_block()
 

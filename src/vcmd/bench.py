@@ -118,6 +118,10 @@ def virtual_part(config: Config, ticks: int, spec: str | None = None, *, stages:
             total[k] = clock() - t0
         for dev in device_list:
             del dev.read_into, dev.write                # the class's own again
+        # the wrappers cost a call, two clock reads and a store beyond what they time: not the
+        # tick's, so taken off (measured now, in this run, on the same kind of wrapper)
+        overhead = _wrapper_overhead(clock)
+        total -= 2 * len(device_list) * overhead
         breakdown = _stages(controller, device_list, telemetry, min(ticks, 20_000)) if stages else {}
     finally:
         telemetry.stop()
@@ -127,11 +131,33 @@ def virtual_part(config: Config, ticks: int, spec: str | None = None, *, stages:
            "tick_cost_us": _pct(total), "tick_cost_excluding_read_us": _pct(total - read_time),
            "tick_cost_excluding_io_us": _pct(total - read_time - write_time),
            "read_us": _pct(read_time), "write_us": _pct(write_time), "stages_us": breakdown,
+           "timing_wrapper_us": overhead * 1e6,
            "faults": [f.as_dict() for f in controller.faults]}
     if samples:
         out["tick_s"], out["tick_excluding_read_s"] = total, total - read_time
         out["tick_excluding_io_s"] = total - read_time - write_time
     return out
+
+
+def _wrapper_overhead(clock, n: int = 20_000) -> float:
+    """What one of virtual_part's timing wrappers adds to a tick beyond the time it records [s]:
+    the median over ``n`` calls of a wrapper around a call that does nothing."""
+    spent = np.zeros(1)
+
+    def nothing(a, b):
+        pass
+
+    def wrapped(a, b):
+        t0 = clock()
+        nothing(a, b)
+        spent[0] += clock() - t0
+    out = np.empty(n)
+    for j in range(n):
+        spent[0] = 0.0
+        t0 = clock()
+        wrapped(None, 0)
+        out[j] = clock() - t0 - spent[0]
+    return max(0.0, float(np.median(out)))
 
 
 def _stages(controller: Controller, devices: list, telemetry: Telemetry, n: int) -> dict:

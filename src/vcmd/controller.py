@@ -35,7 +35,7 @@ from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, Safe
 from .estimators import make_estimator
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
-from .kernel.compile import warm_up
+from .kernel.compile import direct, warm_up
 from .kernel.tick import control_tick, trip_all
 from .motion import blend_to, stop_duration, stop_shape
 from .pid import PID
@@ -343,6 +343,8 @@ class Controller:
         self._python_axes: list[Axis] = []     # axes whose enabled ticks need Python (see tick)
         self._lost_row = np.zeros((1, telemetry.width))   # where a row the ring cannot take goes
         self._ring, self._reserve, self._commit = telemetry._view, telemetry.reserve, telemetry.commit
+        # the tick's one compiled call, with the types fixed here (the lost row is the ring's kind)
+        self._control_tick = direct(control_tick, ws, self._ring, 0, 0.0)
         sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
         self._block_sim = sims[0] if len(sims) == 1 and len(self._device_list) == 1 else None
 
@@ -613,9 +615,9 @@ class Controller:
                     self._python_reference(axis, t)
         slot = self._reserve()
         if slot >= 0:
-            found = control_tick(ws, self._ring, slot, t)
+            found = self._control_tick(ws, self._ring, slot, t)
         else:
-            found = control_tick(ws, self._lost_row, 0, t)
+            found = self._control_tick(ws, self._lost_row, 0, t)
         if found:
             self._latch_events(found)
         for dev, commands in self._writes:

@@ -162,6 +162,23 @@ def needs_compiling() -> bool:
 _done: WarmUp | None = None
 
 
+def direct(fn, *args):
+    """``fn``'s compiled entry point for arguments of exactly these types: the same machine code,
+    called without the dispatcher resolving the types on every call (half a microsecond of the
+    tick's Python cost). For a caller whose arguments never change type (the controller's own
+    arrays); ``fn`` itself when the JIT is off or that signature is not compiled."""
+    if not jit_enabled():
+        return fn
+    warm_up()
+    try:
+        sig = tuple(fn.typeof_pyval(a) for a in args)
+        if sig not in fn.overloads:
+            fn(*args)                          # compiled (or loaded) for these types now
+        return fn.overloads[sig].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return fn
+
+
 def warm_up(announce: Callable[[str], None] | None = None) -> WarmUp:
     """Compile, or load from the cache, every kernel entry point (once per process: later calls
     return the first's figures). ``announce`` is called with :data:`COMPILING_MESSAGE` first
