@@ -81,8 +81,10 @@ class VibrationOptions:
 
 #: the noise buffer, in blocks of vcmd.kernel.layout.NOISE_BLOCK draws
 NOISE_BLOCKS = 16
-#: draws added at a time while ticking one by one (a few microseconds of the generator)
-NOISE_TOP_UP = 128
+#: draws added at a time while ticking one by one: a top-up every ~170 ticks of two channels.
+#: Each call costs tens of microseconds in a real-time loop whose caches go cold while it
+#: sleeps, nearly all of it fixed: 128 at a time made ten times the overruns at 10 kHz
+NOISE_TOP_UP = 1024
 
 FAULT_KINDS = ("stuck", "open_coil", "shorted_coil", "current_sign_flip", "offset_step", "nan_reading",
                "out_of_range", "daq_timeout", "frozen", "supply_collapse", "disturbance", "stall")
