@@ -343,6 +343,8 @@ class Controller:
         self._python_axes: list[Axis] = []     # axes whose enabled ticks need Python (see tick)
         self._lost_row = np.zeros((1, telemetry.width))   # where a row the ring cannot take goes
         self._ring, self._reserve, self._commit = telemetry._view, telemetry.reserve, telemetry.commit
+        self._one_device = (self._device_list[0], self._reads[0][1], self._reads[0][2], self._writes[0][1]) \
+            if len(self._device_list) == 1 else None
         # the tick's one compiled call, with the types fixed here (the lost row is the ring's kind)
         self._control_tick = direct(control_tick, ws, self._ring, 0, 0.0)
         sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
@@ -603,12 +605,21 @@ class Controller:
             self._sample_interval(sampled_at)
         t = self.n * self.dt
         ws = self.ws
-        for dev, at, width in self._reads:
+        one = self._one_device
+        if one is not None:                    # the common case, without the loops
+            dev, at, width, commands = one
             try:
                 dev.read_into(ws, at)
             except DriverError as err:
                 ws[at:at + width] = math.nan
                 self._driver_fault(dev, err)
+        else:
+            for dev, at, width in self._reads:
+                try:
+                    dev.read_into(ws, at)
+                except DriverError as err:
+                    ws[at:at + width] = math.nan
+                    self._driver_fault(dev, err)
         if self._python_axes:
             for axis in self._python_axes:
                 if axis.enabled:
@@ -620,8 +631,11 @@ class Controller:
             found = self._control_tick(ws, self._lost_row, 0, t)
         if found:
             self._latch_events(found)
-        for dev, commands in self._writes:
+        if one is not None:
             dev.write(commands)
+        else:
+            for dev, commands in self._writes:
+                dev.write(commands)
         if slot >= 0:
             self._commit()
         self.n += 1
