@@ -15,6 +15,7 @@ estimates are compared so the plain loop is known to compute the same thing.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ import numpy as np
 
 from vcmd import config
 from vcmd.controller import Controller, build_devices
+from vcmd.kernel import layout as K
 from vcmd.telemetry import Telemetry
 from vcmd.trajectory import parse_scan
 
@@ -82,28 +84,45 @@ def plain_loop(cfg, ctl, samples):
 
 
 def vcmd_loop(cfg, ctl, samples):
-    """vcmd's own per-axis work, as Controller.tick does it, on the same samples."""
+    """vcmd's tick as Controller.tick does it, on the same samples: the one compiled call for
+    every axis (vcmd.kernel.tick.control_tick: estimator, trajectory, feedforward, PID,
+    protections, the telemetry row) and the ring's slot. The samples are put into the
+    workspace before the clock starts, as a driver's read_into does (driver I/O, excluded from
+    both loops)."""
+    from vcmd.kernel.tick import control_tick
+
     axes = ctl.axes
     for k, a in enumerate(axes):
         a.est.set_offsets(0.0, 0.0)          # the plain filter has no offset zeroing
         a.est.reset(*samples[0][k])
+        # replayed samples are not this loop's own (its commands go nowhere): the protections
+        # still run every comparison, with thresholds no replay can reach
+        a.follow_max = a.mc_limit = a.v_max = a.i2t_limit = a.x_high = math.inf
+        a.x_low = -math.inf
+        a.frozen_ticks = 1 << 62
     tel = ctl.telemetry
+    ws = ctl.ws
+    at = [int(ws[a.base + K.AX_SENSE_AT]) for a in axes]
     per_tick = np.empty(len(samples) - 1)
     xs = np.empty((len(samples) - 1, len(axes)))
     dt = cfg.dt
+    view = tel._view
+    clock = time.perf_counter
     for n in range(1, len(samples)):
-        ts = time.perf_counter()
-        t = n * dt
+        for k in range(len(axes)):
+            ws[at[k]], ws[at[k] + 1] = samples[n][k]
+        ts = clock()
+        slot = tel.reserve()
+        found = control_tick(ws, view, slot, n * dt)
+        tel.commit()
+        per_tick[n - 1] = clock() - ts
+        if found:
+            raise SystemExit(f"bench_tick: the replayed run tripped at tick {n} (the figures would be of "
+                             "disabled axes)")
         for k, a in enumerate(axes):
-            v, i = samples[n][k]
-            xhat = a.est.update(v, i)
-            xs[n - 1, k] = xhat
-            r, rd, rdd = a.trajectory.at(t)
-            ff = a.ff_m * rdd + a.ff_c * rd + a.ff_k * r
-            u = ff + a.pid.update(r, xhat, -a.i_max - ff, a.i_max - ff, rd)
-            tel.row[1 + 12 * k:13 + 12 * k] = (v, i, 0.0, xhat, r, u, ff, 0.0, 0.0, 0.0, 0.0, 1.0)
-        tel.push()
-        per_tick[n - 1] = time.perf_counter() - ts
+            xs[n - 1, k] = ws[a.base + K.AX_XHAT]
+        if tel.head - tel.tail >= tel.capacity - 1:
+            tel.tail = tel.head                  # no writer here: the ring is only written
     return per_tick, xs
 
 
@@ -124,7 +143,7 @@ def main(argv=None) -> int:
     p50, p99 = np.percentile(plain, [50, 99]) * 1e6
     print(f"two axes, {len(fast)} ticks of recorded samples ({SPEC}), plant integration excluded")
     print(f"{'loop':44s} {'p50 us':>8s} {'p99 us':>8s}")
-    print(f"{'vcmd (KalmanEstimator, PID, telemetry push)':44s} {f50:8.2f} {f99:8.2f}")
+    print(f"{'vcmd (the compiled tick, ring slot)':44s} {f50:8.2f} {f99:8.2f}")
     print(f"{'plain (filterpy KalmanFilter, simple-pid)':44s} {p50:8.2f} {p99:8.2f}")
     print(f"vcmd is {p50 / f50:.1f}x cheaper at the median; the two estimates differ by at most "
           f"{np.max(np.abs(x_fast - x_plain)) * 1e9:.0f} nm\n(the plain filter takes every innovation at face value for R; vcmd averages them over "

@@ -253,7 +253,7 @@ def _axis_fields() -> set[str]:
                 if isinstance(el, ast.Attribute) and isinstance(el.value, ast.Name) and el.value.id == "self":
                     fields.add(el.attr)
     # and the fields that are views onto the kernel's workspace: class-level descriptors
-    # (``enabled = _switch(...)``) and properties with a setter (``trajectory``)
+    # (``enabled = flag(...)``) and properties with a setter (``trajectory``)
     for node in axis.body:
         if isinstance(node, ast.Assign):
             fields.update(t.id for t in node.targets if isinstance(t, ast.Name))

@@ -137,3 +137,24 @@ def test_the_kernel_reports_faultcause_codes():
                  "OVERSPEED", "FROZEN", "MODEL", "DAQ_TIMEOUT", "LINK_LOST", "FRAME_ERROR", "DRIVER_ERROR"):
         assert getattr(kt, name) == getattr(FaultCause, name).code, name
     assert len(FaultCause) < 16                # each has a latch slot in the axis block (LATCH)
+
+
+@pytest.mark.parametrize("spec", ["circle:diameter=2mm,frequency=0.7Hz", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz",
+                                  "triangle:amplitude=0.3mm,frequency=2Hz,phase=30deg",
+                                  "square:amplitude=0.05mm,frequency=1Hz", "step:amplitude=0.5mm,at=0.2s",
+                                  "zigzag:amplitude=1mm,fx=2Hz,fy=3Hz",
+                                  "raster:width=2mm,height=1mm,lines=5,frequency=2Hz", "hold:position=1mm"])
+def test_the_kernel_evaluates_every_shape_as_python_does(spec):
+    """Each shape of the spec language is tagged for the kernel (vcmd.trajectory) and evaluated
+    there with the same arithmetic: equal to the bit, ramp-in included, over 3 s."""
+    from vcmd.kernel import layout as K
+    from vcmd.kernel.trajectory import reference_at
+
+    trajectories = parse_scan(spec, ["x", "y"]).start(0.1, {"x": 1e-4, "y": -2e-4})
+    for name, traj in trajectories.items():
+        params = traj.kernel_params()
+        assert params is not None, f"{spec}: axis {name}'s shape is not compiled"
+        ws = np.zeros(K.AXIS_BLOCK)
+        ws[K.TR_KIND:K.TR_KIND + len(params)] = params
+        for t in np.linspace(0.0, 3.1, 6201).tolist():
+            assert reference_at(ws, 0, t) == traj.at(t), (spec, name, t)

@@ -37,6 +37,7 @@ from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
 from .kernel.compile import direct, warm_up
 from .kernel.tick import control_tick, trip_all
+from .kernel.views import counter, flag, scalar
 from .motion import blend_to, stop_duration, stop_shape
 from .pid import PID
 from .supervisor import Fault, FaultCause, Supervisor
@@ -62,34 +63,6 @@ def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
     return max(1, int(round(max(settle_s, 1.5 * period) / dt)))
 
 
-def _field(at: int, doc: str = ""):
-    """An Axis attribute that is a float of its block in the controller's workspace."""
-    def get(self) -> float:
-        return float(self._ws[self._base + at])
-
-    def put(self, value: float) -> None:
-        self._ws[self._base + at] = value
-    return property(get, put, doc=doc or None)
-
-
-def _switch(at: int, doc: str = ""):
-    def get(self) -> bool:
-        return bool(self._ws[self._base + at] != 0.0)
-
-    def put(self, value: bool) -> None:
-        self._ws[self._base + at] = 1.0 if value else 0.0
-    return property(get, put, doc=doc or None)
-
-
-def _count(at: int):
-    def get(self) -> int:
-        return int(self._ws[self._base + at])
-
-    def put(self, value: int) -> None:
-        self._ws[self._base + at] = value
-    return property(get, put)
-
-
 class Axis:
     """One axis at run time: its estimator, PID, limits, reference and bookkeeping.
 
@@ -97,39 +70,39 @@ class Axis:
     the compiled tick reads and writes; the attributes below are views onto them.
     """
 
-    enabled = _switch(K.AX_ENABLED)
-    xhat = _field(K.AX_XHAT, "the position estimate of the last tick [m]")
-    r = _field(K.AX_R, "the reference of the last tick [m]")
-    u = _field(K.AX_U, "the current command of the last tick [A]")
-    i_max = _field(K.AX_I_MAX)
-    x_low = _field(K.AX_X_LOW)
-    x_high = _field(K.AX_X_HIGH)
-    follow_max = _field(K.AX_FOLLOW)
-    v_range = _field(K.AX_V_RANGE)
-    i_range = _field(K.AX_I_RANGE)
-    feedforward = _switch(K.AX_FF_ON)
-    ff_m = _field(K.AX_FF_M)
-    ff_c = _field(K.AX_FF_C)
-    ff_k = _field(K.AX_FF_K)
-    mc_gain = _field(K.PR_MC_GAIN)
-    mc_miss = _field(K.PR_MC_MISS)
-    mc_slew = _field(K.PR_MC_SLEW)
-    mc_limit = _field(K.PR_MC_LIMIT)
-    mc_armed = _field(K.PR_MC_ARMED)
-    mc = _field(K.PR_MC)
-    i2t_gain = _field(K.PR_I2T_GAIN)
-    i2t_limit = _field(K.PR_I2T_LIMIT)
-    i2t = _field(K.PR_I2T)
-    v_max = _field(K.PR_V_MAX)
-    frozen_ticks = _count(K.PR_FROZEN_TICKS)
-    frozen_n = _count(K.PR_FROZEN_N)
-    last_v = _field(K.PR_LAST_V)
-    last_i = _field(K.PR_LAST_I)
-    off_n = _count(K.RW_N)
-    off_v = _field(K.RW_V)
-    off_i = _field(K.RW_I)
-    off_v2 = _field(K.RW_V2)
-    window_ticks = _count(K.RW_TICKS)
+    enabled = flag(K.AX_ENABLED)
+    xhat = scalar(K.AX_XHAT, "the position estimate of the last tick [m]")
+    r = scalar(K.AX_R, "the reference of the last tick [m]")
+    u = scalar(K.AX_U, "the current command of the last tick [A]")
+    i_max = scalar(K.AX_I_MAX)
+    x_low = scalar(K.AX_X_LOW)
+    x_high = scalar(K.AX_X_HIGH)
+    follow_max = scalar(K.AX_FOLLOW)
+    v_range = scalar(K.AX_V_RANGE)
+    i_range = scalar(K.AX_I_RANGE)
+    feedforward = flag(K.AX_FF_ON)
+    ff_m = scalar(K.AX_FF_M)
+    ff_c = scalar(K.AX_FF_C)
+    ff_k = scalar(K.AX_FF_K)
+    mc_gain = scalar(K.PR_MC_GAIN)
+    mc_miss = scalar(K.PR_MC_MISS)
+    mc_slew = scalar(K.PR_MC_SLEW)
+    mc_limit = scalar(K.PR_MC_LIMIT)
+    mc_armed = scalar(K.PR_MC_ARMED)
+    mc = scalar(K.PR_MC)
+    i2t_gain = scalar(K.PR_I2T_GAIN)
+    i2t_limit = scalar(K.PR_I2T_LIMIT)
+    i2t = scalar(K.PR_I2T)
+    v_max = scalar(K.PR_V_MAX)
+    frozen_ticks = counter(K.PR_FROZEN_TICKS)
+    frozen_n = counter(K.PR_FROZEN_N)
+    last_v = scalar(K.PR_LAST_V)
+    last_i = scalar(K.PR_LAST_I)
+    off_n = counter(K.RW_N)
+    off_v = scalar(K.RW_V)
+    off_i = scalar(K.RW_I)
+    off_v2 = scalar(K.RW_V2)
+    window_ticks = counter(K.RW_TICKS)
 
     def __init__(self, name: str, cfg: AxisConfig, dt: float, sense: Driver, sense_slot: int,
                  drive: Driver, drive_slot: int, workspace: np.ndarray | None = None, base: int = 0):
@@ -138,7 +111,9 @@ class Axis:
         self.dt = dt
         if workspace is None:                  # an axis on its own (tests): a block of its own
             workspace, base = np.zeros(K.AXIS_BLOCK), 0
-        self._ws, self._base = workspace, base
+        self._ws, self._b = workspace, base
+        #: where this axis's block starts in the controller's workspace
+        self.base = base
         self.sense, self.sense_slot = sense, sense_slot
         self.drive, self.drive_slot = drive, drive_slot
         spec = sense.sense_spec(cfg.sense.channel)
@@ -183,7 +158,7 @@ class Axis:
     @trajectory.setter
     def trajectory(self, traj: AxisTrajectory | None) -> None:
         self._trajectory = traj
-        ws, b = self._ws, self._base
+        ws, b = self._ws, self._b
         params = traj.kernel_params() if traj is not None else None
         if params is None:
             ws[b + K.TR_KIND] = K.SHAPE_EXTERNAL
@@ -200,7 +175,7 @@ class Axis:
     @excitation.setter
     def excitation(self, f: Callable[[float], float] | None) -> None:
         self._excitation = f
-        self._ws[self._base + K.AX_OPEN_LOOP] = 0.0 if f is None else 1.0
+        self._ws[self._b + K.AX_OPEN_LOOP] = 0.0 if f is None else 1.0
         if self.on_python_change is not None:
             self.on_python_change()
 
@@ -208,12 +183,12 @@ class Axis:
     def needs_python(self) -> bool:
         """Whether each enabled tick needs Python: an excitation, or a shape the kernel lacks."""
         return self._excitation is not None or (
-            self._trajectory is not None and self._ws[self._base + K.TR_KIND] == K.SHAPE_EXTERNAL)
+            self._trajectory is not None and self._ws[self._b + K.TR_KIND] == K.SHAPE_EXTERNAL)
 
     @property
     def window(self) -> tuple[int, float, float, float] | None:
         """The latest complete disabled window ``(n, sum v, sum i, sum v^2)``, or None."""
-        ws, b = self._ws, self._base
+        ws, b = self._ws, self._b
         if ws[b + K.RW_OK] == 0.0:
             return None
         return (int(ws[b + K.RW_WIN_N]), float(ws[b + K.RW_WIN_V]), float(ws[b + K.RW_WIN_I]),
@@ -221,7 +196,7 @@ class Axis:
 
     @window.setter
     def window(self, value: tuple[int, float, float, float] | None) -> None:
-        ws, b = self._ws, self._base
+        ws, b = self._ws, self._b
         if value is None:
             ws[b + K.RW_OK] = 0.0
         else:
@@ -281,10 +256,10 @@ class Axis:
 
     def latch(self, cause: FaultCause) -> None:
         """Mark ``cause`` latched for this axis: the kernel does not report it again."""
-        self._ws[self._base + K.LATCH + cause.code] = 1.0
+        self._ws[self._b + K.LATCH + cause.code] = 1.0
 
     def clear_latches(self) -> None:
-        self._ws[self._base + K.LATCH:self._base + K.LATCH + 16] = 0.0
+        self._ws[self._b + K.LATCH:self._b + K.LATCH + 16] = 0.0
 
 
 class Controller:
@@ -325,7 +300,7 @@ class Controller:
         self._commands = {id(d): view for d, view in self._writes}
         for axis in self.axes:
             axis.sense_index = self._device_list.index(axis.sense)
-            b = axis._base
+            b = axis.base
             ws[b + K.AX_SENSE_AT] = sample_at[axis.sense_index] + axis.sense_at
             ws[b + K.AX_DRIVE_AT] = command_at[self._device_list.index(axis.drive)] + axis.drive_slot
             axis.drive_commands = self._commands[id(axis.drive)]
@@ -561,7 +536,7 @@ class Controller:
         return [self.by_name[n] for n in names]
 
     def _last_reading(self, axis: Axis) -> tuple[float, float]:
-        at = int(self.ws[axis._base + K.AX_SENSE_AT])
+        at = int(self.ws[axis.base + K.AX_SENSE_AT])
         return float(self.ws[at]), float(self.ws[at + 1])
 
     # -- faults --------------------------------------------------------------------------------
@@ -642,7 +617,7 @@ class Controller:
 
     def _python_reference(self, axis: Axis, t: float) -> None:
         """What the kernel cannot evaluate: an excitation's current, or a run-time shape."""
-        ws, b = self.ws, axis._base
+        ws, b = self.ws, axis.base
         if axis.excitation is not None:
             ws[b + K.AX_U_EXC] = axis.excitation(t)
         else:

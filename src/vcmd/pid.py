@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from .estimators.state import KernelState, scalar
+from .kernel.views import KernelState, scalar
 from .kernel import layout as L
 from .kernel.pid import pid_reset, pid_update
 

@@ -9,7 +9,7 @@ in either integrates into drift (docs/architecture.md). It is kept as the paper'
 method, as a baseline, and for stages without a spring.
 
 The per-tick step is compiled (:func:`vcmd.kernel.estimator.backemf_update`); this class is
-its Python face over an axis block (:mod:`vcmd.estimators.state`).
+its Python face over an axis block (:mod:`vcmd.kernel.views`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 from ..config import CoilConfig
 from ..kernel import layout as L
 from ..kernel.estimator import KIND_BACKEMF, backemf_reset, backemf_update
-from .state import KernelState, flag, scalar
+from ..kernel.views import KernelState, flag, scalar
 
 
 class BackEmfEstimator(KernelState):

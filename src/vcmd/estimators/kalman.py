@@ -48,7 +48,7 @@ from ..config import CoilConfig, EstimatorConfig, StageConfig
 from ..kernel import layout as L
 from ..kernel.estimator import KIND_KALMAN, kalman_reset, kalman_update, kalman_update_resistance
 from ..model import discretise_foh, discretise_noise, stage_matrices
-from .state import KernelState, counter, flag, scalar, vector
+from ..kernel.views import KernelState, counter, flag, scalar, vector
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernel.layout import AXIS_BLOCK
+from .layout import AXIS_BLOCK
 
 
 class KernelState:
