@@ -246,10 +246,10 @@ def run(config: Config, *, ticks: int, realtime_seconds: float) -> dict:
 def format_report(r: dict) -> str:
     v = r["virtual"]
     rows = [f"vcmd bench {r['config']}: {v['axes']} axes, {v['ticks']} ticks in virtual time ({v['scan']})",
-            f"{'':34s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  [us]"]
+            f"{'':38s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  [us]"]
 
     def line(label, p):
-        return f"{label:34s} {p['p50']:8.2f} {p['p99']:8.2f} {p['p999']:8.2f} {p['max']:8.1f}"
+        return f"{label:38s} {p['p50']:8.2f} {p['p99']:8.2f} {p['p999']:8.2f} {p['max']:8.1f}"
     rows.append(line("tick, whole", v["tick_cost_us"]))
     rows.append(line("tick, excluding driver read", v["tick_cost_excluding_read_us"]))
     rows.append(line("tick, excluding driver read and write", v["tick_cost_excluding_io_us"]))

@@ -1,15 +1,18 @@
-"""The tick: read, supervise, estimate, control, limit, write, record.
+"""The controller: the axes, their commands, and the tick around the compiled kernel.
 
 ::
 
-    daq.read() -> supervisor checks -> estimator.update(v, i) -> xhat
-    trajectory.at(t) -> r, r', r'' -> pid(r - xhat) + feedforward(r) -> u
-    clamp(u) -> amplifier.write(u) -> telemetry ring
+    Driver.read_into(ws)        Python: each device's v, i, x into the workspace
+    kernel.tick.control_tick    compiled: estimate, reference, feedforward, PID, clamp,
+                                protections, the telemetry row, the commands into ws
+    Controller._latch_events    Python: the faults it found, latched and named
+    Driver.write(commands)      Python: each device's command slots
 
-:class:`Controller` owns the axes and the devices' command buffers and does
-exactly one tick per :meth:`tick` call; *when* ticks happen is the clock's
-business (:mod:`vcmd.loop`), so the same controller runs in virtual time for
-``vcmd run`` on the simulator and in real time in the daemon.
+:class:`Controller` owns the axes and the workspace ``ws`` the kernel works on
+(:mod:`vcmd.kernel.layout`) and does exactly one tick per :meth:`tick` call, or a block of
+virtual-time ticks per :meth:`run_virtual`; *when* ticks happen is the clock's business
+(:mod:`vcmd.realtime`), so the same controller runs in virtual time for ``vcmd run`` on the
+simulator and in real time in the daemon (docs/architecture.md, "One sample").
 
 Safety (docs/architecture.md): every axis starts disabled; :meth:`enable` starts the
 reference at the estimate and the integrator at zero; a fault zeroes and
