@@ -11,7 +11,6 @@ from __future__ import annotations
 import ast
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest

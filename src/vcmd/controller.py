@@ -323,7 +323,7 @@ class Controller:
         self._ring, self._reserve, self._commit = telemetry._view, telemetry.reserve, telemetry.commit
         self._one_device = (self._device_list[0], self._reads[0][1], self._reads[0][2], self._writes[0][1]) \
             if len(self._device_list) == 1 else None
-        # the tick's one compiled call, with the types fixed here (the lost row is the ring's kind)
+        # the tick's one compiled call, its argument types fixed here: the workspace and the ring
         self._control_tick = direct(control_tick, ws, self._ring, 0, 0.0)
         sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
         self._block_sim = sims[0] if len(sims) == 1 and len(self._device_list) == 1 else None
@@ -605,8 +605,8 @@ class Controller:
         slot = self._reserve()
         if slot >= 0:
             found = self._control_tick(ws, self._ring, slot, t)
-        else:
-            found = self._control_tick(ws, self._lost_row, 0, t)
+        else:                                  # (the dispatcher: the lost row may be another array type)
+            found = control_tick(ws, self._lost_row, 0, t)
         if found:
             self._latch_events(found)
         if one is not None:
