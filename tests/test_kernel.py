@@ -158,3 +158,17 @@ def test_the_kernel_evaluates_every_shape_as_python_does(spec):
         ws[K.TR_KIND:K.TR_KIND + len(params)] = params
         for t in np.linspace(0.0, 3.1, 6201).tolist():
             assert reference_at(ws, 0, t) == traj.at(t), (spec, name, t)
+
+
+def test_a_fault_injected_after_the_controller_is_made_still_acts_in_virtual_time(write_config):
+    """Blocks of ticks run in the kernel only on the plain simulator; a fault injected into it
+    later (a test's way in) turns them off, so the fault acts and is caught."""
+    cfg = config.load(write_config(SMALL_XY))
+    ctl, devices = open_controller(cfg)
+    ctl.run_virtual(ctl.settle_ticks)
+    ctl.enable()
+    ctl.start_scan(parse_scan("circle:diameter=2mm,frequency=2Hz", list(cfg.axes)))
+    devices["plant"].inject("nan_reading", "y", at_s=(ctl.n + 100) * 1e-4)
+    ctl.run_virtual(2000)
+    assert [(f.axis, f.cause) for f in ctl.faults] == [("y", FaultCause.READING_NAN)]
+    assert ctl.faults[0].tick == ctl.n - 1

@@ -325,8 +325,10 @@ class Controller:
             if len(self._device_list) == 1 else None
         # the tick's one compiled call, its argument types fixed here: the workspace and the ring
         self._control_tick = direct(control_tick, ws, self._ring, 0, 0.0)
-        sims = [d for d in self._device_list if getattr(d, "runs_in_blocks", False)]
-        self._block_sim = sims[0] if len(sims) == 1 and len(self._device_list) == 1 else None
+        #: the one device, when it is a simulator that can run blocks of ticks in the kernel
+        #: (asked again before each block: a fault injected later rules it out)
+        self._block_sim = self._device_list[0] if len(self._device_list) == 1 \
+            and hasattr(self._device_list[0], "runs_in_blocks") else None
 
     def _find_python_axes(self) -> None:
         self._python_axes = [a for a in self.axes if a.needs_python]
@@ -635,7 +637,7 @@ class Controller:
         A fault ends the run after the tick that found it, as ``tick()`` would leave it.
         """
         sim = self._block_sim
-        if sim is None or self._python_axes:
+        if sim is None or self._python_axes or not sim.runs_in_blocks:
             for k in range(count):
                 faults = len(self.supervisor.faults)
                 self.tick()
