@@ -51,12 +51,10 @@ import os
 import platform
 import shutil
 import signal
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -274,46 +272,26 @@ def part_realtime(vcmd: list[str], config: Path, seconds: float, rates: list[flo
 
 # --- d. start-up --------------------------------------------------------------------------------
 
-class NotifyListener:
-    """A datagram socket standing in for systemd; records (perf_counter time, message)."""
+def _notify_listener(path: str):
+    """tests/daemon_rig.py's stand-in for systemd (a datagram socket; monotonic times)."""
+    sys.path.insert(0, str(ROOT))
+    try:
+        from tests.daemon_rig import NotifyListener
+    finally:
+        sys.path.remove(str(ROOT))
+    return NotifyListener(path)
 
-    def __init__(self, path: str):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(path)
-        self.sock.settimeout(0.02)
-        self.messages: list[tuple[float, str]] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
 
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            self.messages.append((time.perf_counter(), data.decode("utf-8", "replace")))
-
-    def first(self, key: str) -> tuple[float, str] | None:
-        for t, m in self.messages:
-            if key in m.split("\n"):
-                return t, m
-        return None
-
-    def close(self) -> None:
-        self._stop = True
-        self._thread.join(1.0)
-        self.sock.close()
+def _first_ready(listener) -> tuple[float, str] | None:
+    return next(((t, m) for t, m in list(listener.messages) if "READY=1" in m.split("\n")), None)
 
 
 def serve_once(vcmd: list[str], config: Path, env: dict, timeout: float = 120.0) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-kernel-serve-"))
-    listener = NotifyListener(str(tmp / "notify.sock"))
+    listener = _notify_listener(str(tmp / "notify.sock"))
     log = open(tmp / "serve.log", "w+")
     full_env = {**os.environ, **env, "NOTIFY_SOCKET": str(tmp / "notify.sock"), "VCMD_LOG_PRIORITY": "1"}
-    t0 = time.perf_counter()
+    t0 = time.monotonic()
     proc = subprocess.Popen(vcmd + ["serve", str(config), "--socket", str(tmp / "vcmd.sock"),
                                     "--recordings", str(tmp)],
                             cwd=ROOT, env=full_env, stdout=log, stderr=subprocess.STDOUT)
@@ -321,20 +299,20 @@ def serve_once(vcmd: list[str], config: Path, env: dict, timeout: float = 120.0)
     try:
         ready = None
         deadline = t0 + timeout
-        while time.perf_counter() < deadline and proc.poll() is None:
-            ready = listener.first("READY=1")
+        while time.monotonic() < deadline and proc.poll() is None:
+            ready = _first_ready(listener)
             if ready:
                 break
             time.sleep(0.002)
-        ready = ready or listener.first("READY=1")
+        ready = ready or _first_ready(listener)
         if ready is None:
             raise RuntimeError(f"vcmd serve sent no READY=1 (exit {proc.poll()}): {_tail(log)}")
         out["ready_s"] = ready[0] - t0
         out["ready_message"] = ready[1]
-        t_term = time.perf_counter()
+        t_term = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         out["exit_code"] = proc.wait(30)
-        out["stop_s"] = time.perf_counter() - t_term
+        out["stop_s"] = time.monotonic() - t_term
         out["clean_exit"] = out["exit_code"] == 0
     finally:
         if proc.poll() is None:              # never left running (it may hold SCHED_FIFO)
