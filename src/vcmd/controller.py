@@ -300,13 +300,11 @@ class Controller:
         self._reads = [(d, sample_at[k], 3 * len(d.bound)) for k, d in enumerate(self._device_list)]
         self._writes = [(d, ws[command_at[k]:command_at[k] + len(d.bound)])
                         for k, d in enumerate(self._device_list)]
-        self._commands = {id(d): view for d, view in self._writes}
         for axis in self.axes:
             axis.sense_index = self._device_list.index(axis.sense)
             b = axis.base
             ws[b + K.AX_SENSE_AT] = sample_at[axis.sense_index] + axis.sense_at
             ws[b + K.AX_DRIVE_AT] = command_at[self._device_list.index(axis.drive)] + axis.drive_slot
-            axis.drive_commands = self._commands[id(axis.drive)]
             axis.window_ticks = rest_window_ticks(axis.cfg, config.loop.settle_s, self.dt)
             axis.on_python_change = self._find_python_axes
         #: ticks to hold disabled before every axis has a first complete window

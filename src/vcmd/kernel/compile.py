@@ -58,7 +58,6 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
     sw[layout.SIM_N] = n
     sw[layout.SIM_PAIR_X] = sw[layout.SIM_PAIR_Y] = -1
     noise = np.zeros(3 * layout.NOISE_BLOCK)
-    series = np.zeros(3)
     b = layout.axis_base(0)
     return [
         (tick.control_tick, (ws, ring, 0, 0.0)),
@@ -76,7 +75,6 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
         (estimator.kalman_update_resistance, (ws.copy(), b)),
         (estimator.backemf_update, (ws.copy(), b, 0.0, 0.0)),
         (estimator.backemf_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
-        (estimator.estimator_run, (ws.copy(), b, series, series, series.copy())),
         (pid.pid_update, (ws.copy(), b, 0.0, 0.0, -1.0, 1.0, 0.0)),
         (pid.pid_reset, (ws.copy(), b, 0.0)),
         (trajectory.reference_at, (ws.copy(), b, 0.0)),
@@ -153,10 +151,10 @@ def jit_enabled() -> bool:
     return not config.DISABLE_JIT
 
 
-def needs_compiling() -> bool:
+def needs_compiling(entries=None) -> bool:
     if not jit_enabled():
         return False
-    return not all(_is_cached(fn) for fn, _ in _entry_points())
+    return not all(_is_cached(fn) for fn, _ in (entries or _entry_points()))
 
 
 _done: WarmUp | None = None
@@ -191,10 +189,11 @@ def warm_up(announce: Callable[[str], None] | None = None) -> WarmUp:
         return WarmUp(0.0, False)
     fns = _dispatchers()
     _flush_if_stale(fns)
-    compiling = needs_compiling()
+    entries = _entry_points()
+    compiling = needs_compiling(entries)
     if compiling and announce is not None:
         announce(COMPILING_MESSAGE)
-    for fn, args in _entry_points():
+    for fn, args in entries:
         fn(*args)
     if compiling:
         _mark(fns)

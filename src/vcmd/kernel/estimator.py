@@ -180,9 +180,3 @@ def estimator_update(ws, b, v, i):
         return backemf_update(ws, b, v, i)
     return kalman_update(ws, b, v, i)
 
-
-@kernel
-def estimator_run(ws, b, v, i, out):
-    """Every sample of ``v``, ``i`` through the estimator; positions into ``out`` (offline use)."""
-    for n in range(v.shape[0]):
-        out[n] = estimator_update(ws, b, v[n], i[n])

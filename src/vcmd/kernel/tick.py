@@ -62,6 +62,12 @@ def trip_all(ws):
         ws[b + RW_I] = 0.0
         ws[b + RW_V2] = 0.0
         ws[b + RW_OK] = 0.0
+    zero_commands(ws)
+
+
+@kernel
+def zero_commands(ws):
+    """Every device's command slots to zero."""
     c0 = int(ws[WS_CMD_AT])
     for j in range(c0, c0 + int(ws[WS_CMD_N])):
         ws[j] = 0.0
@@ -241,7 +247,5 @@ def control_tick(ws, ring, slot, t):
         for k in range(int(ws[WS_NAXES])):
             row[FIRST_AXIS + k * AXIS_WIDTH + U] = 0.0
             row[FIRST_AXIS + k * AXIS_WIDTH + ENABLED] = 0.0
-        c0 = int(ws[WS_CMD_AT])
-        for j in range(c0, c0 + int(ws[WS_CMD_N])):
-            ws[j] = 0.0
+        zero_commands(ws)                      # (the tripping axis wrote its u after the trip)
     return n
