@@ -34,20 +34,9 @@ class HashingTelemetry(Telemetry):
     digest = None
     rows = 0
 
-    def drain(self, max_rows=None):
-        with self._lock:
-            tail, head = self.tail, self.head
-            n = min(head - tail, max_rows or self.chunk_rows)
-            if n <= 0:
-                return 0
-            start = tail % self.capacity
-            n = min(n, self.capacity - start)
-            block = self._view[start:start + n].copy()
-            self.tail = tail + n
+    def _consume(self, block):
         HashingTelemetry.digest.update(block.tobytes())
-        HashingTelemetry.rows += n
-        return n
-
+        HashingTelemetry.rows += len(block)
 
 def main() -> int:
     job.Telemetry = HashingTelemetry          # what run_job makes for a job without a recording

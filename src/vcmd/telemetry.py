@@ -203,23 +203,29 @@ class Telemetry:
             n = min(n, self.capacity - start)            # contiguous part only
             block = self._view[start:start + n].copy()
             self.tail = tail + n
-            for k, axis in enumerate(self.axes):
-                self.stats[axis].add(block, axis_base(k))
-            if self._file is not None:
-                try:
-                    self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
-                    self._file.flush()
-                    if self._fsync:
-                        self._fsync = False
-                        os.fsync(self._file.fileno())
-                    self.rows_recorded += n
-                except OSError as err:
-                    # a full disk must not stop the loop (a lossless ring would wait for ever):
-                    # the recording stops, the statistics go on, and the summary says so
-                    self.write_error = (f"recording {self.path} stopped after {self.rows_recorded} rows: "
-                                        f"{err.strerror or err}")
-                    self._close_quietly()
+            self._consume(block)
             return n
+
+    def _consume(self, block: np.ndarray) -> None:
+        """What the writer does with rows it takes from the ring: the statistics, the recording
+        (under the drain's lock)."""
+        n = len(block)
+        for k, axis in enumerate(self.axes):
+            self.stats[axis].add(block, axis_base(k))
+        if self._file is not None:
+            try:
+                self._file.write((self._fmt_row * n) % tuple(block.ravel().tolist()))
+                self._file.flush()
+                if self._fsync:
+                    self._fsync = False
+                    os.fsync(self._file.fileno())
+                self.rows_recorded += n
+            except OSError as err:
+                # a full disk must not stop the loop (a lossless ring would wait for ever):
+                # the recording stops, the statistics go on, and the summary says so
+                self.write_error = (f"recording {self.path} stopped after {self.rows_recorded} rows: "
+                                    f"{err.strerror or err}")
+                self._close_quietly()
 
     def _close_quietly(self) -> None:
         try:
