@@ -18,10 +18,10 @@ DT = 1e-4
 
 
 def recorded_run(n: int, resistance_scale: float = 1.0, noise: tuple = (6e-4, 7.6e-5), seed: int = 3,
-                 amplitude_a: float = 0.3, frequency_hz: float = 1.0):
+                 amplitude_a: float = 0.3, frequency_hz: float = 1.0, stiffness_scale: float = 1.0):
     """(v, i, x_true) from the simulated plant driven by a sine current command."""
     plant = AxisPlant(PlantParams(COIL.resistance_ohm * resistance_scale, COIL.inductance_h,
-                                  COIL.force_constant_n_per_a, BIFLEX.stiffness_n_per_m,
+                                  COIL.force_constant_n_per_a, BIFLEX.stiffness_n_per_m * stiffness_scale,
                                   BIFLEX.damping_n_s_per_m, BIFLEX.mass_kg), DT)
     rng = np.random.default_rng(seed)
     out = np.zeros((n, 3))
@@ -50,15 +50,38 @@ def test_kalman_equals_filterpy_reference(track):
     fast.update(*data[0, :2])
     kf.x[:] = 0.0
     kf.x[0, 0] = kf.x[2, 0] = fast.position
-    worst = 0.0
+    worst = worst_innovation = 0.0
     for k in range(1, len(data)):
         v, i = data[k, :2]
         x_fast = fast.update(v, i)
         x_ref = step(kf, v, i, data[k - 1, 0], data[k - 1, 1])
         worst = max(worst, abs(x_fast - x_ref))
+        # the innovation the model check sees is the full filter's, dR's part removed
+        worst_innovation = max(worst_innovation, abs(fast.innovation - kf.y[0, 0]))
     assert worst < 1e-12                      # metres: equal to rounding
+    assert worst_innovation < 1e-15           # of innovations about 5e-8 m
     if track:
-        assert fast.resistance_ohm == pytest.approx(COIL.resistance_ohm + kf.x[4, 0], abs=1e-9)
+        assert fast.resistance_ohm == pytest.approx(COIL.resistance_ohm + kf.x[5, 0], abs=1e-9)
+
+
+def test_stiffness_sensitivity_carries_a_known_stiffness_error():
+    """x = s + W dk: with the true plant 2 % stiffer than the model and dk set to that error
+    (and held: a prior too narrow to move it), the estimate is as good as with the right
+    model; without it, a 2 % scale error remains."""
+    data = recorded_run(20000, stiffness_scale=1.02, amplitude_a=0.3, frequency_hz=0.5)
+    dk = 0.02 * BIFLEX.stiffness_n_per_m
+    errors = {}
+    for track in (False, True):
+        est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(track_stiffness=track, stiffness_uncertainty=1e-9),
+                              DT, 6e-4, 7.6e-5)
+        est.update(*data[0, :2])
+        est.dk = dk if track else 0.0
+        xs = np.array([est.update(*row[:2]) for row in data[1:]])
+        errors[track] = np.abs(xs - data[1:, 2])[5000:].max()
+        assert est.dk == pytest.approx(dk if track else 0.0, rel=1e-6)
+    amplitude = np.abs(data[5000:, 2]).max()
+    assert errors[False] > 0.015 * amplitude          # the 2 % scale error, uncorrected
+    assert errors[True] < 0.1 * errors[False]         # carried by W
 
 
 def test_kalman_with_random_walk_stays_close_to_reference():

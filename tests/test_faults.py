@@ -197,6 +197,21 @@ def test_hard_but_healthy_moves_do_not_trip(scan):
     assert result.faults == []
 
 
+@pytest.mark.parametrize("plant", [
+    "channels: {x: {coil: {resistance_ohm: 9.373}}, y: {coil: {resistance_ohm: 9.373}}}",   # 3 % warm
+    "heating: {thermal_resistance_k_per_w: 20.0, thermal_time_constant_s: 30.0}",          # warming
+])
+def test_a_warm_coil_is_not_a_faulty_model(plant):
+    """A coil warmer than at commissioning: dR takes up the difference and the model check sees
+    the innovation with dR's share removed, so the run goes on. (It judged the bias-free
+    innovation, and tripped "model inconsistent" at 0.8 s for 3 % and at 5.0 s heating.)"""
+    cfg = config.loads(SMALL_XY.replace("    seed: 1", "    seed: 1\n    " + plant, 1))
+    result = run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 6.0))
+    assert result.faults == []
+    for axis in ("x", "y"):
+        assert result.summary["axes"][axis]["tracking_error_rms_m"] < 1.5e-6
+
+
 @pytest.mark.parametrize("rate_hz", [200, 500])
 def test_at_low_rates_a_quiet_stage_is_not_taken_for_a_frozen_converter(rate_hz):
     """A stage held at rest repeats its (v, i) pair by chance in about 9 % of ticks. The 10 ms

@@ -141,10 +141,11 @@ def test_interval_steps_match_the_design_discretisation(write_config):
     est.set_interval(130e-6)
     a, b = stage_matrices(cfg.axes["x"].stage)
     phi, g0, g1 = discretise_foh(a, b, 130e-6)
-    p00, p01, p10, p11, b00, b01, b10, b11, h, half = est._step
+    p00, p01, p10, p11, b00, b01, b10, b11, h, half, gf0, gf1, lam = est._step
     assert (p00, p01, p10, p11) == tuple(phi.ravel())
     assert (b00, b10) == tuple((g0 - g1)[:, 0]) and (b01, b11) == tuple(g1[:, 0])
     assert h == 130e-6 and half == 65e-6
+    assert (gf0, gf1) == tuple(g0[:, 0]) and lam == 0.0     # no force state unless track_force
 
 
 def test_simulator_and_paced_devices_keep_the_nominal_dt(write_config):

@@ -83,6 +83,20 @@ class EstimatorConfig:
                                         doc="the R estimate is updated once per this interval")
     offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
                                               doc="random-walk rate of the voltage-equivalent offset")
+    track_force: bool = False
+    force_drift_n_per_sqrt_s: float = bounds(gt=0, le=1e4, default=0.5,
+                                             doc="track_force: random-walk rate of the external force")
+    force_hold_s: float = bounds(gt=0, le=1e6, default=100.0,
+                                 doc="track_force: an unobserved force estimate decays over this time")
+    track_stiffness: bool = False
+    stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
+                                          doc="track_stiffness: 1-sigma relative error of the commissioned k")
+    stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
+                                    doc="track_stiffness: |k - k0| / k0 is held within this")
+    stiffness_averaging_s: float = bounds(gt=0, le=1000, default=0.0001,
+                                          doc="track_stiffness: time over which innovations count as one")
+    stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-4,
+                                               doc="track_stiffness: relative random-walk rate of k")
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import lfilter
 
+from ..kernel.estimator import kalman_run
 from .backemf import BackEmfEstimator
 from .kalman import KalmanEstimator
 
@@ -37,7 +38,11 @@ def run(est, v: np.ndarray, i: np.ndarray) -> np.ndarray:
     out = np.empty(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
-        if isinstance(est, KalmanEstimator):
+        if isinstance(est, KalmanEstimator) and (est.track_stiffness or est.force_hold_s):
+            # the adaptive states are not linear in the samples: the live update, compiled, in a loop
+            kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),
+                       np.ascontiguousarray(i[sl], dtype=float), out[sl])
+        elif isinstance(est, KalmanEstimator):
             out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
         elif isinstance(est, BackEmfEstimator):
             out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
@@ -61,7 +66,7 @@ def _modal(est: KalmanEstimator):
     cache = getattr(est, "_batch_modal", None)
     if cache is None:
         d = est.d
-        A = (np.eye(4) - d.K @ d.H) @ d.F
+        A = (np.eye(len(d.F)) - d.K @ d.H) @ d.F
         lam, W = np.linalg.eig(A)
         cache = est._batch_modal = (A, lam, W, np.linalg.inv(W))
     return cache
@@ -88,7 +93,7 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
     c = 0.5 * dt * (i + ip) / alpha
     z = (0.5 * dt * (v + vp) - L * (i - ip)) / alpha - r0 * c
     w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
-    IKH = np.eye(4) - d.K @ d.H
+    IKH = np.eye(len(d.F)) - d.K @ d.H
     drive = np.einsum("nu,ku->nk", w, IKH @ d.B) + z[:, None] * d.K[:, 0]
     s_prev0 = np.array(est.s)
     s = _lti(lam, W, Winv, s_prev0, drive)
@@ -102,11 +107,15 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
         V = _lti(lam, W, Winv, V_prev0, -c[:, None] * d.K[:, 0])
         V_before = np.vstack((V_prev0, V[:-1]))
         S = np.einsum("nk,k->n", V_before, HF) + c
+        dr_before = est.dr
         dr_path = _resistance_filter(est, S, r)
         x += V[:, 0] * dr_path
+        # the innovation with dR's effect removed, dR as it stood before the last tick's update
+        est.innovation = float(r[-1] - S[-1] * (dr_path[-2] if len(r) > 1 else dr_before))
         est.V = V[-1].tolist()
     est.s = s[-1].tolist()
-    est.innovation = float(r[-1])
+    if not est.track:
+        est.innovation = float(r[-1])
     est.v_prev, est.i_prev = float(v[-1]), float(i[-1])
     est.position = float(x[-1])
     est.velocity = est.s[1] + (est.V[1] * est.dr if est.track else 0.0)   # as update() leaves it

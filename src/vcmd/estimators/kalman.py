@@ -56,18 +56,21 @@ class KalmanDesign:
     """Every matrix of the observer, in filterpy's names."""
 
     dt: float
-    F: np.ndarray          # 4x4 transition
-    B: np.ndarray          # 4x2 input, for the control vector [u(n-1), u(n)]
-    H: np.ndarray          # 1x4 measurement of the bias-free filter
-    Q: np.ndarray          # 4x4 process noise
+    F: np.ndarray          # 5x5 transition
+    B: np.ndarray          # 5x2 input, for the control vector [u(n-1), u(n)]
+    H: np.ndarray          # 1x5 measurement of the bias-free filter
+    Q: np.ndarray          # 5x5 process noise
     R: np.ndarray          # 1x1 measurement noise
     P_prior: np.ndarray    # steady-state a-priori covariance
     P_post: np.ndarray     # steady-state a-posteriori covariance
-    K: np.ndarray          # 4x1 steady-state gain
+    K: np.ndarray          # 5x1 steady-state gain
     q_resistance: float    # random-walk variance of dR per tick [ohm^2]
     p_resistance0: float   # initial variance of dR [ohm^2]
     innovation_var: float  # H P_prior H' + R
     resistance_innovation_var: float  # what the dR filter takes one innovation's variance to be
+    q_stiffness: float = 0.0   # random-walk variance of dk per tick [(N/m)^2]
+    p_stiffness0: float = 0.0  # initial variance of dk [(N/m)^2]
+    stiffness_innovation_var: float = 1.0  # what the dk filter takes one innovation's variance to be
 
 
 def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
@@ -77,20 +80,21 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     a, b = stage_matrices(stage)
     phi, g0, g1 = discretise_foh(a, b, dt)
 
-    F = np.zeros((4, 4))
+    F = np.zeros((5, 5))
     F[:2, :2] = phi
     F[2, 0] = 1.0                               # x_prev(n) = x(n-1)
     F[3, 3] = 1.0                               # e is a random walk
-    B = np.zeros((4, 2))
+    B = np.zeros((5, 2))
     B[:2, 0] = (g0 - g1)[:, 0]                  # G0 u(n-1) + G1 (u(n) - u(n-1))
     B[:2, 1] = g1[:, 0]
-    H = np.array([[1.0, 0.0, -1.0, dt]])           # z = x - x_prev + e dt
+    H = np.array([[1.0, 0.0, -1.0, dt, 0.0]])      # z = x - x_prev + e dt
+    F[:2, 4] = g0[:, 0]                         # a force held over the step moves [x, x'] as u does
 
     # process noise: the unmodelled force as white noise of the same low-frequency PSD, plus
     # the current-sensor noise, which enters through the input u = alpha i.
     omega_b = 2.0 * math.pi * est.disturbance_bandwidth_hz
     q_force = 2.0 * est.disturbance_force_n ** 2 / omega_b       # N^2 / Hz
-    Q = np.zeros((4, 4))
+    Q = np.zeros((5, 5))
     Q[:2, :2] = discretise_noise(a, b, q_force, dt)
     sigma_u = alpha * current_noise_a
     Q[:2, :2] += B[:2] @ B[:2].T * sigma_u ** 2
@@ -98,6 +102,14 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     Q[3, 3] = offset_rate ** 2 * dt
     # a floor keeps the Riccati equation well posed with ideal converters
     Q[:2, :2] += np.diag([1e-30, 1e-24])
+    if est.track_force:
+        # f: a force held over each step (it moves [x, x'] as u does), a random walk that leaks
+        # over force_hold_s. A steady force is invisible in the back-EMF once the spring has
+        # taken it up (x and f move together along a direction z does not see), so without the
+        # leak the Riccati equation has no stabilising solution; with it, f keeps what the
+        # transient showed for about force_hold_s.
+        F[4, 4] = math.exp(-dt / est.force_hold_s)
+        Q[4, 4] = est.force_drift_n_per_sqrt_s ** 2 * dt
 
     # measurement noise of z: the voltage enters with dt/2 on two samples, the current with
     # (R0 dt/2 +- L) on two samples. The voltage noise includes what the sampled model misses
@@ -107,13 +119,18 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
              + ((R0 * dt / 2 + L) ** 2 + (R0 * dt / 2 - L) ** 2) * current_noise_a ** 2) / alpha ** 2
     Rm = np.array([[max(var_z, 1e-26)]])
 
-    P_prior = solve_discrete_are(F.T, H.T, Q, Rm)
+    n = 5 if est.track_force else 4             # without f, the fifth state is zero and stays so
+    P_prior = np.zeros((5, 5))
+    P_prior[:n, :n] = solve_discrete_are(F[:n, :n].T, H[:, :n].T, Q[:n, :n], Rm)
     S = (H @ P_prior @ H.T).item() + Rm.item()
     K = P_prior @ H.T / S
-    P_post = (np.eye(4) - K @ H) @ P_prior
+    P_post = (np.eye(5) - K @ H) @ P_prior
 
     q_r = est.resistance_drift_ohm_per_sqrt_s ** 2 * dt if est.track_resistance else 0.0
     p_r0 = (0.02 * R0) ** 2 if est.track_resistance else 0.0   # commissioned R: within 2 %
+    k0 = stage.stiffness_n_per_m
+    q_k = (est.stiffness_drift_per_sqrt_s * k0) ** 2 * dt if est.track_stiffness else 0.0
+    p_k0 = (est.stiffness_uncertainty * k0) ** 2 if est.track_stiffness else 0.0
     # The dR filter sees the bias-free innovations, whose errors are not white: what is left of
     # the electrical model (the trapezoid on v during fast current changes, L's own error) is
     # correlated over many ticks. Counting one averaging window as one independent measurement
@@ -121,7 +138,8 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     window = max(1.0, est.resistance_averaging_s / dt)
     return KalmanDesign(dt=dt, F=F, B=B, H=H, Q=Q, R=Rm, P_prior=P_prior, P_post=P_post, K=K,
                         q_resistance=q_r, p_resistance0=p_r0, innovation_var=S,
-                        resistance_innovation_var=S * window)
+                        resistance_innovation_var=S * window, q_stiffness=q_k, p_stiffness0=p_k0,
+                        stiffness_innovation_var=S * max(1.0, est.stiffness_averaging_s / dt))
 
 
 class KalmanEstimator(KernelState):
@@ -131,10 +149,14 @@ class KalmanEstimator(KernelState):
 
     kind = "kalman"
 
-    s = vector(L.EST_X, 4, "bias-free state [x, x', x_prev, e]")
-    V = vector(L.EST_V0, 4, "d s / d dR")
+    s = vector(L.EST_X, 5, "bias-free state [x, x', x_prev, e, f]")
+    V = vector(L.EST_V0, 5, "d s / d dR")
+    W = vector(L.EST_W0, 5, "d s / d dk")
     dr = scalar(L.EST_DR)
     p_dr = scalar(L.EST_P_DR)
+    dk = scalar(L.EST_DK, "the stiffness error as tracked: k = k0 + dk [N/m]")
+    p_dk = scalar(L.EST_P_DK)
+    force_n = scalar(L.EST_F, "the external force as estimated (track_force) [N]")
     position = scalar(L.EST_POSITION, "the latest position estimate [m]")
     velocity = scalar(L.EST_VELOCITY)
     innovation = scalar(L.EST_INNOVATION)
@@ -145,9 +167,13 @@ class KalmanEstimator(KernelState):
     i_prev = scalar(L.EST_I_PREV)
     started = flag(L.EST_STARTED)
     track = flag(L.EST_TRACK)
+    track_stiffness = flag(L.EST_TRACK_K)
     _acc_n = counter(L.EST_ACC_N)
     _acc_ss = scalar(L.EST_ACC_SS)
     _acc_sr = scalar(L.EST_ACC_SR)
+    _acc_kk = scalar(L.EST_ACC_KK)
+    _acc_rk = scalar(L.EST_ACC_RK)
+    _acc_kr = scalar(L.EST_ACC_KR)
     _block = counter(L.EST_BLOCK)
 
     def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
@@ -165,11 +191,12 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_KIND] = KIND_KALMAN
         ws[b + L.EST_ALPHA], ws[b + L.EST_R0], ws[b + L.EST_L] = self.alpha, self.r0, self.inductance
         ws[b + L.EST_STIFFNESS] = stage.stiffness_n_per_m
-        ws[b + L.EST_K0:b + L.EST_K3 + 1] = K[:, 0]
+        ws[b + L.EST_K0:b + L.EST_K4 + 1] = K[:, 0]
         ws[b + L.EST_DT] = dt
         #: what one model step of the nominal period needs, in the order the kernel reads it
         self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
-                                                 B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt)
+                                                 B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt) \
+            + tuple(float(v) for v in (F[0, 4], F[1, 4], F[4, 4]))
         self._step = self._nominal
         self._steps: dict[int, tuple[float, ...]] = {}   # other intervals, by whole microseconds
         self._a, self._b_cont = stage_matrices(stage)
@@ -178,6 +205,12 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SIGMA_R] = float(self.d.resistance_innovation_var)
         ws[b + L.EST_BLOCK] = max(1, int(round(est.resistance_update_s / dt)))
         ws[b + L.EST_P_DR0] = self.d.p_resistance0
+        self.track_stiffness = est.track_stiffness
+        ws[b + L.EST_Q_K] = float(self.d.q_stiffness)
+        ws[b + L.EST_P_DK0] = float(self.d.p_stiffness0)
+        ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
+        ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
+        self.force_hold_s = est.force_hold_s if est.track_force else None
         self.resistance_ohm = self.r0
 
     @property
@@ -190,7 +223,7 @@ class KalmanEstimator(KernelState):
     def _step(self, step: tuple[float, ...]) -> None:
         self._step_now = step
         b = self._b + L.EST_STEP
-        self._ws[b:b + 10] = step
+        self._ws[b:b + 13] = step
 
     # -- state ---------------------------------------------------------------------------------
     def reset(self, v: float, i: float, x0: float | None = None) -> None:
@@ -219,7 +252,7 @@ class KalmanEstimator(KernelState):
         if step is None:
             if len(self._steps) >= _MAX_CACHED_INTERVALS:
                 self._steps.clear()
-            step = self._steps[key] = _model_step(self._a, self._b_cont, key * 1e-6)
+            step = self._steps[key] = _model_step(self._a, self._b_cont, key * 1e-6, self.force_hold_s)
         self._step = step
 
     def _update_resistance(self) -> None:
@@ -241,47 +274,52 @@ class KalmanEstimator(KernelState):
 _MAX_CACHED_INTERVALS = 4096
 
 
-def _model_step(a: np.ndarray, b: np.ndarray, h: float) -> tuple[float, ...]:
+def _model_step(a: np.ndarray, b: np.ndarray, h: float, force_hold_s: float | None) -> tuple[float, ...]:
     """Phi and B of the bias-free filter for a step of ``h`` seconds, as update() unpacks them.
 
-    ``B = [G0 - G1, G1]`` for the control vector ``[u(n-1), u(n)]``, as in :func:`design`.
+    ``B = [G0 - G1, G1]`` for the control vector ``[u(n-1), u(n)]``, as in :func:`design`;
+    then how a force held over the step moves [x, x'], and what is left of the force state
+    after it (zero without one).
     """
     phi, g0, g1 = discretise_foh(a, b, h)
     b0, b1 = (g0 - g1)[:, 0], g1[:, 0]
+    force = (float(g0[0, 0]), float(g0[1, 0]), math.exp(-h / force_hold_s) if force_hold_s else 0.0)
     return tuple(float(v) for v in (phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1],
-                                    b0[0], b1[0], b0[1], b1[1])) + (h, 0.5 * h)
+                                    b0[0], b1[0], b0[1], b1[1])) + (h, 0.5 * h) + force
 
 
 def reference_filter(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
                      voltage_noise_v: float, current_noise_a: float):
-    """The same observer as a plain filterpy ``KalmanFilter`` with dR as a fifth state.
+    """The same observer as a plain filterpy ``KalmanFilter`` with dR as a sixth state.
 
-    Returns ``(kf, step)`` where ``step(kf, v, i, v_prev, i_prev)`` runs one
-    predict/update and returns the position. Slow and general; for tests and
-    as the definition of what :class:`KalmanEstimator` computes.
+    State ``[x, x', x_prev, e, f, dR]``. Returns ``(kf, step)`` where
+    ``step(kf, v, i, v_prev, i_prev)`` runs one predict/update and returns the position.
+    Slow and general; for tests and as the definition of what :class:`KalmanEstimator`
+    computes. (The stiffness error enters the dynamics multiplied by x, so it has no linear
+    filter to be held against; tests/test_estimators.py checks what it converges to.)
     """
     from filterpy.kalman import KalmanFilter
 
     d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
     alpha, L, R0 = coil.force_constant_n_per_a, coil.inductance_h, coil.resistance_ohm
-    kf = KalmanFilter(dim_x=5, dim_z=1, dim_u=2)
-    kf.F = np.eye(5)
-    kf.F[:4, :4] = d.F
-    kf.B = np.zeros((5, 2))
-    kf.B[:4] = d.B
-    kf.Q = np.zeros((5, 5))
-    kf.Q[:4, :4] = d.Q
-    kf.Q[4, 4] = d.q_resistance
+    kf = KalmanFilter(dim_x=6, dim_z=1, dim_u=2)
+    kf.F = np.eye(6)
+    kf.F[:5, :5] = d.F
+    kf.B = np.zeros((6, 2))
+    kf.B[:5] = d.B
+    kf.Q = np.zeros((6, 6))
+    kf.Q[:5, :5] = d.Q
+    kf.Q[5, 5] = d.q_resistance
     kf.R = d.R.copy()
-    kf.P = np.zeros((5, 5))
-    kf.P[:4, :4] = d.P_post
-    kf.P[4, 4] = d.p_resistance0
+    kf.P = np.zeros((6, 6))
+    kf.P[:5, :5] = d.P_post
+    kf.P[5, 5] = d.p_resistance0
 
     def step(kf, v, i, v_prev, i_prev):
         kf.predict(u=np.array([[alpha * i_prev], [alpha * i]]))           # x = F x + B u
         c = 0.5 * dt * (i + i_prev) / alpha
         z = (0.5 * dt * (v + v_prev) - L * (i - i_prev)) / alpha - R0 * c
-        H = np.array([[1.0, 0.0, -1.0, dt, c if est.track_resistance else 0.0]])
+        H = np.array([[1.0, 0.0, -1.0, dt, 0.0, c if est.track_resistance else 0.0]])
         kf.update(np.array([[z]]), H=H)                                    # y = z - H x
         return float(kf.x[0, 0])
 

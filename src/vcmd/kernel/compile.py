@@ -73,6 +73,7 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
         (estimator.kalman_update, (ws.copy(), b, 0.0, 0.0)),
         (estimator.kalman_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
         (estimator.kalman_update_resistance, (ws.copy(), b)),
+        (estimator.kalman_run, (ws.copy(), b, np.zeros(2), np.zeros(2), np.zeros(2))),
         (estimator.backemf_update, (ws.copy(), b, 0.0, 0.0)),
         (estimator.backemf_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
         (pid.pid_update, (ws.copy(), b, 0.0, 0.0, -1.0, 1.0, 0.0)),

@@ -9,11 +9,13 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (EST_ACC_N, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK, EST_DR, EST_E, EST_I_OFFSET,
-                     EST_I_PREV, EST_INNOVATION, EST_K0, EST_K1, EST_K2, EST_K3, EST_KIND, EST_L, EST_P_DR, EST_P_DR0,
-                     EST_POSITION, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_R, EST_STARTED, EST_STEP,
-                     EST_STIFFNESS, EST_TRACK, EST_V0, EST_V1, EST_V2, EST_V3, EST_V_OFFSET, EST_V_PREV,
-                     EST_VELOCITY, EST_X, EST_XD, EST_XP)
+from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
+                     EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_I_OFFSET, EST_I_PREV, EST_INNOVATION, EST_K0,
+                     EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
+                     EST_POSITION, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_K, EST_SIGMA_R, EST_STARTED,
+                     EST_STEP, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
+                     EST_V_OFFSET, EST_V_PREV, EST_VELOCITY, EST_W0, EST_W1, EST_W2, EST_W3, EST_W4, EST_X,
+                     EST_XD, EST_XP)
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
@@ -25,20 +27,20 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     i -= ws[b + EST_I_OFFSET]
     v -= ws[b + EST_V_OFFSET]
     x = ws[b + EST_ALPHA] * i / ws[b + EST_STIFFNESS] if not has_x0 else x0
-    ws[b + EST_X] = x                          # s = [x, 0, x, 0]
+    ws[b + EST_X] = x                          # s = [x, 0, x, 0, 0]
     ws[b + EST_XD] = 0.0
     ws[b + EST_XP] = x
     ws[b + EST_E] = 0.0
-    ws[b + EST_V0] = 0.0                       # V = 0
-    ws[b + EST_V1] = 0.0
-    ws[b + EST_V2] = 0.0
-    ws[b + EST_V3] = 0.0
+    ws[b + EST_F] = 0.0
+    for j in range(5):                         # V = W = 0
+        ws[b + EST_V0 + j] = 0.0
+        ws[b + EST_W0 + j] = 0.0
     ws[b + EST_DR] = 0.0
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
+    ws[b + EST_DK] = 0.0
+    ws[b + EST_P_DK] = ws[b + EST_P_DK0]
     ws[b + EST_RESISTANCE] = ws[b + EST_R0]
-    ws[b + EST_ACC_N] = 0.0
-    ws[b + EST_ACC_SS] = 0.0
-    ws[b + EST_ACC_SR] = 0.0
+    _clear_sums(ws, b)
     ws[b + EST_V_PREV] = v
     ws[b + EST_I_PREV] = i
     ws[b + EST_POSITION] = x
@@ -47,22 +49,48 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
 
 
 @kernel
-def kalman_update_resistance(ws, b):
-    """Fold a block's innovations into dR (information form):  P = (M^-1 + S'S/R)^-1."""
-    acc_n = ws[b + EST_ACC_N]
-    acc_ss = ws[b + EST_ACC_SS]
-    sigma_r = ws[b + EST_SIGMA_R]
-    m = ws[b + EST_P_DR] + ws[b + EST_Q_R] * acc_n        # M = P + q n
-    if m > 0.0:
-        p = 1.0 / (1.0 / m + acc_ss / sigma_r)
-        dr = ws[b + EST_DR]
-        dr += p * (ws[b + EST_ACC_SR] - dr * acc_ss) / sigma_r
-        ws[b + EST_DR] = dr
-        ws[b + EST_P_DR] = p
-        ws[b + EST_RESISTANCE] = ws[b + EST_R0] + dr
+def _clear_sums(ws, b):
     ws[b + EST_ACC_N] = 0.0
     ws[b + EST_ACC_SS] = 0.0
     ws[b + EST_ACC_SR] = 0.0
+    ws[b + EST_ACC_KK] = 0.0
+    ws[b + EST_ACC_RK] = 0.0
+    ws[b + EST_ACC_KR] = 0.0
+
+
+@kernel
+def kalman_update_resistance(ws, b):
+    """Fold a block's innovations into the biases (information form):  P = (M^-1 + S'S/R)^-1.
+
+    dR and dk (when tracked) have a scalar filter each, and each takes the innovations with
+    the other's present effect removed. They are not filtered jointly on purpose: they average
+    the innovations over very different times (dR over ``resistance_averaging_s``, since the
+    electrical model's errors are correlated over many ticks and dR feeds them straight into
+    x; dk over a few ticks, since a stiffness error shows within a scan period), and a joint
+    filter would give both the shorter one. dk's variance never grows past its prior: with no
+    excitation (the stage at rest) a block brings no information, and dk holds."""
+    acc_n = ws[b + EST_ACC_N]
+    dr = ws[b + EST_DR]
+    dk = ws[b + EST_DK]
+    acc_rk = ws[b + EST_ACC_RK]
+    m = ws[b + EST_P_DR] + ws[b + EST_Q_R] * acc_n        # M = P + q n
+    if m > 0.0:
+        sigma_r = ws[b + EST_SIGMA_R]
+        acc_ss = ws[b + EST_ACC_SS]
+        p = 1.0 / (1.0 / m + acc_ss / sigma_r)
+        ws[b + EST_DR] = dr + p * (ws[b + EST_ACC_SR] - dr * acc_ss - dk * acc_rk) / sigma_r
+        ws[b + EST_P_DR] = p
+        ws[b + EST_RESISTANCE] = ws[b + EST_R0] + ws[b + EST_DR]
+    if ws[b + EST_TRACK_K] != 0.0:
+        sigma_k = ws[b + EST_SIGMA_K]
+        acc_kk = ws[b + EST_ACC_KK]
+        m = min(ws[b + EST_P_DK] + ws[b + EST_Q_K] * acc_n, ws[b + EST_P_DK0])
+        p = 1.0 / (1.0 / m + acc_kk / sigma_k)
+        dk += p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * acc_rk) / sigma_k
+        dk_max = ws[b + EST_DK_MAX]
+        ws[b + EST_DK] = dk_max if dk > dk_max else (-dk_max if dk < -dk_max else dk)
+        ws[b + EST_P_DK] = p
+    _clear_sums(ws, b)
 
 
 @kernel
@@ -87,15 +115,20 @@ def kalman_update(ws, b, v, i):
     b11 = ws[st + 7]
     dt = ws[st + 8]
     half_dt = ws[st + 9]
+    gf0 = ws[st + 10]
+    gf1 = ws[st + 11]
+    lam = ws[st + 12]
     x = ws[b + EST_X]
     xd = ws[b + EST_XD]
     e = ws[b + EST_E]
+    f = ws[b + EST_F]
     u_prev = alpha * i_prev
     u = alpha * i
-    # predict: s- = F s + B [u(n-1), u(n)]
-    xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u
-    xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u
+    # predict: s- = F s + B [u(n-1), u(n)]; the force f acts as u does, held over the step
+    xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u + gf0 * f
+    xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u + gf1 * f
     xpm = x
+    fm = lam * f
     # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
     c = half_dt * (i + i_prev) / alpha
     z = (half_dt * (v + v_prev) - ws[b + EST_L] * (i - i_prev)) / alpha - ws[b + EST_R0] * c
@@ -105,20 +138,24 @@ def kalman_update(ws, b, v, i):
     k1 = ws[b + EST_K1]
     k2 = ws[b + EST_K2]
     k3 = ws[b + EST_K3]
+    k4 = ws[b + EST_K4]
     s0 = xm + k0 * r
     s1 = xdm + k1 * r
     ws[b + EST_X] = s0
     ws[b + EST_XD] = s1
     ws[b + EST_XP] = xpm + k2 * r
     ws[b + EST_E] = e + k3 * r
-    if ws[b + EST_TRACK] != 0.0:
+    ws[b + EST_F] = fm + k4 * r
+    if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
         V1 = ws[b + EST_V1]
         V3 = ws[b + EST_V3]
+        V4 = ws[b + EST_V4]
         # sensitivity to dR: U = F V;  S = H U + c;  V = U - K S
-        U0 = p00 * V0 + p01 * V1
-        U1 = p10 * V0 + p11 * V1
+        U0 = p00 * V0 + p01 * V1 + gf0 * V4
+        U1 = p10 * V0 + p11 * V1 + gf1 * V4
         U2 = V0
+        U4 = lam * V4
         S = U0 - U2 + V3 * dt + c
         nV0 = U0 - k0 * S
         nV1 = U1 - k1 * S
@@ -126,23 +163,62 @@ def kalman_update(ws, b, v, i):
         ws[b + EST_V1] = nV1
         ws[b + EST_V2] = U2 - k2 * S
         ws[b + EST_V3] = V3 - k3 * S
-        # the scalar filter for dR, in information form over a block of ticks
-        ws[b + EST_ACC_SS] += S * S
-        ws[b + EST_ACC_SR] += S * r
+        ws[b + EST_V4] = U4 - k4 * S
+        dr = ws[b + EST_DR]
+        nW0 = 0.0
+        nW1 = 0.0
+        if ws[b + EST_TRACK_K] != 0.0:
+            # sensitivity to dk, which acts as a force -dk x(n-1):  U = F W - G x;  S = H U;
+            # W = U - K S
+            W0 = ws[b + EST_W0]
+            W1 = ws[b + EST_W1]
+            W3 = ws[b + EST_W3]
+            W4 = ws[b + EST_W4]
+            x_last = ws[b + EST_POSITION]
+            T0 = p00 * W0 + p01 * W1 + gf0 * W4 - gf0 * x_last
+            T1 = p10 * W0 + p11 * W1 + gf1 * W4 - gf1 * x_last
+            T2 = W0
+            T4 = lam * W4
+            Sk = T0 - T2 + W3 * dt
+            nW0 = T0 - k0 * Sk
+            nW1 = T1 - k1 * Sk
+            ws[b + EST_W0] = nW0
+            ws[b + EST_W1] = nW1
+            ws[b + EST_W2] = T2 - k2 * Sk
+            ws[b + EST_W3] = W3 - k3 * Sk
+            ws[b + EST_W4] = T4 - k4 * Sk
+            ws[b + EST_ACC_KK] += Sk * Sk
+            ws[b + EST_ACC_RK] += S * Sk
+            ws[b + EST_ACC_KR] += Sk * r
+            ws[b + EST_INNOVATION] = r - S * dr - Sk * ws[b + EST_DK]
+        else:
+            ws[b + EST_INNOVATION] = r - S * dr
+        # the biases' filter, in information form over a block of ticks
+        if ws[b + EST_TRACK] != 0.0:
+            ws[b + EST_ACC_SS] += S * S
+            ws[b + EST_ACC_SR] += S * r
         ws[b + EST_ACC_N] += 1.0
         if ws[b + EST_ACC_N] >= ws[b + EST_BLOCK]:
             kalman_update_resistance(ws, b)
         dr = ws[b + EST_DR]
-        position = s0 + nV0 * dr                        # x = s + V dR
-        ws[b + EST_VELOCITY] = s1 + nV1 * dr
+        dk = ws[b + EST_DK]
+        position = s0 + nV0 * dr + nW0 * dk               # x = s + V dR + W dk
+        ws[b + EST_VELOCITY] = s1 + nV1 * dr + nW1 * dk
     else:
         position = s0
         ws[b + EST_VELOCITY] = s1
+        ws[b + EST_INNOVATION] = r
     ws[b + EST_POSITION] = position
-    ws[b + EST_INNOVATION] = r
     ws[b + EST_V_PREV] = v
     ws[b + EST_I_PREV] = i
     return position
+
+
+@kernel
+def kalman_run(ws, b, v, i, out):
+    """:func:`kalman_update` over arrays of samples (offsets not yet removed): a recording."""
+    for n in range(len(v)):
+        out[n] = kalman_update(ws, b, v[n], i[n])
 
 
 @kernel

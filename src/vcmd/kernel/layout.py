@@ -28,25 +28,40 @@ _a = _Counter()
 # -- the estimator (kalman: the bias-free state s, its dR sensitivity V, the dR filter) ------
 EST_KIND = _a()           # 0 kalman, 1 backemf
 EST_STARTED = _a()
-EST_X = _a()              # s = [x, x', x_prev, e]
+EST_X = _a()              # s = [x, x', x_prev, e, f]
 EST_XD = _a()
 EST_XP = _a()
 EST_E = _a()
+EST_F = _a()              # the external force [N] (0 unless estimator.track_force)
 EST_V0 = _a()             # V = d s / d dR
 EST_V1 = _a()
 EST_V2 = _a()
 EST_V3 = _a()
+EST_V4 = _a()
+EST_W0 = _a()             # W = d s / d dk (the stiffness error)
+EST_W1 = _a()
+EST_W2 = _a()
+EST_W3 = _a()
+EST_W4 = _a()
 EST_DR = _a()
 EST_P_DR = _a()
 EST_P_DR0 = _a()          # dR's variance at a reset
+EST_DK = _a()             # the stiffness error [N/m] (estimator.track_stiffness)
+EST_P_DK = _a()
+EST_P_DK0 = _a()          # dk's variance at a reset, and the most it grows to (no excitation)
+EST_DK_MAX = _a()         # |dk| is bounded by this [N/m]
+EST_Q_K = _a()            # dk's random walk per tick [(N/m)^2]
 EST_ACC_N = _a()
 EST_ACC_SS = _a()
 EST_ACC_SR = _a()
+EST_ACC_KK = _a()         # the dk filter's sums: S_k S_k, S_r S_k, S_k r over a block
+EST_ACC_RK = _a()
+EST_ACC_KR = _a()
 EST_V_PREV = _a()
 EST_I_PREV = _a()
 EST_POSITION = _a()
 EST_VELOCITY = _a()
-EST_INNOVATION = _a()
+EST_INNOVATION = _a()     # z - H s- with the biases' effect removed: what the model check sees
 EST_RESISTANCE = _a()     # kalman: R0 + dR; backemf: the R it integrates with
 EST_V_OFFSET = _a()
 EST_I_OFFSET = _a()
@@ -58,10 +73,15 @@ EST_K0 = _a()             # the steady-state gain K
 EST_K1 = _a()
 EST_K2 = _a()
 EST_K3 = _a()
-EST_STEP = _a(10)         # Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2: one model step
+EST_K4 = _a()
+#: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
+#: force held over the step moves [x, x'] and lambda what is left of f after it
+EST_STEP = _a(13)
 EST_TRACK = _a()
+EST_TRACK_K = _a()
 EST_Q_R = _a()
 EST_SIGMA_R = _a()
+EST_SIGMA_K = _a()        # what the dk filter takes one innovation's variance to be
 EST_BLOCK = _a()
 EST_DT = _a()             # the nominal period
 #: the estimator's part of an axis block
