@@ -93,7 +93,7 @@ class EstimatorConfig:
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
                                     doc="track_stiffness: |k - k0| / k0 is held within this")
-    stiffness_averaging_s: float = bounds(gt=0, le=1000, default=0.0001,
+    stiffness_averaging_s: float = bounds(gt=0, le=1000, default=0.001,
                                           doc="track_stiffness: time over which innovations count as one")
     stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-4,
                                                doc="track_stiffness: relative random-walk rate of k")

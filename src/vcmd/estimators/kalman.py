@@ -142,6 +142,11 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
                         stiffness_innovation_var=S * max(1.0, est.stiffness_averaging_s / dt))
 
 
+#: the share of the coil's L di term the sampled measurement misses while the current slews
+#: (docs/faults.md measures 12-16 % at 10 kHz); the dk filter weighs such ticks down by it
+SAMPLED_L_ERROR = 0.25
+
+
 class KalmanEstimator(KernelState):
     """The observer's Python face; its numbers live in an axis block (:mod:`vcmd.kernel.layout`)
     that the compiled tick updates (:func:`vcmd.kernel.estimator.kalman_update`). Same results
@@ -209,6 +214,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_Q_K] = float(self.d.q_stiffness)
         ws[b + L.EST_P_DK0] = float(self.d.p_stiffness0)
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
+        ws[b + L.EST_SLEW_K] = (SAMPLED_L_ERROR * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         self.force_hold_s = est.force_hold_s if est.track_force else None
         self.resistance_ohm = self.r0

@@ -9,10 +9,10 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
+from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
                      EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_I_OFFSET, EST_I_PREV, EST_INNOVATION, EST_K0,
                      EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
-                     EST_POSITION, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_K, EST_SIGMA_R, EST_STARTED,
+                     EST_POSITION, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_K, EST_SIGMA_R, EST_SLEW_K, EST_STARTED,
                      EST_STEP, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
                      EST_V_OFFSET, EST_V_PREV, EST_VELOCITY, EST_W0, EST_W1, EST_W2, EST_W3, EST_W4, EST_X,
                      EST_XD, EST_XP)
@@ -56,6 +56,7 @@ def _clear_sums(ws, b):
     ws[b + EST_ACC_KK] = 0.0
     ws[b + EST_ACC_RK] = 0.0
     ws[b + EST_ACC_KR] = 0.0
+    ws[b + EST_ACC_RKW] = 0.0
 
 
 @kernel
@@ -86,7 +87,7 @@ def kalman_update_resistance(ws, b):
         acc_kk = ws[b + EST_ACC_KK]
         m = min(ws[b + EST_P_DK] + ws[b + EST_Q_K] * acc_n, ws[b + EST_P_DK0])
         p = 1.0 / (1.0 / m + acc_kk / sigma_k)
-        dk += p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * acc_rk) / sigma_k
+        dk += p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * ws[b + EST_ACC_RKW]) / sigma_k
         dk_max = ws[b + EST_DK_MAX]
         ws[b + EST_DK] = dk_max if dk > dk_max else (-dk_max if dk < -dk_max else dk)
         ws[b + EST_P_DK] = p
@@ -187,9 +188,14 @@ def kalman_update(ws, b, v, i):
             ws[b + EST_W2] = T2 - k2 * Sk
             ws[b + EST_W3] = W3 - k3 * Sk
             ws[b + EST_W4] = T4 - k4 * Sk
-            ws[b + EST_ACC_KK] += Sk * Sk
+            # a tick whose current steps hard carries the sampled model's L-di error
+            # (docs/faults.md): weighed down by it, as the model check allows for it
+            di = i - i_prev
+            wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
+            ws[b + EST_ACC_KK] += wk * Sk * Sk
+            ws[b + EST_ACC_RKW] += wk * S * Sk
+            ws[b + EST_ACC_KR] += wk * Sk * r
             ws[b + EST_ACC_RK] += S * Sk
-            ws[b + EST_ACC_KR] += Sk * r
             ws[b + EST_INNOVATION] = r - S * dr - Sk * ws[b + EST_DK]
         else:
             ws[b + EST_INNOVATION] = r - S * dr
