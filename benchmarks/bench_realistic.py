@@ -57,6 +57,7 @@ DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 #: with a message, before anything runs.
 VARIANTS: dict[str, dict] = {
     "today": {},
+    "force": {"track_force": True},
 }
 
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"

@@ -4,11 +4,15 @@ Runs every case of tests/test_faults.py (the same configs, scan and injection ti
 ``vcmd run`` in virtual time and prints the detection latency beside the documented budget.
 Virtual time makes the figures exact and repeatable: the same on any machine.
 
-    python benchmarks/fault_table.py
+    python benchmarks/fault_table.py [--estimator KEY=VALUE ...]
+
+``--estimator track_force=true`` runs the same table with that estimator option on every axis
+(options the shipped config leaves off must not blunt the model check either).
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -19,13 +23,22 @@ sys.path.insert(0, str(ROOT))
 from tests.test_faults import AT_S, CASES, DT, faulted_config, run_faulted  # noqa: E402
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--estimator", action="append", default=[], metavar="KEY=VALUE",
+                   help="an estimator option for every axis, e.g. track_force=true")
+    args = p.parse_args(argv)
+    extra_keys = "".join(f", {kv.split('=', 1)[0]}: {kv.split('=', 1)[1]}" for kv in args.estimator)
+
+    def config_text(kind, axis, extra):
+        return faulted_config(kind, axis, extra).replace("estimator: {kind: kalman", "estimator: {kind: kalman" + extra_keys)
+
     start = int(round(AT_S / DT))
     print(f"{'fault':18s} {'detected as':22s} {'ticks':>6s} {'budget':>6s}  held")
     held = True
     with tempfile.TemporaryDirectory() as tmp:
         for kind, axis, extra, cause, budget in CASES:
-            result, _ = run_faulted(faulted_config(kind, axis, extra), Path(tmp))
+            result, _ = run_faulted(config_text(kind, axis, extra), Path(tmp))
             first = next((f for f in result.faults if f.axis == axis), None)
             if first is None:
                 print(f"{kind:18s} {'(not detected)':22s} {'-':>6s} {budget:6d}  NO")

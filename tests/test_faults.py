@@ -67,6 +67,40 @@ def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, c
     assert_outputs_zero_from(first.tick, rec, result.summary)
 
 
+FORCE_ON = "estimator: {kind: kalman, track_force: true"
+
+
+@pytest.mark.parametrize("kind,axis,extra", [("stuck", "x", ""), ("shorted_coil", "x", ""),
+                                              ("offset_step", "x", ", offset_v: 0.5")])
+def test_the_force_step_detector_does_not_hide_a_fault(kind, axis, extra, tmp_path):
+    """track_force explains one-signed innovations with a force: a stuck stage or a coil with no
+    force looks like a large one. They still latch "model inconsistent" within the budget
+    (measured: in 0-5 ticks, the step measured beyond estimator.force_step_max_n)."""
+    text = faulted_config(kind, axis, extra).replace("estimator: {kind: kalman", FORCE_ON)
+    result, rec = run_faulted(text, tmp_path)
+    first = next(f for f in result.faults if f.axis == axis)
+    assert first.cause == "model inconsistent" and first.tick == result.faults[0].tick
+    assert 0 <= first.tick - int(round(AT_S / DT)) <= 300
+    assert_outputs_zero_from(first.tick, rec, result.summary)
+
+
+def test_a_cable_pull_is_found_and_pushed_back():
+    """A 0.2 N pull held on x: without track_force the estimate never sees it (the stage sits
+    54 um off and rings); with it the step is found in its first ms and the loop holds x."""
+    pull = "    faults: [{kind: disturbance, channel: x, at_s: 1.5, duration_s: 1.0, force_n: 0.2}]"
+    worst = {}
+    for on in (False, True):
+        text = SMALL_XY.replace("    seed: 1", "    seed: 1\n" + pull, 1)
+        if on:
+            text = text.replace("estimator: {kind: kalman", FORCE_ON)
+        cfg = config.loads(text)
+        result = run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 3.0))
+        assert result.faults == []
+        worst[on] = result.summary["axes"]["x"]["tracking_error_max_m"]
+    assert worst[False] > 60e-6
+    assert worst[True] < 20e-6
+
+
 def test_cli_json_shows_a_config_injected_fault(write_config):
     path = write_config(faulted_config("open_coil", "y"))
     proc = run_cli("run", str(path), "--scan", SCAN, "--duration", "1", "--json")

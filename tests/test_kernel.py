@@ -76,8 +76,8 @@ def test_compiled_and_plain_python_record_the_same_rows(tmp_path, write_config, 
 def test_the_adaptive_states_are_the_same_compiled_and_plain(tmp_path, write_config):
     """The stiffness bias and the force state (both off by default) run the same in both modes."""
     cfg_path = write_config(SMALL_XY.replace("estimator: {kind: kalman}",
-                                             "estimator: {kind: kalman, track_stiffness: true, track_force: true, "
-                                             "force_drift_n_per_sqrt_s: 0.01}"))
+                                             "estimator: {kind: kalman, track_stiffness: true, track_force: true, force_step_sigma: 5, "
+                                             "force_step_s: 0.05}"))
     spec = "circle:diameter=2mm,frequency=5Hz"
     plain = _dump(tmp_path, cfg_path, spec, 2500, "plain", disable_jit=True)
     compiled = _dump(tmp_path, cfg_path, spec, 2500, "compiled", disable_jit=False)

@@ -84,10 +84,16 @@ class EstimatorConfig:
     offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
                                               doc="random-walk rate of the voltage-equivalent offset")
     track_force: bool = False
-    force_drift_n_per_sqrt_s: float = bounds(gt=0, le=1e4, default=0.5,
-                                             doc="track_force: random-walk rate of the external force")
-    force_hold_s: float = bounds(gt=0, le=1e6, default=100.0,
-                                 doc="track_force: an unobserved force estimate decays over this time")
+    force_step_n: float = bounds(gt=0, le=1e4, default=1.0,
+                                 doc="track_force: 1-sigma prior size of an external force step")
+    force_step_max_n: float = bounds(gt=0, le=1e4, default=2.0,
+                                     doc="track_force: a step measured beyond this is a fault, not a force")
+    force_step_s: float = bounds(gt=0, le=100, default=0.1,
+                                 doc="track_force: how long a detected step is measured before it is folded in")
+    force_step_sigma: float = bounds(gt=0, le=1e6, default=20.0,
+                                     doc="track_force: CUSUM limit on the innovation that detects a step [sigmas]")
+    force_step_drift_sigma: float = bounds(ge=0, le=100, default=0.35,
+                                           doc="track_force: the CUSUM's allowance per tick [sigmas]")
     track_stiffness: bool = False
     stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")

@@ -38,7 +38,7 @@ def run(est, v: np.ndarray, i: np.ndarray) -> np.ndarray:
     out = np.empty(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
-        if isinstance(est, KalmanEstimator) and (est.track_stiffness or est.force_hold_s):
+        if isinstance(est, KalmanEstimator) and (est.track_stiffness or est.track_force):
             # the adaptive states are not linear in the samples: the live update, compiled, in a loop
             kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),
                        np.ascontiguousarray(i[sl], dtype=float), out[sl])

@@ -103,13 +103,12 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     # a floor keeps the Riccati equation well posed with ideal converters
     Q[:2, :2] += np.diag([1e-30, 1e-24])
     if est.track_force:
-        # f: a force held over each step (it moves [x, x'] as u does), a random walk that leaks
-        # over force_hold_s. A steady force is invisible in the back-EMF once the spring has
-        # taken it up (x and f move together along a direction z does not see), so without the
-        # leak the Riccati equation has no stabilising solution; with it, f keeps what the
-        # transient showed for about force_hold_s.
-        F[4, 4] = math.exp(-dt / est.force_hold_s)
-        Q[4, 4] = est.force_drift_n_per_sqrt_s ** 2 * dt
+        # f: the external force found so far, held over each step (it moves [x, x'] as u
+        # does) and for ever. It has no gain of its own: a steady force cannot be seen in the
+        # back-EMF once the spring has taken it up (x and f move together along a direction
+        # z does not see). f changes only when a detected step is folded in
+        # (vcmd.kernel.estimator._force_step).
+        F[4, 4] = 1.0
 
     # measurement noise of z: the voltage enters with dt/2 on two samples, the current with
     # (R0 dt/2 +- L) on two samples. The voltage noise includes what the sampled model misses
@@ -119,7 +118,7 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
              + ((R0 * dt / 2 + L) ** 2 + (R0 * dt / 2 - L) ** 2) * current_noise_a ** 2) / alpha ** 2
     Rm = np.array([[max(var_z, 1e-26)]])
 
-    n = 5 if est.track_force else 4             # without f, the fifth state is zero and stays so
+    n = 4                                       # f has no gain: without a step it stays as it is
     P_prior = np.zeros((5, 5))
     P_prior[:n, :n] = solve_discrete_are(F[:n, :n].T, H[:, :n].T, Q[:n, :n], Rm)
     S = (H @ P_prior @ H.T).item() + Rm.item()
@@ -145,6 +144,8 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
 #: the share of the coil's L di term the sampled measurement misses while the current slews
 #: (docs/faults.md measures 12-16 % at 10 kHz); the dk filter weighs such ticks down by it
 SAMPLED_L_ERROR = 0.25
+#: the time constant through which x takes a found force step as it is measured [s]
+STEP_BLEND_S = 0.01
 
 
 class KalmanEstimator(KernelState):
@@ -216,7 +217,16 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_SLEW_K] = (SAMPLED_L_ERROR * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
-        self.force_hold_s = est.force_hold_s if est.track_force else None
+        self.track_force = est.track_force
+        if est.track_force:
+            ws[b + L.EST_CUSUM_LIMIT] = est.force_step_sigma
+            ws[b + L.EST_CUSUM_DRIFT] = est.force_step_drift_sigma
+            ws[b + L.EST_STEP_TICKS] = max(1, int(round(est.force_step_s / dt)))
+            ws[b + L.EST_INV_SIGMA] = 1.0 / math.sqrt(self.d.innovation_var)
+            ws[b + L.EST_DF_PRIOR] = self.d.innovation_var / est.force_step_n ** 2
+            ws[b + L.EST_DF_MAX] = est.force_step_max_n
+            ws[b + L.EST_STEP_BLEND] = 1.0 - math.exp(-dt / STEP_BLEND_S)
+            ws[b + L.EST_SIG:b + L.EST_SIG + L.STEP_HISTORY] = step_signature(self.d, L.STEP_HISTORY)
         self.resistance_ohm = self.r0
 
     @property
@@ -258,7 +268,7 @@ class KalmanEstimator(KernelState):
         if step is None:
             if len(self._steps) >= _MAX_CACHED_INTERVALS:
                 self._steps.clear()
-            step = self._steps[key] = _model_step(self._a, self._b_cont, key * 1e-6, self.force_hold_s)
+            step = self._steps[key] = _model_step(self._a, self._b_cont, key * 1e-6, self.track_force)
         self._step = step
 
     def _update_resistance(self) -> None:
@@ -276,11 +286,25 @@ class KalmanEstimator(KernelState):
         return kalman_update(self._ws, self._b, float(v), float(i))
 
 
+def step_signature(d: KalmanDesign, ticks: int) -> np.ndarray:
+    """S_f(j): the bias-free filter's innovation j ticks after a unit force step began, for
+    j < ``ticks`` (V = (I - K H)(F V + G), S_f = H (F V + G), from V = 0)."""
+    F, H, K = d.F[:4, :4], d.H[:, :4], d.K[:4]
+    G = d.F[:4, 4:5]
+    V = np.zeros((4, 1))
+    out = np.empty(ticks)
+    for j in range(ticks):
+        U = F @ V + G
+        out[j] = (H @ U).item()
+        V = U - K * out[j]
+    return out
+
+
 #: distinct off-nominal intervals kept (a late tick and the short one after it make two)
 _MAX_CACHED_INTERVALS = 4096
 
 
-def _model_step(a: np.ndarray, b: np.ndarray, h: float, force_hold_s: float | None) -> tuple[float, ...]:
+def _model_step(a: np.ndarray, b: np.ndarray, h: float, track_force: bool) -> tuple[float, ...]:
     """Phi and B of the bias-free filter for a step of ``h`` seconds, as update() unpacks them.
 
     ``B = [G0 - G1, G1]`` for the control vector ``[u(n-1), u(n)]``, as in :func:`design`;
@@ -289,7 +313,7 @@ def _model_step(a: np.ndarray, b: np.ndarray, h: float, force_hold_s: float | No
     """
     phi, g0, g1 = discretise_foh(a, b, h)
     b0, b1 = (g0 - g1)[:, 0], g1[:, 0]
-    force = (float(g0[0, 0]), float(g0[1, 0]), math.exp(-h / force_hold_s) if force_hold_s else 0.0)
+    force = (float(g0[0, 0]), float(g0[1, 0]), 1.0 if track_force else 0.0)
     return tuple(float(v) for v in (phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1],
                                     b0[0], b1[0], b0[1], b1[1])) + (h, 0.5 * h) + force
 

@@ -9,7 +9,9 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
+from .layout import (STEP_HISTORY, EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF,
+                     EST_DF_APPLIED, EST_DF_MAX, EST_DF_PRIOR, EST_STEP_BAD, EST_HIST, EST_HIST_N, EST_HIST_R, EST_HIST_W, EST_INV_SIGMA, EST_SF_SR, EST_SF_SS, EST_SIG, EST_STEP_N,
+                     EST_STEP_BLEND, EST_STEP_SHARE, EST_STEP_TICKS, EST_VF, EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
                      EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_I_OFFSET, EST_I_PREV, EST_INNOVATION, EST_K0,
                      EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
                      EST_POSITION, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_K, EST_SIGMA_R, EST_SLEW_K, EST_STARTED,
@@ -32,6 +34,14 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_XP] = x
     ws[b + EST_E] = 0.0
     ws[b + EST_F] = 0.0
+    ws[b + EST_STEP_N] = 0.0
+    ws[b + EST_DF] = 0.0
+    ws[b + EST_DF_APPLIED] = 0.0
+    ws[b + EST_STEP_SHARE] = 0.0
+    ws[b + EST_STEP_BAD] = 0.0
+    ws[b + EST_CUSUM_HI] = 0.0
+    ws[b + EST_CUSUM_LO] = 0.0
+    ws[b + EST_HIST_N] = 0.0
     for j in range(5):                         # V = W = 0
         ws[b + EST_V0 + j] = 0.0
         ws[b + EST_W0 + j] = 0.0
@@ -147,6 +157,7 @@ def kalman_update(ws, b, v, i):
     ws[b + EST_XP] = xpm + k2 * r
     ws[b + EST_E] = e + k3 * r
     ws[b + EST_F] = fm + k4 * r
+    s_r = 0.0                                          # S, for the force-step detector
     if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
         V1 = ws[b + EST_V1]
@@ -158,6 +169,7 @@ def kalman_update(ws, b, v, i):
         U2 = V0
         U4 = lam * V4
         S = U0 - U2 + V3 * dt + c
+        s_r = S
         nV0 = U0 - k0 * S
         nV1 = U1 - k1 * S
         ws[b + EST_V0] = nV0
@@ -191,7 +203,7 @@ def kalman_update(ws, b, v, i):
             # a tick whose current steps hard carries the sampled model's L-di error
             # (docs/faults.md): weighed down by it, as the model check allows for it
             di = i - i_prev
-            wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
+            wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di) if ws[b + EST_STEP_N] <= 0.0 else 0.0
             ws[b + EST_ACC_KK] += wk * Sk * Sk
             ws[b + EST_ACC_RKW] += wk * S * Sk
             ws[b + EST_ACC_KR] += wk * Sk * r
@@ -199,10 +211,11 @@ def kalman_update(ws, b, v, i):
             ws[b + EST_INNOVATION] = r - S * dr - Sk * ws[b + EST_DK]
         else:
             ws[b + EST_INNOVATION] = r - S * dr
-        # the biases' filter, in information form over a block of ticks
+        # the biases' filter, in information form over a block of ticks (while a force step is
+        # measured, with the step's share as measured so far taken out)
         if ws[b + EST_TRACK] != 0.0:
             ws[b + EST_ACC_SS] += S * S
-            ws[b + EST_ACC_SR] += S * r
+            ws[b + EST_ACC_SR] += S * (r - ws[b + EST_STEP_SHARE])
         ws[b + EST_ACC_N] += 1.0
         if ws[b + EST_ACC_N] >= ws[b + EST_BLOCK]:
             kalman_update_resistance(ws, b)
@@ -214,10 +227,166 @@ def kalman_update(ws, b, v, i):
         position = s0
         ws[b + EST_VELOCITY] = s1
         ws[b + EST_INNOVATION] = r
+    if ws[b + EST_CUSUM_LIMIT] != 0.0:
+        dx, dv = _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, i - i_prev, s_r)
+        position += dx
+        ws[b + EST_VELOCITY] += dv
     ws[b + EST_POSITION] = position
     ws[b + EST_V_PREV] = v
     ws[b + EST_I_PREV] = i
     return position
+
+
+@kernel
+def _step_sensitivity(ws, v, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
+    """V = (I - K H)(F V + G): the filter's sensitivity to a unit force step, one tick on; S_f."""
+    V0 = ws[v]
+    V1 = ws[v + 1]
+    U0 = p00 * V0 + p01 * V1 + gf0
+    U1 = p10 * V0 + p11 * V1 + gf1
+    U3 = ws[v + 3]
+    Sf = U0 - V0 + U3 * dt
+    ws[v] = U0 - k0 * Sf
+    ws[v + 1] = U1 - k1 * Sf
+    ws[v + 2] = V0 - k2 * Sf
+    ws[v + 3] = U3 - k3 * Sf
+    return Sf
+
+
+@kernel
+def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
+    """Where a just-detected step began: of the onsets over the kept innovations (every fourth
+    tick), the one whose signature fits them best (the generalised likelihood ratio,
+    (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up to now."""
+    n = int(ws[b + EST_HIST_N])
+    depth = min(n, STEP_HISTORY)
+    best = -1.0
+    best_d = 0
+    best_ss = 0.0
+    best_sr = 0.0
+    for d in range(3, depth, 4):
+        ss = 0.0
+        sr = 0.0
+        for j in range(d + 1):                   # onset d ticks ago: S_f(j) against r(now - d + j)
+            at = (n - 1 - d + j) % STEP_HISTORY
+            sj = ws[b + EST_SIG + j]
+            w = ws[b + EST_HIST_W + at]
+            ss += w * sj * sj
+            sr += w * sj * ws[b + EST_HIST + at]
+        stat = sr * sr / ss
+        if stat > best:
+            best = stat
+            best_d = d
+            best_ss = ss
+            best_sr = sr
+    # a coil warmer than R0 (dR still catching up) leaves innovations of one sign too, in
+    # phase with the current: the step is taken only if it explains, beyond what a change of
+    # R explains over the same ticks, more than the CUSUM's limit (in sigma^2)
+    rr = 0.0
+    rs = 0.0
+    fr = 0.0
+    for j in range(best_d + 1):
+        at = (n - 1 - best_d + j) % STEP_HISTORY
+        sj = ws[b + EST_HIST_R + at]
+        w = ws[b + EST_HIST_W + at]
+        rr += w * sj * sj
+        rs += w * sj * ws[b + EST_HIST + at]
+        fr += w * sj * ws[b + EST_SIG + j]
+    extra = best
+    if rr > 0.0:
+        det = best_ss * rr - fr * fr
+        if det <= 0.0:
+            return False
+        joint = (rr * best_sr * best_sr - 2.0 * fr * best_sr * rs + best_ss * rs * rs) / det
+        if rs * rs / rr >= best:
+            return False                       # a change of R fits them better than a step
+        extra = joint - rs * rs / rr
+    if extra < 0.0 or best * ws[b + EST_INV_SIGMA] * ws[b + EST_INV_SIGMA] < ws[b + EST_CUSUM_LIMIT]:
+        return False                           # (a step too small to be told from the noise)
+    ws[b + EST_SF_SS] = best_ss
+    ws[b + EST_SF_SR] = best_sr
+    for j in range(5):
+        ws[b + EST_VF + j] = 0.0
+    for j in range(best_d + 1):
+        _step_sensitivity(ws, b + EST_VF, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3)
+    return True
+
+
+@kernel
+def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, di, s_r):
+    """A force step, found and measured from the innovations; returns (dx, dv) for this tick.
+
+    A step shows in the back-EMF only while the stage moves to its new rest (tens of ms to a
+    few s here), as innovations of one sign. A two-sided CUSUM finds it; the kept innovations
+    date it (:func:`_date_step`); the filter's sensitivity to a unit step (which depends on
+    the design only) gives its signature, and its size is the least-squares fit of that
+    signature to the innovations since the onset, with a prior on its size. x = s + V_f dF
+    (Friedland's split, as for dR). After ``EST_STEP_TICKS`` the step is folded into the state
+    and into f, which holds it from then on: s += V_f dF, f += dF, exactly."""
+    r = ws[b + EST_INNOVATION]
+    n = int(ws[b + EST_HIST_N])
+    ws[b + EST_HIST + n % STEP_HISTORY] = r
+    ws[b + EST_HIST_R + n % STEP_HISTORY] = s_r
+    # a tick whose current steps hard carries the sampled model's L-di error: weighed down
+    wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
+    ws[b + EST_HIST_W + n % STEP_HISTORY] = wk
+    ws[b + EST_HIST_N] = n + 1
+    if ws[b + EST_STEP_N] > 0.0:
+        sf = _step_sensitivity(ws, b + EST_VF, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3)
+        prior = ws[b + EST_DF_PRIOR]
+        ws[b + EST_SF_SS] += wk * sf * sf
+        ws[b + EST_SF_SR] += wk * sf * r
+        df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
+        ws[b + EST_DF] = df
+        if abs(df) > ws[b + EST_DF_MAX]:
+            ws[b + EST_STEP_BAD] = abs(df)
+        # (the model check still judges the innovation with the step's share in it: a stuck stage
+        # or a shorted coil leaves innovations a step could partly explain, and must not hide)
+        ws[b + EST_STEP_SHARE] = sf * df
+        # x takes the step as measured through a first-order lag of a few ms, not tick by tick:
+        # the step began ms before it was found, a jump of x would kick the PID's derivative,
+        # and dF answering each innovation at once would be a gain far above the filter's own
+        # that the loop and the sampled model's L-di error turn into an oscillation
+        applied = ws[b + EST_DF_APPLIED]
+        applied += (df - applied) * ws[b + EST_STEP_BLEND]
+        ws[b + EST_DF_APPLIED] = applied
+        dx = ws[b + EST_VF] * applied
+        dv = ws[b + EST_VF + 1] * applied
+        ws[b + EST_STEP_N] -= 1.0
+        if ws[b + EST_STEP_N] <= 0.0:
+            for j in range(4):                           # fold: s += V_f dF, f += dF
+                ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
+            ws[b + EST_F] += applied
+            ws[b + EST_DF] = 0.0
+            ws[b + EST_DF_APPLIED] = 0.0
+            ws[b + EST_STEP_SHARE] = 0.0
+            ws[b + EST_CUSUM_HI] = 0.0
+            ws[b + EST_CUSUM_LO] = 0.0
+            ws[b + EST_HIST_N] = 0.0                     # the folded step's innovations date no other
+        return dx, dv
+    y = wk * r * ws[b + EST_INV_SIGMA]
+    drift = ws[b + EST_CUSUM_DRIFT]
+    hi = max(0.0, ws[b + EST_CUSUM_HI] + y - drift)
+    lo = max(0.0, ws[b + EST_CUSUM_LO] - y - drift)
+    limit = ws[b + EST_CUSUM_LIMIT]
+    dx = 0.0
+    dv = 0.0
+    if (hi > limit or lo > limit) and n >= 8:
+        hi = 0.0
+        lo = 0.0
+        if _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
+            ws[b + EST_STEP_N] = ws[b + EST_STEP_TICKS]
+            df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + ws[b + EST_DF_PRIOR])
+            ws[b + EST_DF] = df
+            if abs(df) > ws[b + EST_DF_MAX]:
+                ws[b + EST_STEP_BAD] = abs(df)
+            applied = df * ws[b + EST_STEP_BLEND]
+            ws[b + EST_DF_APPLIED] = applied
+            dx = ws[b + EST_VF] * applied
+            dv = ws[b + EST_VF + 1] * applied
+    ws[b + EST_CUSUM_HI] = hi
+    ws[b + EST_CUSUM_LO] = lo
+    return dx, dv
 
 
 @kernel

@@ -76,6 +76,32 @@ EST_K1 = _a()
 EST_K2 = _a()
 EST_K3 = _a()
 EST_K4 = _a()
+# -- a detected force step (track_force): a CUSUM of the innovation finds it, a window of past
+# innovations dates it, the filter's sensitivity to a unit step measures it -----------------
+#: innovations kept to date a step: its onset is searched this far back [ticks]
+STEP_HISTORY = 512
+EST_HIST = _a(STEP_HISTORY)   # the latest innovations, a ring indexed by EST_HIST_N
+EST_HIST_N = _a()             # innovations written so far
+EST_HIST_R = _a(STEP_HISTORY) # beside each, S: what a resistance change would have shown there
+EST_HIST_W = _a(STEP_HISTORY) # and its weight (low where the current stepped hard)
+EST_SIG = _a(STEP_HISTORY)    # S_f(j): the innovation j ticks after a unit step began (design)
+EST_VF = _a(5)            # d s / d step, since the step's onset
+EST_SF_SS = _a()          # sum S_f^2 and sum S_f r since the onset
+EST_SF_SR = _a()
+EST_CUSUM_HI = _a()       # [sigmas]
+EST_CUSUM_LO = _a()
+EST_CUSUM_DRIFT = _a()
+EST_CUSUM_LIMIT = _a()    # 0: no detector
+EST_INV_SIGMA = _a()      # 1 / sqrt(innovation variance)
+EST_DF_PRIOR = _a()       # innovation variance / the step's prior variance
+EST_STEP_N = _a()         # ticks left while a detected step is measured (0: none)
+EST_STEP_TICKS = _a()
+EST_STEP_BLEND = _a()     # dt / the time constant x takes the measured step through
+EST_DF = _a()             # the step as measured so far [N]
+EST_DF_APPLIED = _a()     # dF as x has taken it so far
+EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
+EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]
+EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)

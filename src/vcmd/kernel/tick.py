@@ -22,7 +22,7 @@ from . import kernel
 from .estimator import estimator_update
 from .layout import (AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_X_HIGH,
-                     AX_X_LOW, AX_XHAT, AXIS_BLOCK, EST_INNOVATION, EST_POSITION, EST_RESISTANCE,
+                     AX_X_LOW, AX_XHAT, AXIS_BLOCK, EST_DF_MAX, EST_INNOVATION, EST_STEP_BAD, EST_POSITION, EST_RESISTANCE,
                      EST_STARTED, EST_VELOCITY, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
                      PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V,
                      PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N,
@@ -126,6 +126,10 @@ def _check_model(ws, b, k, v, i):
     ws[b + PR_MC] = mc
     if mc > ws[b + PR_MC_LIMIT]:
         report(ws, k, MODEL, mc, 0.0, True)
+    elif ws[b + EST_STEP_BAD] != 0.0:
+        # the force-step detector (track_force) measured more than a bench's force: a stuck
+        # stage or a coil with no force looks like one, and the step would hide it
+        report(ws, k, MODEL, -ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
     vel = ws[b + EST_VELOCITY]
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
