@@ -22,6 +22,37 @@ than ``REDISCRETISE`` of its cold value.
 
 The step itself is compiled (:func:`vcmd.kernel.plant.plant_step`); this module designs
 the matrices it uses.
+
+The nonlinear path
+------------------
+A real bench is not that linear plant. A channel with any of these on (``sim`` options,
+:mod:`vcmd.hal.sim`; each off by default) runs the nonlinear path instead, from its first tick:
+
+* ``alpha(x) = alpha0 (1 + c1 s + c2 s^2 + ...)`` and ``k(x) = k0 (1 + ...)``, ``s = x / x_ref``,
+  as a loudspeaker's Bl(x) and Kms(x); the spring force is ``k(x) x``, the coil force
+  ``alpha(x) i`` and the back-EMF ``alpha(x) x'``, with the same ``alpha`` (energy consistent);
+* the magnet's temperature coefficient: ``alpha`` scaled by ``1 + tc Tm``, where the magnet's
+  rise ``Tm`` is its own thermal node, ``Tm' = (coupling T - Tm) / tau_m``, following the coil's
+  rise ``T`` (it is heated through the coil's former and gap, minutes behind, and reaches a
+  fraction of the coil's rise);
+* eddy currents: a branch ``L2 || R2`` in series with R and L, its current ``i2`` through L2
+  (``L2 i2' = R2 (i - i2)``, drop ``R2 (i - i2)``); the amplifier's output, the terminal voltage
+  the converter reads, includes its drop;
+* a parasitic mode: the coil body (mass ``m2``, taken out of the stage's mass, so the total and
+  the low-frequency plant stay the configured ones) on a stiff spring ``k2`` with damping ``c2``
+  to the stage. The coil force acts on the body, and ``alpha`` and the back-EMF see the body's
+  position and velocity; the flexure, the external force and the encoder see the stage's;
+* a payload: mass added to the stage at a given tick.
+
+Its state is ``[x, x', i, z, w, i2, x2, x2']``, integrated by
+:func:`vcmd.kernel.plant_rk4.rk4_step` with ``PL_NSUB`` fixed RK4 substeps per tick, with the
+same amplifier (the supply's clip decided at the tick's start, as here) and the same held
+inputs. :data:`RK4_STEP_RADIUS` sets their number: ``|lambda| h <= 0.1`` for the fastest
+eigenvalue of the plant linearised at rest (the current loop's, ~15 000 /s: 15 substeps at
+10 kHz), where RK4's error per substep, ``(|lambda| h)^5 / 120`` relative, is ~1e-7: a tenth
+of a microampere on an ampere, hundreds of times below the converter's noise (76 uA), and
+sub-nanometre in position (tests/test_plant_bench.py holds it against solve_ivp). Coil
+heating needs no rediscretising on this path: R is read every tick.
 """
 
 from __future__ import annotations
@@ -37,6 +68,10 @@ from vcmd.kernel.plant import plant_step
 from .plant_config import PlantParams   # the parameters as a config gives them
 
 REDISCRETISE = 1e-5
+#: the nonlinear path's RK4 substep: |lambda| h at most this for the fastest mode (see above)
+RK4_STEP_RADIUS = 0.1
+#: and never more substeps than this per tick (an eddy branch of microseconds)
+RK4_MAX_SUBSTEPS = 400
 
 
 def _discretise(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -94,6 +129,91 @@ class AxisPlant:
         self._pw[L.PL_RES] = params.resistance_ohm
         self._pw[L.PL_DISC_R] = math.nan
         self._rediscretise()
+        if params.nonlinear:
+            self._set_nonlinear(params)
+
+    def _set_nonlinear(self, p: PlantParams) -> None:
+        """Turn the nonlinear path on and give it its constants (``PL_*`` of kernel/plant_rk4.py)."""
+        from .plant_config import MAX_COEFFICIENTS, MAX_PAYLOAD, check_masses
+
+        check_masses(p)
+        pw = self._pw
+        pw[L.PL_NONLIN] = 1.0
+        m2 = p.parasitic_mass_kg
+        m1 = p.mass_kg - m2
+        pw[L.PL_MASS] = m1
+        pw[L.PL_M2] = m2
+        if m2 > 0.0:
+            mu = m1 * m2 / (m1 + m2)
+            k2 = (2.0 * math.pi * p.parasitic_frequency_hz) ** 2 * mu
+            pw[L.PL_K2] = k2
+            pw[L.PL_C2] = 2.0 * p.parasitic_damping_ratio * math.sqrt(k2 * mu)
+        pw[L.PL_K0] = p.stiffness_n_per_m
+        pw[L.PL_C] = p.damping_n_s_per_m
+        pw[L.PL_ALPHA0] = p.force_constant_n_per_a
+        pw[L.PL_L] = p.inductance_h
+        if p.eddy_inductance_h > 0.0:
+            pw[L.PL_R2] = p.eddy_resistance_ohm
+            pw[L.PL_R2_L2] = p.eddy_resistance_ohm / p.eddy_inductance_h
+        pw[L.PL_WC] = self.wc
+        pw[L.PL_XREF_INV] = 1.0 / p.reference_excursion_m
+        for at, coef in ((L.PL_A_POLY, p.force_constant_coefficients), (L.PL_K_POLY, p.stiffness_coefficients)):
+            if len(coef) > MAX_COEFFICIENTS:
+                raise ValueError(f"at most {MAX_COEFFICIENTS} polynomial coefficients")
+            pw[at:at + MAX_COEFFICIENTS] = list(coef) + [0.0] * (MAX_COEFFICIENTS - len(coef))
+        pw[L.PL_MAG_TC] = p.magnet_temperature_coefficient_per_k
+        pw[L.PL_MAG_TAU] = p.magnet_time_constant_s
+        pw[L.PL_MAG_COUPLING] = p.magnet_coupling
+        if len(p.payload) > MAX_PAYLOAD:
+            raise ValueError(f"at most {MAX_PAYLOAD} payload changes per channel")
+        pw[L.PL_PAYLOAD_N] = len(p.payload)
+        for j, (at_s, mass) in enumerate(p.payload):
+            pw[L.PL_PAYLOAD + 2 * j] = round(at_s / self.dt)
+            pw[L.PL_PAYLOAD + 2 * j + 1] = mass
+        fastest = float(np.max(np.abs(np.linalg.eigvals(self.nonlinear_matrix()))))
+        pw[L.PL_NSUB] = min(RK4_MAX_SUBSTEPS, max(1, math.ceil(fastest * self.dt / RK4_STEP_RADIUS)))
+
+    def nonlinear_matrix(self) -> np.ndarray:
+        """The nonlinear path's ``A`` (unclipped, linearised at rest, the mass at the start), for
+        the substep count: state ``[x, x', i, z, w, i2, x2, x2']``."""
+        p, get = self.p, self._get
+        m1, m2, k2, c2 = get(L.PL_MASS), get(L.PL_M2), get(L.PL_K2), get(L.PL_C2)
+        a0, L_, r2 = p.force_constant_n_per_a, p.inductance_h, get(L.PL_R2)
+        A = np.zeros((8, 8))
+        A[0, 1] = 1.0
+        A[1, 0], A[1, 1] = -p.stiffness_n_per_m / m1, -p.damping_n_s_per_m / m1
+        coil_v = 7 if m2 > 0.0 else 1              # the velocity the back-EMF sees
+        A[2, coil_v] = -a0 / L_
+        A[2, 2] = -(p.resistance_ohm + r2 + self.kp) / L_
+        A[2, 3], A[2, 4], A[2, 5] = self.ki / L_, self.kp / L_, r2 / L_
+        A[3, 2], A[3, 4] = -1.0, 1.0
+        A[4, 4] = -self.wc
+        A[5, 2], A[5, 5] = get(L.PL_R2_L2), -get(L.PL_R2_L2)
+        if m2 > 0.0:
+            A[1, 6], A[1, 7] = k2 / m1, c2 / m1
+            A[1, 0] -= k2 / m1
+            A[1, 1] -= c2 / m1
+            A[6, 7] = 1.0
+            A[7, 0], A[7, 1], A[7, 6], A[7, 7] = k2 / m2, c2 / m2, -k2 / m2, -c2 / m2
+            A[7, 2] = a0 / m2
+        else:
+            A[1, 2] = a0 / m1
+        return A
+
+    @property
+    def nonlinear(self) -> bool:
+        """Whether this plant steps on the nonlinear path."""
+        return self._pw[self._at + L.PL_NONLIN] != 0.0
+
+    @property
+    def substeps(self) -> int:
+        return int(self._pw[self._at + L.PL_NSUB])
+
+    @property
+    def extended_state(self) -> np.ndarray:
+        """``[x, x', i, z, w, i2, x2, x2']`` (a copy; the last three are the nonlinear path's)."""
+        at = self._at
+        return np.concatenate((self.s, self._pw[[at + L.PL_I2, at + L.PL_X2, at + L.PL_XD2]]))
 
     def bind(self, workspace: np.ndarray, at: int) -> None:
         """Move the plant's numbers into ``workspace[at:at + PLANT_BLOCK]`` and live there."""
@@ -119,6 +239,8 @@ class AxisPlant:
                  doc="the coil voltage, clipped at the supply")
     resistance = property(lambda self: self._get(L.PL_RES), lambda self, x: self._set(L.PL_RES, x))
     temperature_rise_k = property(lambda self: self._get(L.PL_TEMP), lambda self, x: self._set(L.PL_TEMP, x))
+    magnet_temperature_rise_k = property(lambda self: self._get(L.PL_MAG_TEMP),
+                                         lambda self, x: self._set(L.PL_MAG_TEMP, x))
 
     # -- model -------------------------------------------------------------------------------
     def matrices(self, resistance: float, clipped: bool) -> tuple[np.ndarray, np.ndarray]:

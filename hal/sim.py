@@ -58,8 +58,9 @@ from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, sim_read, sim_read_in
 from .base import Driver, SenseSpec
 from .plant import AxisPlant
 # the true plant's description, shared with the emulated CAN drives (hal/plant_config.py)
-from .plant_config import (PRESETS, AmplifierOptions, CoilOverride, HeatingOptions, PlantParams,  # noqa: F401
-                           SimChannelOptions, StageOverride, _apply, plant_params)
+from .plant_config import (MAX_DISTURBANCES, MAX_PAYLOAD, PRESETS, AmplifierOptions, CoilOverride,  # noqa: F401
+                           DisturbanceOptions, HeatingOptions, PayloadOptions, PlantParams, SimChannelOptions,
+                           StageOverride, _apply, check_masses, plant_params)
 
 
 @dataclass(frozen=True)
@@ -138,16 +139,26 @@ class SimDriver(Driver):
         channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
         #: injected faults (tests, docs/faults.md); never on a bench, the sim only
         faults: tuple[FaultOptions, ...] = ()
+        #: external forces (steps, ramps, band-limited noise), evaluated in the kernel
+        disturbances: tuple[DisturbanceOptions, ...] = ()
+        #: payload mass changes
+        payload: tuple[PayloadOptions, ...] = ()
 
         def validate(self) -> None:
             preset = PRESETS.get(self.stage, {}) if self.stage else {}
             if not preset and not self.channels:
                 raise ConfigError("give a 'stage' preset (biflex-xy, dpf) or 'channels' with the true plant")
             names = list(preset) + [n for n in self.channels if n not in preset]
-            for n, f in enumerate(self.faults):
-                if f.channel not in names:
-                    raise ConfigError(f"no channel {f.channel!r}; channels: {', '.join(names)}",
-                                      path=f"faults.{n}.channel")
+            for key in ("faults", "disturbances", "payload"):
+                for n, f in enumerate(getattr(self, key)):
+                    if f.channel not in names:
+                        raise ConfigError(f"no channel {f.channel!r}; channels: {', '.join(names)}",
+                                          path=f"{key}.{n}.channel")
+            for key, most in (("disturbances", MAX_DISTURBANCES), ("payload", MAX_PAYLOAD)):
+                for name in names:
+                    count = sum(1 for f in getattr(self, key) if f.channel == name)
+                    if count > most:
+                        raise ConfigError(f"at most {most} on channel {name!r}, got {count}", path=key)
             for name, ch in self.channels.items():
                 coil, stage = preset.get(name, (None, None))
                 for part, base, over in (("coil", coil, ch.coil), ("stage", stage, ch.stage)):
@@ -155,6 +166,15 @@ class SimDriver(Driver):
                         _apply(base, over)
                     except ConfigError as err:
                         raise ConfigError(err.message, path=f"channels.{name}.{part}") from None
+            for name in names:
+                try:
+                    check_masses(type(self)._plant_params(self, name))
+                except ConfigError as err:
+                    where = "payload" if any(p.channel == name for p in self.payload) else f"channels.{name}.parasitic"
+                    raise ConfigError(err.message, path=where) from None
+
+        def _plant_params(self, channel: str) -> PlantParams:
+            return plant_params(self.stage, self.amplifier, self.heating, self.channels, channel, self.payload)
 
     @classmethod
     def channels(cls, options: "SimDriver.Options") -> Sequence[str]:
@@ -165,7 +185,7 @@ class SimDriver(Driver):
     @classmethod
     def plant_params(cls, options: "SimDriver.Options", channel: str) -> PlantParams:
         """The true plant of ``channel`` (also used by the board and drive emulators)."""
-        return plant_params(options.stage, options.amplifier, options.heating, options.channels, channel)
+        return options._plant_params(channel)
 
     def __init__(self, options: "SimDriver.Options", channels: Sequence[str], *, dt: float):
         super().__init__(options, channels, dt=dt)
@@ -201,6 +221,7 @@ class SimDriver(Driver):
         if options.xy_coupling_n_per_m and "x" in self.bound and "y" in self.bound:
             sw[L.SIM_PAIR_X], sw[L.SIM_PAIR_Y] = self.bound.index("x"), self.bound.index("y")
             sw[L.SIM_COUPLING] = options.xy_coupling_n_per_m
+        self._set_disturbances(options.disturbances)
         self._heats = any(p.p.thermal_resistance_k_per_w > 0.0 for p in self.plants)
         self._enabled = False
         self._read_for, self._read = None, sim_read_into
@@ -211,6 +232,35 @@ class SimDriver(Driver):
         for f in options.faults:
             if f.channel in self.bound:
                 self.inject(f)
+
+    def _set_disturbances(self, disturbances: Sequence[DisturbanceOptions]) -> None:
+        """Each bound channel's disturbances into its plant block (``PL_DIST``), in ticks: the
+        kernel evaluates them (:func:`vcmd.kernel.plant.disturbance_force`)."""
+        sw, dt, n = self.workspace, self.dt, len(self.bound)
+        kinds = {"step": L.DIST_STEP, "ramp": L.DIST_RAMP, "noise": L.DIST_NOISE}
+        for d in disturbances:
+            if d.channel not in self.bound:
+                continue
+            p = L.sim_plant_at(n, self.bound.index(d.channel))
+            j = int(sw[p + L.PL_DIST_N])
+            at = p + L.PL_DIST + L.DIST_WORDS * j
+            start = round(d.at_s / dt)
+            end = start + round(d.duration_s / dt) if d.duration_s is not None else math.inf
+            a = math.exp(-2.0 * math.pi * d.bandwidth_hz * dt)
+            # white noise through 1 / (1 - a z^-1) twice, (1 - a) sqrt(1 - a^2) in front, has
+            # variance (1 + a^2) / (1 + a)^2: b sets the rms
+            b = d.force_rms_n * math.sqrt(1.0 - a * a) * (1.0 + a) / math.sqrt(1.0 + a * a)
+            sw[at:at + L.DIST_WORDS] = (kinds[d.kind], start, end, d.force_n, dt / d.rise_s, a, b, 0.0, 0.0)
+            sw[p + L.PL_DIST_N] = j + 1
+            sw[L.SIM_DISTURBED] = 1.0
+
+    @property
+    def applied_force(self) -> list[float]:
+        """The external force [N] each channel's last step was given: faults', vibration,
+        disturbances and the XY coupling together."""
+        n = len(self.bound)
+        return self.workspace[L.SIM_HEADER + L.SIM_SCRATCH:L.SIM_HEADER + L.SIM_CHANNEL_WORDS * n:
+                              L.SIM_CHANNEL_WORDS].tolist()
 
     @property
     def commands(self) -> list[float]:

@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from ..row import row_width
-from . import block, estimator, layout, pid, plant, tick, trajectory
+from . import block, estimator, layout, pid, plant, plant_rk4, tick, trajectory
 
 #: printed on a terminal while a first run compiles
 COMPILING_MESSAGE = "compiling the control kernel, first run only"
@@ -87,7 +87,7 @@ def _dispatchers() -> list:
     from numba.core.registry import CPUDispatcher
 
     out = []
-    for mod in (block, estimator, pid, plant, tick, trajectory):
+    for mod in (block, estimator, pid, plant, plant_rk4, tick, trajectory):
         out += [v for v in vars(mod).values() if isinstance(v, CPUDispatcher) and v.__module__ == mod.__name__]
     return out
 

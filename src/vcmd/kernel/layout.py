@@ -200,6 +200,38 @@ PL_DT = _p()
 PL_REDISC_TOL = _p()
 PL_COEF = _p(30)          # the unclipped step (hal/plant.py _linear_coefficients)
 PL_CLIP = _p(40)          # the clipped step: Phi 5x5 then Gamma 5x3, row-major
+PL_STEPS = _p()           # steps done: the tick the next step starts at
+# the nonlinear path (kernel/plant_rk4.py): a channel with a bench imperfection on
+PL_NONLIN = _p()          # 1: RK4 substeps of the extended state, not the exact linear step
+PL_NSUB = _p()            # RK4 substeps per tick
+PL_I2 = _p()              # extended state: the eddy branch's current (through L2)
+PL_X2 = _p()              # the coil body's position and velocity (parasitic mode)
+PL_XD2 = _p()
+PL_MASS = _p()            # the stage's present mass (without the coil body, with the payload)
+PL_M2 = _p()              # the coil body's mass; 0: one rigid body
+PL_K2 = _p()
+PL_C2 = _p()
+PL_K0 = _p()
+PL_C = _p()
+PL_ALPHA0 = _p()
+PL_L = _p()
+PL_R2 = _p()
+PL_R2_L2 = _p()           # R2 / L2; 0 with no eddy branch
+PL_WC = _p()
+PL_XREF_INV = _p()        # 1 / the polynomials' reference excursion
+PL_A_POLY = _p(4)         # alpha(x) / alpha0 - 1 = c1 s + c2 s^2 + c3 s^3 + c4 s^4, s = x / x_ref
+PL_K_POLY = _p(4)         # k(x) / k0 - 1 likewise
+PL_MAG_TC = _p()          # the magnet: alpha scaled by (1 + tc Tm)
+PL_MAG_TEMP = _p()        # its temperature rise [K]
+PL_MAG_TAU = _p()
+PL_MAG_COUPLING = _p()
+PL_PAYLOAD_N = _p()
+PL_PAYLOAD = _p(2 * 4)    # (start tick, mass added) per payload change
+# disturbance forces, evaluated by sim_step (kernel/plant.py) before the plant steps
+PL_DIST_N = _p()
+DIST_WORDS = 9            # kind, start tick, end tick, force, dt / rise, a, b, filter state 1, 2
+DIST_STEP, DIST_RAMP, DIST_NOISE = 1.0, 2.0, 3.0
+PL_DIST = _p(DIST_WORDS * 8)
 PLANT_BLOCK = _p.n
 
 _s = _Counter()
@@ -221,6 +253,7 @@ SIM_VIB_B = _s()
 SIM_PAIR_X = _s()         # -1: no XY coupling
 SIM_PAIR_Y = _s()
 SIM_COUPLING = _s()
+SIM_DISTURBED = _s()      # 1: a channel has disturbances (PL_DIST)
 SIM_HEADER = _s.n
 #: per channel after the header: command, external force, vibration state, scratch force
 SIM_CMD, SIM_FORCE, SIM_VIB, SIM_SCRATCH = range(4)

@@ -17,17 +17,24 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernel
-from .layout import (NOISE_BLOCK, PL_CLIP, PL_COEF, PL_DISC_R, PL_HEATS, PL_I, PL_KI, PL_KP, PL_R_COLD,
-                     PL_R_TH, PL_REDISC, PL_REDISC_TOL, PL_RES, PL_SUPPLY, PL_TAU_TH, PL_TEMP, PL_TEMPCO,
-                     PL_V, PL_W, PL_X, PL_XD, PL_Z, PL_DT, PLANT_BLOCK, SIM_AT, SIM_CHANNEL_WORDS, SIM_CMD,
-                     SIM_COUPLING, SIM_FILLED, SIM_FORCE, SIM_HEADER, SIM_LSB_I, SIM_LSB_V, SIM_N, SIM_NOISE_I,
-                     SIM_NOISE_V, SIM_OFFSET_I, SIM_OFFSET_V, SIM_PAIR_X, SIM_PAIR_Y, SIM_RANGE_I,
-                     SIM_RANGE_V, SIM_SCRATCH, SIM_TICKS, SIM_VIB, SIM_VIB_A, SIM_VIB_B)
+from .layout import (DIST_NOISE, DIST_RAMP, DIST_STEP, DIST_WORDS, NOISE_BLOCK, PL_CLIP, PL_COEF, PL_DISC_R,
+                     PL_DIST, PL_DIST_N, PL_HEATS, PL_I, PL_KI, PL_KP, PL_NONLIN, PL_R_COLD, PL_REDISC,
+                     PL_REDISC_TOL, PL_STEPS, PL_SUPPLY, PL_V, PL_W, PL_X, PL_XD, PL_Z, PLANT_BLOCK, SIM_AT,
+                     SIM_CHANNEL_WORDS, SIM_CMD, SIM_COUPLING, SIM_DISTURBED, SIM_FILLED, SIM_FORCE,
+                     SIM_HEADER, SIM_LSB_I, SIM_LSB_V, SIM_N, SIM_NOISE_I, SIM_NOISE_V, SIM_OFFSET_I,
+                     SIM_OFFSET_V, SIM_PAIR_X, SIM_PAIR_Y, SIM_RANGE_I, SIM_RANGE_V, SIM_SCRATCH, SIM_TICKS,
+                     SIM_VIB, SIM_VIB_A, SIM_VIB_B)
+from .plant_rk4 import coil_heating, rk4_step
 
 
 @kernel
 def plant_step(pw, p, i_cmd, force_n):
-    """Advance one plant (at ``pw[p:]``) one tick with ``i_cmd`` and ``force_n`` held."""
+    """Advance one plant (at ``pw[p:]``) one tick with ``i_cmd`` and ``force_n`` held: the exact
+    linear step, or, for a channel with a bench imperfection on, :func:`.plant_rk4.rk4_step`."""
+    if pw[p + PL_NONLIN] != 0.0:
+        rk4_step(pw, p, i_cmd, force_n)
+        pw[p + PL_STEPS] += 1.0
+        return
     x = pw[p + PL_X]
     xd = pw[p + PL_XD]
     i = pw[p + PL_I]
@@ -81,18 +88,50 @@ def plant_step(pw, p, i_cmd, force_n):
     pw[p + PL_W] = nw
     if pw[p + PL_HEATS] != 0.0:
         # coil heating: a first-order thermal model; R follows the temperature
-        i_sq = 0.5 * (i * i + i_new * i_new)
-        power = i_sq * pw[p + PL_RES]
-        temp = pw[p + PL_TEMP]
-        temp += (power * pw[p + PL_R_TH] - temp) * (pw[p + PL_DT] / pw[p + PL_TAU_TH])
-        pw[p + PL_TEMP] = temp
-        r_cold = pw[p + PL_R_COLD]
-        res = r_cold * (1.0 + pw[p + PL_TEMPCO] * temp)
-        pw[p + PL_RES] = res
-        if abs(res - pw[p + PL_DISC_R]) > pw[p + PL_REDISC_TOL] * r_cold:
+        res = coil_heating(pw, p, 0.5 * (i * i + i_new * i_new))
+        if abs(res - pw[p + PL_DISC_R]) > pw[p + PL_REDISC_TOL] * pw[p + PL_R_COLD]:
             pw[p + PL_REDISC] = 1.0
     v = kp * (nw - i_new) + ki * nz
     pw[p + PL_V] = vs if v > vs else (-vs if v < -vs else v)
+    pw[p + PL_STEPS] += 1.0
+
+
+@kernel
+def disturbance_force(pw, p, noise, at):
+    """The disturbances' force on one channel over the step starting now (tick ``PL_STEPS``),
+    held over it; returns ``(force, at)``. A noise disturbance draws once per tick while on."""
+    m = pw[p + PL_STEPS]
+    total = 0.0
+    for j in range(int(pw[p + PL_DIST_N])):
+        d = p + PL_DIST + DIST_WORDS * j
+        kind = pw[d]
+        start = pw[d + 1]
+        end = pw[d + 2]
+        if m < start:
+            continue
+        if kind == DIST_STEP:
+            if m < end:
+                total += pw[d + 3]
+        elif kind == DIST_RAMP:
+            # a trapezoid: up over the rise time from the start, down over it from the end
+            up = (m - start) * pw[d + 4]
+            down = 1.0 - (m - end) * pw[d + 4] if m >= end else 1.0
+            frac = up if up < down else down
+            if frac > 1.0:
+                frac = 1.0
+            if frac > 0.0:
+                total += pw[d + 3] * frac
+        elif kind == DIST_NOISE:
+            if m < end:
+                # white noise through two first-order low-passes (b scales it to the rms)
+                a = pw[d + 5]
+                s1 = a * pw[d + 7] + pw[d + 6] * noise[at]
+                at += 1
+                s2 = a * pw[d + 8] + (1.0 - a) * s1
+                pw[d + 7] = s1
+                pw[d + 8] = s2
+                total += s2
+    return total, at
 
 
 @kernel
@@ -112,8 +151,8 @@ def sim_step(sw, noise):
     """Advance every channel one tick under its command and external force.
 
     The force is what tests and faults inject, plus ground vibration (a first-order
-    low-pass of white noise, one draw per channel, before the converter noise) and the XY
-    flexure coupling.
+    low-pass of white noise, one draw per channel, before the converter noise), the
+    configured disturbances (:func:`disturbance_force`) and the XY flexure coupling.
     """
     n = int(sw[SIM_N])
     at = int(sw[SIM_AT])
@@ -131,6 +170,10 @@ def sim_step(sw, noise):
             sw[c + SIM_VIB] = vib
             at += 1
             sw[c + SIM_SCRATCH] += vib
+    if sw[SIM_DISTURBED] != 0.0:
+        for k in range(n):
+            force, at = disturbance_force(sw, plants + PLANT_BLOCK * k, noise, at)
+            sw[ch + SIM_CHANNEL_WORDS * k + SIM_SCRATCH] += force
     if pair_x >= 0:
         pair_y = int(sw[SIM_PAIR_Y])
         kc = sw[SIM_COUPLING]
