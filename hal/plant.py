@@ -47,12 +47,17 @@ A real bench is not that linear plant. A channel with any of these on (``sim`` o
 Its state is ``[x, x', i, z, w, i2, x2, x2']``, integrated by
 :func:`vcmd.kernel.plant_rk4.rk4_step` with ``PL_NSUB`` fixed RK4 substeps per tick, with the
 same amplifier (the supply's clip decided at the tick's start, as here) and the same held
-inputs. :data:`RK4_STEP_RADIUS` sets their number: ``|lambda| h <= 0.1`` for the fastest
-eigenvalue of the plant linearised at rest (the current loop's, ~15 000 /s: 15 substeps at
-10 kHz), where RK4's error per substep, ``(|lambda| h)^5 / 120`` relative, is ~1e-7: a tenth
-of a microampere on an ampere, hundreds of times below the converter's noise (76 uA), and
-sub-nanometre in position (tests/test_plant_bench.py holds it against solve_ivp). Coil
-heating needs no rediscretising on this path: R is read every tick.
+inputs. :data:`RK4_STEP_RADIUS` sets their number: ``|lambda| h <= 0.2`` for the fastest
+eigenvalue of the plant linearised at rest (the current loop's, ~16 500 /s with an eddy
+branch: 9 substeps at 10 kHz). Against solve_ivp with every imperfection on, over 0.2 s of a
+0.3 A command (``benchmarks/bench_sim_plant.py --accuracy``), the current is within 2.5e-8 A,
+3 000 times below the converter's noise (7.6e-5 A), and the position within 1e-15 m; the
+error goes as h^4 (0.1: 1.4e-9 A; 0.4: 3.1e-7 A). Coil heating needs no rediscretising on
+this path: R is read every tick.
+
+The ``sim`` driver's disturbances (steps, ramps, noise) are forces, inputs held over a tick
+like every other force, so the exact linear step takes them as they are: they do not switch a
+channel to this path.
 """
 
 from __future__ import annotations
@@ -69,7 +74,7 @@ from .plant_config import PlantParams   # the parameters as a config gives them
 
 REDISCRETISE = 1e-5
 #: the nonlinear path's RK4 substep: |lambda| h at most this for the fastest mode (see above)
-RK4_STEP_RADIUS = 0.1
+RK4_STEP_RADIUS = 0.2
 #: and never more substeps than this per tick (an eddy branch of microseconds)
 RK4_MAX_SUBSTEPS = 400
 
