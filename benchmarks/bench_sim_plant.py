@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -58,6 +59,30 @@ def _run(config: Path, duration: float) -> dict:
     if out.returncode not in (0, 3):            # 3: the run ended with a fault latched
         raise SystemExit(out.stderr)
     return json.loads(out.stdout)
+
+
+def step_cost_us(path: Path, calls: int = 20000, repeats: int = 5) -> float:
+    """One compiled ``sim_step`` (every channel's plant, one tick), best of ``repeats`` loops of
+    ``calls`` calls from Python, in microseconds (the call itself included, ~0.3 us)."""
+    import time
+
+    from vcmd import config as cfgmod
+    from vcmd.controller import build_devices
+    from vcmd.kernel import layout as L
+    from vcmd.kernel.plant import sim_step
+
+    dev = build_devices(cfgmod.load(path))["plant"]
+    dev.ensure_noise(whole_buffer=True)
+    sw, noise = dev.workspace, dev._noise
+    sim_step(sw, noise)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            sw[L.SIM_AT] = 0                   # the same draws again: the buffer never runs out
+            sim_step(sw, noise)
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return best * 1e6
 
 
 def accuracy() -> int:
@@ -119,6 +144,10 @@ def main() -> int:
         print(f"| {name} | {med:.1f}x ({min(values):.1f}-{max(values):.1f}) | {med * rate:,.0f} |")
     lin, nl = (statistics.median(v) for v in speed.values())
     print(f"\nnonlinear / linear: {nl / lin:.2f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        costs = [step_cost_us(ROOT / "config" / "sim-xy.yaml"), step_cost_us(_config(Path(tmp)))]
+    print(f"\none sim_step (both channels' plants, one tick), best of 5 x 20000 calls: linear {costs[0]:.2f} us, "
+          f"nonlinear {costs[1]:.2f} us")
     return 0
 
 

@@ -79,7 +79,7 @@ from . import can402_states as sm
 from .amplifier import LinearAmplifier
 from .base import Driver, SenseSpec
 from .can402_states import CAN_ERR_BUSOFF, EMCY_OVERCURRENT
-from .plant_config import AmplifierOptions, HeatingOptions, PlantParams, SimChannelOptions, plant_params
+from .plant_config import AmplifierOptions, HeatingOptions, PlantParams, SimChannelOptions, check_masses, plant_params
 
 if TYPE_CHECKING:
     from .emulators.can402_drive import DriveRack
@@ -230,7 +230,7 @@ class Can402Driver(Driver):
             if self.emulate:
                 for ch in self.nodes:
                     try:
-                        self.emulation.plant_params(ch)
+                        check_masses(self.emulation.plant_params(ch))
                     except ConfigError as err:
                         raise ConfigError(f"channel {ch!r}: {err.message}", path="emulation") from None
 

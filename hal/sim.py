@@ -36,6 +36,57 @@ controller's protections can be seen to catch every one (docs/faults.md):
 =====================  ==========================================================
 
 Faults cost the healthy per-tick path one integer comparison.
+
+A bench's imperfections (issue 14), for the true plant only, each off by default. The
+physics, and why the RK4 path is accurate enough, are in :mod:`vcmd.hal.plant` ("The
+nonlinear path"); a channel with any of the first five on runs that path from its first tick,
+every other channel the exact linear step, unchanged to the bit::
+
+    devices:
+      plant:
+        driver: sim
+        heating:                       # the magnet: needs the coil heating on
+          thermal_resistance_k_per_w: 20.0
+          magnet_temperature_coefficient_per_k: -0.001    # NdFeB: alpha falls 0.1 %/K
+          magnet_time_constant_s: 600.0                   # its own node, behind the coil's
+          magnet_coupling: 0.5                            # steady rise: half the coil's
+        channels:
+          x:
+            nonlinear:                 # alpha(x), k(x): polynomials in x / reference_excursion_m
+              reference_excursion_m: 0.001
+              force_constant_coefficients: [0.0, -0.03]   # alpha 3 % down at +-1 mm
+              stiffness_coefficients: [0.0, 0.05]         # spring force k(x) x, 5 % stiffer there
+            eddy: {inductance_h: 0.002, resistance_ohm: 12.0}   # L2 || R2 in series with R, L
+            parasitic: {mass_kg: 0.3, frequency_hz: 400.0, damping_ratio: 0.02}
+        payload:                       # mass added to the stage (negative: removed)
+          - {channel: x, at_s: 5.0, mass_kg: 0.6}
+        disturbances:                  # external forces on the stage, evaluated in the kernel
+          - {kind: step, channel: x, at_s: 2.0, duration_s: 3.0, force_n: 0.2}
+          - {kind: ramp, channel: y, at_s: 1.0, duration_s: 4.0, rise_s: 0.5, force_n: 0.1}
+          - {kind: noise, channel: x, at_s: 0.0, force_rms_n: 0.005, bandwidth_hz: 50.0}
+
+* ``force_constant_coefficients`` ``[c1, ..., c4]``: ``alpha(x) = alpha0 (1 + c1 s + c2 s^2 +
+  ...)``, ``s = x / reference_excursion_m``, so each ``c`` is the relative change at that
+  excursion; ``stiffness_coefficients`` likewise for ``k(x)``, the spring force being
+  ``k(x) x``. Each polynomial must stay > 0 at ``+-reference_excursion_m``.
+* ``parasitic``: the coil body, ``mass_kg`` of the stage's mass, on a stiff spring to the
+  rest of the stage; the two masses ring against each other at ``frequency_hz``. The coil
+  force and the back-EMF are the body's, the flexure, the disturbances and the encoder's
+  position the stage's.
+* ``payload``: at most 4 per channel; the stage's mass must stay > 0.
+* ``disturbances``: at most 8 per channel. The force over the step from tick n to n + 1 is
+  the one at tick n (``at_s`` and ``duration_s`` rounded to ticks), held over it as every
+  force here is; they need no RK4 path. A ``step`` holds ``force_n`` from ``at_s`` for
+  ``duration_s``; a ``ramp`` rises from 0 to ``force_n`` over ``rise_s`` from ``at_s`` and,
+  at ``at_s + duration_s``, falls back over ``rise_s`` (a trapezoid); ``noise`` is white noise
+  through two first-order low-passes at ``bandwidth_hz``, scaled to ``force_rms_n``, one draw
+  of the seeded stream per tick while it lasts (so the converters' noise after its start
+  differs from a run without it). ``duration_s`` defaults to the end of the run.
+  The fault kind ``disturbance`` and ``vibration`` are unchanged.
+
+The RK4 path costs about four times the linear one per channel-tick
+(``benchmarks/bench_sim_plant.py``; benchmarks/README.md, issue 14); disturbances cost a few
+comparisons per tick. Both stay inside the kernel's blocks of virtual-time ticks.
 """
 
 from __future__ import annotations
