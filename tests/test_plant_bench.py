@@ -331,3 +331,45 @@ def test_a_bench_runs_in_kernel_blocks_as_tick_by_tick(write_config):
     block, faults_block, n_block = _rows_and_faults(cfg, blocks=True, ticks=3000)
     assert n_one == n_block and [f.as_dict() for f in faults_one] == [f.as_dict() for f in faults_block]
     assert np.array_equal(one, block)
+
+
+def _phasor(signal: np.ndarray, f: float, dt: float) -> complex:
+    """The amplitude and phase of ``signal``'s component at ``f`` (a whole number of periods)."""
+    t = np.arange(len(signal)) * dt
+    basis = np.column_stack([np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t), np.ones_like(t)])
+    c, s, _ = np.linalg.lstsq(basis, signal, rcond=None)[0]
+    return complex(c, -s)
+
+
+@pytest.mark.parametrize("f", [50.0, 400.0, 1000.0])
+def test_the_terminal_voltage_includes_the_eddy_branch(f):
+    """Driven by a sine of current, the terminal voltage (the amplifier's output, what the
+    converter reads) over the current is R + j w L + (j w L2 || R2) + the motional impedance.
+    At a 1 us step, so that the DAC's hold (images at the sample rate) does not alias into the
+    ratio of the sampled signals."""
+    dt = 1e-6
+    p = dataclasses.replace(BIFLEX, eddy_inductance_h=0.002, eddy_resistance_ohm=12.0)
+    plant = AxisPlant(p, dt)
+    settle, keep = round(0.02 / dt), round(2.0 / f / dt)
+    v, i = [], []
+    for k in range(settle + keep):
+        plant.step(0.1 * math.sin(2 * math.pi * f * k * dt), 0.0)
+        if k >= settle:
+            v.append(plant.v)
+            i.append(plant.current_a)
+    z = _phasor(np.array(v), f, dt) / _phasor(np.array(i), f, dt)
+    jw = 2j * math.pi * f
+    eddy = jw * 0.002 * 12.0 / (12.0 + jw * 0.002)
+    motional = 8.81 ** 2 / (jw * 6.335 + 3.91 + 3688.0 / jw)
+    expect = 9.1 + jw * 0.0042 + eddy + motional
+    assert abs(z - expect) < 1e-3 * abs(expect), (z, expect)
+    assert abs(z - (expect - eddy)) > 0.1 * abs(eddy)                # the branch shows
+
+
+def test_the_parasitic_mode_rings_at_its_frequency():
+    """k2 from frequency_hz: the linearised plant has a lightly damped pair there (within 2 %)."""
+    p = dataclasses.replace(BIFLEX, parasitic_mass_kg=0.4, parasitic_frequency_hz=350.0,
+                            parasitic_damping_ratio=0.03)
+    eig = np.linalg.eigvals(AxisPlant(p, DT).nonlinear_matrix())
+    modes = [abs(e) / (2 * math.pi) for e in eig if e.imag > 0 and -e.real / abs(e) < 0.2]
+    assert any(abs(m - 350.0) < 7.0 for m in modes), modes
