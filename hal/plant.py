@@ -52,8 +52,9 @@ eigenvalue of the plant linearised at rest (the current loop's, ~16 500 /s with 
 branch: 9 substeps at 10 kHz). Against solve_ivp with every imperfection on, over 0.2 s of a
 0.3 A command (``benchmarks/bench_sim_plant.py --accuracy``), the current is within 2.5e-8 A,
 3 000 times below the converter's noise (7.6e-5 A), and the position within 1e-15 m; the
-error goes as h^4 (0.1: 1.4e-9 A; 0.4: 3.1e-7 A). Coil heating needs no rediscretising on
-this path: R is read every tick.
+error goes as h^4 (0.1: 1.4e-9 A; 0.4: 3.1e-7 A). The worst case is a step of the command:
+about 1e-5 of it in the current in that tick (2e-5 A for 2 A at once), decaying within tens
+of ticks. Coil heating needs no rediscretising on this path: R is read every tick.
 
 The ``sim`` driver's disturbances (steps, ramps, noise) are forces, inputs held over a tick
 like every other force, so the exact linear step takes them as they are: they do not switch a
@@ -169,7 +170,7 @@ class AxisPlant:
         pw[L.PL_MAG_TC] = p.magnet_temperature_coefficient_per_k
         pw[L.PL_MAG_TAU] = p.magnet_time_constant_s
         pw[L.PL_MAG_COUPLING] = p.magnet_coupling
-        if len(p.payload) > MAX_PAYLOAD:
+        if len(p.payload) > min(MAX_PAYLOAD, L.PL_PAYLOAD_ROOM):
             raise ValueError(f"at most {MAX_PAYLOAD} payload changes per channel")
         pw[L.PL_PAYLOAD_N] = len(p.payload)
         for j, (at_s, mass) in enumerate(p.payload):

@@ -294,6 +294,8 @@ class SimDriver(Driver):
                 continue
             p = L.sim_plant_at(n, self.bound.index(d.channel))
             j = int(sw[p + L.PL_DIST_N])
+            if j >= L.PL_DIST_ROOM:
+                raise ValueError(f"at most {L.PL_DIST_ROOM} disturbances on channel {d.channel!r}")
             at = p + L.PL_DIST + L.DIST_WORDS * j
             start = round(d.at_s / dt)
             end = start + round(d.duration_s / dt) if d.duration_s is not None else math.inf
@@ -539,4 +541,10 @@ class SimDriver(Driver):
                          voltage_range_v=adc.voltage_range_v, current_range_a=adc.current_range_a)
 
     def status(self) -> dict:
-        return {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
+        out = {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
+        if any(p.nonlinear for p in self.plants):
+            # the true plant as it is now, for a benchmark to compare with what was estimated
+            out["bench"] = {ch: {"stage_mass_kg": p._get(L.PL_MASS), "coil_temperature_rise_k": p.temperature_rise_k,
+                                 "magnet_temperature_rise_k": p.magnet_temperature_rise_k}
+                            for ch, p in zip(self.bound, self.plants) if p.nonlinear}
+        return out

@@ -373,3 +373,34 @@ def test_the_parasitic_mode_rings_at_its_frequency():
     eig = np.linalg.eigvals(AxisPlant(p, DT).nonlinear_matrix())
     modes = [abs(e) / (2 * math.pi) for e in eig if e.imag > 0 and -e.real / abs(e) < 0.2]
     assert any(abs(m - 350.0) < 7.0 for m in modes), modes
+
+
+def test_the_config_limits_fit_the_plant_block():
+    from vcmd.hal import plant_config
+    from vcmd.kernel import layout as L
+
+    assert plant_config.MAX_PAYLOAD == L.PL_PAYLOAD_ROOM
+    assert plant_config.MAX_DISTURBANCES == L.PL_DIST_ROOM
+    assert plant_config.MAX_COEFFICIENTS == L.PL_K_POLY - L.PL_A_POLY == 4
+
+
+def test_the_supply_clips_on_the_nonlinear_path_as_on_the_linear_one():
+    """The same amplifier on both paths: a 2 A step needs 18 V of a 5 V supply; clipped, the
+    current-loop integrator holds. Forced onto the RK4 path with nothing on, the plant follows
+    the exact clipped step (the clip decided at each tick's start on both). A 2 A step in one
+    tick is RK4's worst case: 2e-5 A in that tick (1e-5 of the step, a quarter of the
+    converter's noise), decaying in the ticks after it."""
+    p = dataclasses.replace(BIFLEX, supply_v=5.0)
+    exact = AxisPlant(p, DT)
+    rk4 = AxisPlant(dataclasses.replace(p, payload=((0.0, 0.0),)), DT)
+    worst = 0.0
+    for n in range(3000):
+        u = 2.0 if n < 2000 else 0.0
+        exact.step(u, 0.0)
+        rk4.step(u, 0.0)
+        assert abs(rk4.v) <= 5.0
+        worst = max(worst, abs(exact.s[2] - rk4.s[2]))
+        if n == 100:
+            assert worst < 3e-5 and abs(exact.s[2] - rk4.s[2]) < 1e-7
+    assert worst < 3e-5
+    assert exact.current_a == pytest.approx(rk4.current_a, abs=1e-6)

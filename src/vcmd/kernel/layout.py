@@ -226,12 +226,14 @@ PL_MAG_TEMP = _p()        # its temperature rise [K]
 PL_MAG_TAU = _p()
 PL_MAG_COUPLING = _p()
 PL_PAYLOAD_N = _p()
-PL_PAYLOAD = _p(2 * 4)    # (start tick, mass added) per payload change
+PL_PAYLOAD_ROOM = 4       # payload changes per channel (hal/plant_config.py MAX_PAYLOAD)
+PL_PAYLOAD = _p(2 * PL_PAYLOAD_ROOM)    # (start tick, mass added) per payload change
 # disturbance forces, evaluated by sim_step (kernel/plant.py) before the plant steps
 PL_DIST_N = _p()
 DIST_WORDS = 9            # kind, start tick, end tick, force, dt / rise, a, b, filter state 1, 2
 DIST_STEP, DIST_RAMP, DIST_NOISE = 1.0, 2.0, 3.0
-PL_DIST = _p(DIST_WORDS * 8)
+PL_DIST_ROOM = 8          # disturbances per channel (hal/plant_config.py MAX_DISTURBANCES)
+PL_DIST = _p(DIST_WORDS * PL_DIST_ROOM)
 PLANT_BLOCK = _p.n
 
 _s = _Counter()
