@@ -39,8 +39,9 @@ Faults cost the healthy per-tick path one integer comparison.
 
 A bench's imperfections (issue 14), for the true plant only, each off by default. The
 physics, and why the RK4 path is accurate enough, are in :mod:`vcmd.hal.plant` ("The
-nonlinear path"); a channel with any of the first five on runs that path from its first tick,
-every other channel the exact linear step, unchanged to the bit::
+nonlinear path"): a channel with alpha(x), k(x), the magnet's coefficient, an eddy branch, a
+parasitic mode or a payload runs that path from its first tick, every other channel the exact
+linear step, unchanged to the bit::
 
     devices:
       plant:
@@ -73,7 +74,8 @@ every other channel the exact linear step, unchanged to the bit::
   rest of the stage; the two masses ring against each other at ``frequency_hz``. The coil
   force and the back-EMF are the body's, the flexure, the disturbances and the encoder's
   position the stage's.
-* ``payload``: at most 4 per channel; the stage's mass must stay > 0.
+* ``payload``: at most 4 per channel, ``at_s`` rounded to ticks; the stage's mass must stay
+  > 0.
 * ``disturbances``: at most 8 per channel. The force over the step from tick n to n + 1 is
   the one at tick n (``at_s`` and ``duration_s`` rounded to ticks), held over it as every
   force here is; they need no RK4 path. A ``step`` holds ``force_n`` from ``at_s`` for
