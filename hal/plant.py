@@ -37,7 +37,8 @@ A real bench is not that linear plant. A channel with any of these on (``sim`` o
   fraction of the coil's rise);
 * eddy currents: a branch ``L2 || R2`` in series with R and L, its current ``i2`` through L2
   (``L2 i2' = R2 (i - i2)``, drop ``R2 (i - i2)``); the amplifier's output, the terminal voltage
-  the converter reads, includes its drop;
+  the converter reads, includes its drop (the coil heating stays ``i^2 R``: R2's losses heat
+  nothing);
 * a parasitic mode: the coil body (mass ``m2``, taken out of the stage's mass, so the total and
   the low-frequency plant stay the configured ones) on a stiff spring ``k2`` with damping ``c2``
   to the stage. The coil force acts on the body, and ``alpha`` and the back-EMF see the body's
