@@ -36,6 +36,59 @@ controller's protections can be seen to catch every one (docs/faults.md):
 =====================  ==========================================================
 
 Faults cost the healthy per-tick path one integer comparison.
+
+A bench's imperfections (issue 14), for the true plant only, each off by default. The
+physics, and why the RK4 path is accurate enough, are in :mod:`vcmd.hal.plant` ("The
+nonlinear path"): a channel with alpha(x), k(x), the magnet's coefficient, an eddy branch, a
+parasitic mode or a payload runs that path from its first tick, every other channel the exact
+linear step, unchanged to the bit::
+
+    devices:
+      plant:
+        driver: sim
+        heating:                       # the magnet: needs the coil heating on
+          thermal_resistance_k_per_w: 20.0
+          magnet_temperature_coefficient_per_k: -0.001    # NdFeB: alpha falls 0.1 %/K
+          magnet_time_constant_s: 600.0                   # its own node, behind the coil's
+          magnet_coupling: 0.5                            # steady rise: half the coil's
+        channels:
+          x:
+            nonlinear:                 # alpha(x), k(x): polynomials in x / reference_excursion_m
+              reference_excursion_m: 0.001
+              force_constant_coefficients: [0.0, -0.03]   # alpha 3 % down at +-1 mm
+              stiffness_coefficients: [0.0, 0.05]         # spring force k(x) x, 5 % stiffer there
+            eddy: {inductance_h: 0.002, resistance_ohm: 12.0}   # L2 || R2 in series with R, L
+            parasitic: {mass_kg: 0.3, frequency_hz: 400.0, damping_ratio: 0.02}
+        payload:                       # mass added to the stage (negative: removed)
+          - {channel: x, at_s: 5.0, mass_kg: 0.6}
+        disturbances:                  # external forces on the stage, evaluated in the kernel
+          - {kind: step, channel: x, at_s: 2.0, duration_s: 3.0, force_n: 0.2}
+          - {kind: ramp, channel: y, at_s: 1.0, duration_s: 4.0, rise_s: 0.5, force_n: 0.1}
+          - {kind: noise, channel: x, at_s: 0.0, force_rms_n: 0.005, bandwidth_hz: 50.0}
+
+* ``force_constant_coefficients`` ``[c1, ..., c4]``: ``alpha(x) = alpha0 (1 + c1 s + c2 s^2 +
+  ...)``, ``s = x / reference_excursion_m``, so each ``c`` is the relative change at that
+  excursion; ``stiffness_coefficients`` likewise for ``k(x)``, the spring force being
+  ``k(x) x``. Each polynomial must stay > 0 at ``+-reference_excursion_m``.
+* ``parasitic``: the coil body, ``mass_kg`` of the stage's mass, on a stiff spring to the
+  rest of the stage; the two masses ring against each other at ``frequency_hz``. The coil
+  force and the back-EMF are the body's, the flexure, the disturbances and the encoder's
+  position the stage's.
+* ``payload``: at most 4 per channel, ``at_s`` rounded to ticks; the stage's mass must stay
+  > 0.
+* ``disturbances``: at most 8 per channel. The force over the step from tick n to n + 1 is
+  the one at tick n (``at_s`` and ``duration_s`` rounded to ticks), held over it as every
+  force here is; they need no RK4 path. A ``step`` holds ``force_n`` from ``at_s`` for
+  ``duration_s``; a ``ramp`` rises from 0 to ``force_n`` over ``rise_s`` from ``at_s`` and,
+  at ``at_s + duration_s``, falls back over ``rise_s`` (a trapezoid); ``noise`` is white noise
+  through two first-order low-passes at ``bandwidth_hz``, scaled to ``force_rms_n``, one draw
+  of the seeded stream per tick while it lasts (so the converters' noise after its start
+  differs from a run without it). ``duration_s`` defaults to the end of the run.
+  The fault kind ``disturbance`` and ``vibration`` are unchanged.
+
+The RK4 path costs about four times the linear one per channel-tick
+(``benchmarks/bench_sim_plant.py``; benchmarks/README.md, issue 14); disturbances cost a few
+comparisons per tick. Both stay inside the kernel's blocks of virtual-time ticks.
 """
 
 from __future__ import annotations
@@ -58,8 +111,9 @@ from vcmd.kernel.plant import NO_NOISE, NOISE_AHEAD, READ, sim_read, sim_read_in
 from .base import Driver, SenseSpec
 from .plant import AxisPlant
 # the true plant's description, shared with the emulated CAN drives (hal/plant_config.py)
-from .plant_config import (PRESETS, AmplifierOptions, CoilOverride, HeatingOptions, PlantParams,  # noqa: F401
-                           SimChannelOptions, StageOverride, _apply, plant_params)
+from .plant_config import (MAX_DISTURBANCES, MAX_PAYLOAD, PRESETS, AmplifierOptions, CoilOverride,  # noqa: F401
+                           DisturbanceOptions, HeatingOptions, PayloadOptions, PlantParams, SimChannelOptions,
+                           StageOverride, _apply, check_masses, plant_params)
 
 
 @dataclass(frozen=True)
@@ -138,16 +192,26 @@ class SimDriver(Driver):
         channels: Mapping[str, SimChannelOptions] = field(default_factory=dict)
         #: injected faults (tests, docs/faults.md); never on a bench, the sim only
         faults: tuple[FaultOptions, ...] = ()
+        #: external forces (steps, ramps, band-limited noise), evaluated in the kernel
+        disturbances: tuple[DisturbanceOptions, ...] = ()
+        #: payload mass changes
+        payload: tuple[PayloadOptions, ...] = ()
 
         def validate(self) -> None:
             preset = PRESETS.get(self.stage, {}) if self.stage else {}
             if not preset and not self.channels:
                 raise ConfigError("give a 'stage' preset (biflex-xy, dpf) or 'channels' with the true plant")
             names = list(preset) + [n for n in self.channels if n not in preset]
-            for n, f in enumerate(self.faults):
-                if f.channel not in names:
-                    raise ConfigError(f"no channel {f.channel!r}; channels: {', '.join(names)}",
-                                      path=f"faults.{n}.channel")
+            for key in ("faults", "disturbances", "payload"):
+                for n, f in enumerate(getattr(self, key)):
+                    if f.channel not in names:
+                        raise ConfigError(f"no channel {f.channel!r}; channels: {', '.join(names)}",
+                                          path=f"{key}.{n}.channel")
+            for key, most in (("disturbances", MAX_DISTURBANCES), ("payload", MAX_PAYLOAD)):
+                for name in names:
+                    count = sum(1 for f in getattr(self, key) if f.channel == name)
+                    if count > most:
+                        raise ConfigError(f"at most {most} on channel {name!r}, got {count}", path=key)
             for name, ch in self.channels.items():
                 coil, stage = preset.get(name, (None, None))
                 for part, base, over in (("coil", coil, ch.coil), ("stage", stage, ch.stage)):
@@ -155,6 +219,15 @@ class SimDriver(Driver):
                         _apply(base, over)
                     except ConfigError as err:
                         raise ConfigError(err.message, path=f"channels.{name}.{part}") from None
+            for name in names:
+                try:
+                    check_masses(type(self)._plant_params(self, name))
+                except ConfigError as err:
+                    where = "payload" if any(p.channel == name for p in self.payload) else f"channels.{name}.parasitic"
+                    raise ConfigError(err.message, path=where) from None
+
+        def _plant_params(self, channel: str) -> PlantParams:
+            return plant_params(self.stage, self.amplifier, self.heating, self.channels, channel, self.payload)
 
     @classmethod
     def channels(cls, options: "SimDriver.Options") -> Sequence[str]:
@@ -165,7 +238,7 @@ class SimDriver(Driver):
     @classmethod
     def plant_params(cls, options: "SimDriver.Options", channel: str) -> PlantParams:
         """The true plant of ``channel`` (also used by the board and drive emulators)."""
-        return plant_params(options.stage, options.amplifier, options.heating, options.channels, channel)
+        return options._plant_params(channel)
 
     def __init__(self, options: "SimDriver.Options", channels: Sequence[str], *, dt: float):
         super().__init__(options, channels, dt=dt)
@@ -201,6 +274,7 @@ class SimDriver(Driver):
         if options.xy_coupling_n_per_m and "x" in self.bound and "y" in self.bound:
             sw[L.SIM_PAIR_X], sw[L.SIM_PAIR_Y] = self.bound.index("x"), self.bound.index("y")
             sw[L.SIM_COUPLING] = options.xy_coupling_n_per_m
+        self._set_disturbances(options.disturbances)
         self._heats = any(p.p.thermal_resistance_k_per_w > 0.0 for p in self.plants)
         self._enabled = False
         self._read_for, self._read = None, sim_read_into
@@ -211,6 +285,37 @@ class SimDriver(Driver):
         for f in options.faults:
             if f.channel in self.bound:
                 self.inject(f)
+
+    def _set_disturbances(self, disturbances: Sequence[DisturbanceOptions]) -> None:
+        """Each bound channel's disturbances into its plant block (``PL_DIST``), in ticks: the
+        kernel evaluates them (:func:`vcmd.kernel.plant.disturbance_force`)."""
+        sw, dt, n = self.workspace, self.dt, len(self.bound)
+        kinds = {"step": L.DIST_STEP, "ramp": L.DIST_RAMP, "noise": L.DIST_NOISE}
+        for d in disturbances:
+            if d.channel not in self.bound:
+                continue
+            p = L.sim_plant_at(n, self.bound.index(d.channel))
+            j = int(sw[p + L.PL_DIST_N])
+            if j >= L.PL_DIST_ROOM:
+                raise ValueError(f"at most {L.PL_DIST_ROOM} disturbances on channel {d.channel!r}")
+            at = p + L.PL_DIST + L.DIST_WORDS * j
+            start = round(d.at_s / dt)
+            end = start + round(d.duration_s / dt) if d.duration_s is not None else math.inf
+            a = math.exp(-2.0 * math.pi * d.bandwidth_hz * dt)
+            # white noise through 1 / (1 - a z^-1) twice, (1 - a) sqrt(1 - a^2) in front, has
+            # variance (1 + a^2) / (1 + a)^2: b sets the rms
+            b = d.force_rms_n * math.sqrt(1.0 - a * a) * (1.0 + a) / math.sqrt(1.0 + a * a)
+            sw[at:at + L.DIST_WORDS] = (kinds[d.kind], start, end, d.force_n, dt / d.rise_s, a, b, 0.0, 0.0)
+            sw[p + L.PL_DIST_N] = j + 1
+            sw[L.SIM_DISTURBED] = 1.0
+
+    @property
+    def applied_force(self) -> list[float]:
+        """The external force [N] each channel's last step was given: faults', vibration,
+        disturbances and the XY coupling together."""
+        n = len(self.bound)
+        return self.workspace[L.SIM_HEADER + L.SIM_SCRATCH:L.SIM_HEADER + L.SIM_CHANNEL_WORDS * n:
+                              L.SIM_CHANNEL_WORDS].tolist()
 
     @property
     def commands(self) -> list[float]:
@@ -438,4 +543,10 @@ class SimDriver(Driver):
                          voltage_range_v=adc.voltage_range_v, current_range_a=adc.current_range_a)
 
     def status(self) -> dict:
-        return {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
+        out = {"resistance_ohm": {ch: p.resistance for ch, p in zip(self.bound, self.plants)}}
+        if any(p.nonlinear for p in self.plants):
+            # the true plant as it is now, for a benchmark to compare with what was estimated
+            out["bench"] = {ch: {"stage_mass_kg": p._get(L.PL_MASS), "coil_temperature_rise_k": p.temperature_rise_k,
+                                 "magnet_temperature_rise_k": p.magnet_temperature_rise_k}
+                            for ch, p in zip(self.bound, self.plants) if p.nonlinear}
+        return out
