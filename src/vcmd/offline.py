@@ -1,11 +1,25 @@
-"""The estimator run on a recording, exactly as the live loop runs it.
+"""The estimator run on a recording: smoothed by default, or as the live loop runs it.
 
 The live loop averages the converters' offsets while an axis is disabled and
 restarts the estimator from them at enable. When a recording carries the
 ``enabled`` column (every ``vcmd`` recording does), the offline run does the
-same at the same row, so ``vcmd estimate`` on a ``vcmd run`` recording gives
-back the recorded ``xhat`` to the last bit. A foreign recording without that
-column is estimated from its first row with no offset correction.
+same at the same row. A foreign recording without that column, or one that
+starts with the axis enabled (cut from a longer run, so the stage may be
+moving), is estimated from its first row with no offset correction.
+
+Two answers (docs/estimator.md, "Offline"):
+
+* **causal** (``vcmd estimate --causal``): what a live loop would have seen, sample
+  by sample. On a ``vcmd run`` recording that starts disabled it is the live loop's
+  own start (at rest, steady-state gain), so it gives back the recorded ``xhat`` to
+  the last bit; on a recording that does not show how the loop started it starts
+  from an unknown state with a time-varying gain (:mod:`vcmd.estimators.smoother`).
+* **smoothed** (the default): the forward pass above (from an unknown state at the
+  first row, whatever the recording), then a Rauch-Tung-Striebel pass backwards over
+  each stretch the live loop ran without a restart, so every sample is estimated from
+  the whole recording, and the start converges as well as the rest.
+
+``backemf`` is an integrator with no model to smooth or to start from: it runs causal.
 """
 
 from __future__ import annotations
@@ -19,7 +33,8 @@ from vcmd.hal.base import SenseSpec
 from .config import Config
 from .controller import REST_SPREAD_FACTOR, rest_window_ticks
 from .errors import RecordingError
-from .estimators import batch, make_estimator
+from .estimators import KalmanEstimator, batch, make_estimator
+from .estimators import smoother as smoothing
 from .recording import Recording, require_finite
 
 
@@ -31,9 +46,25 @@ def sense_spec_for(config: Config, axis: str) -> SenseSpec:
     return driver.sense_spec(cfg.sense.channel)
 
 
-def estimate(config: Config, rec: Recording, axis: str, *,
+#: how a stretch of the recording starts the estimator (see :func:`estimate`)
+STARTS = ("auto", "rest", "unknown")
+
+
+def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, start: str = "auto",
              progress: Callable[[float, float], None] | None = None) -> tuple[np.ndarray, np.ndarray, object]:
-    """Return ``(t, xhat, estimator)`` for ``axis`` of ``rec``."""
+    """Return ``(t, xhat, estimator)`` for ``axis`` of ``rec``.
+
+    ``smooth``: the smoothed estimate (False: the causal one). ``start``: how the first row
+    starts the ``kalman`` observer: ``"rest"`` as the live loop does (the stage at rest, x
+    from the static deflection, the steady-state gain), ``"unknown"`` from
+    :func:`~vcmd.estimators.smoother.unknown_start_covariance` with the time-varying gain,
+    ``"auto"`` rest only for a causal run of a recording that starts disabled (the live
+    loop's own start), unknown otherwise. The restart at enable is always the live loop's
+    (offsets measured, the stage at rest at zero). The estimator returned is left where the
+    causal pass ended.
+    """
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, not {start!r}")
     if axis not in config.axes:
         raise RecordingError(f"the config has no axis {axis!r}; axes: {', '.join(config.axes)}")
     col_axis = rec.select_axis(axis)
@@ -44,12 +75,14 @@ def estimate(config: Config, rec: Recording, axis: str, *,
     require_finite(rec, "i", i)
     enabled = rec.find("enabled", col_axis, required=False)
     spec = sense_spec_for(config, axis)
-    est = make_estimator(config.axes[axis], dt, spec.voltage_noise_v, spec.current_noise_a)
+    axis_cfg = config.axes[axis]
+    est = make_estimator(axis_cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
+    kalman = isinstance(est, KalmanEstimator)
     zero_at = -1
     offsets = (0.0, 0.0)
-    if enabled is not None and config.axes[axis].estimator.zero_offsets:
+    if enabled is not None and axis_cfg.estimator.zero_offsets:
         on = np.nonzero(enabled > 0.5)[0]
-        window = rest_window_ticks(config.axes[axis], config.loop.settle_s, dt)
+        window = rest_window_ticks(axis_cfg, config.loop.settle_s, dt)
         if len(on) and on[0] >= window:
             # the live loop's last complete window of disabled readings before enable
             end = (int(on[0]) // window) * window
@@ -57,26 +90,60 @@ def estimate(config: Config, rec: Recording, axis: str, *,
             if float(np.std(wv)) <= REST_SPREAD_FACTOR * max(spec.voltage_noise_v, 1e-4):
                 zero_at = int(on[0])
                 offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
-    out = np.empty(len(t))
-    est.reset(float(v[0]), float(i[0]))
-    out[0] = est.position
-    segments = [(1, zero_at if zero_at > 0 else len(t))]
+    smooth = smooth and kalman
+    starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
+    unknown_first = kalman and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
+    n = len(t)
+    out = np.empty(n)
+    # stretches the live loop runs without a restart: (the row it resets from, the end, from an
+    # unknown state); the restart at enable resets from the row before it, as the loop does
+    segments = [(0, zero_at if zero_at > 0 else n, unknown_first)]
     if zero_at > 0:
-        segments.append((zero_at, len(t)))
-    done = 1
+        segments.append((zero_at - 1, n, False))
+    total = n * (2 if smooth else 1)
+    done = [1]
+
+    def advance(k: int) -> None:
+        done[0] += k
+        if progress is not None:
+            progress(min(done[0], total), total)
+
     # overflow is looked for once, in the result, below: numpy's warnings would only add lines
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for start, stop in segments:
-            if start == zero_at:
+        for reset, stop, unknown in segments:
+            if reset > 0:
                 # the live loop zeroes offsets and restarts the estimator at the enable tick
                 est.set_offsets(*offsets)
-                est.reset(float(v[start - 1]), float(i[start - 1]), x0=0.0)
-            for a in range(start, stop, batch.CHUNK):
+                est.reset(float(v[reset]), float(i[reset]), x0=0.0)
+            else:
+                est.reset(float(v[0]), float(i[0]))
+                out[0] = est.position
+            if stop - reset < 2:
+                continue
+            s0 = np.array(est.s, dtype=float) if kalman else None
+            blocks = [] if smooth else None
+            first = reset + 1
+            st = None
+            if kalman and (unknown or smooth):
+                P0 = (smoothing.unknown_start_covariance(est, axis_cfg, offsets_measured=reset > 0) if unknown
+                      else np.array(est.d.P_post, dtype=float))
+                st = smoothing.startup(est, P0, stop - reset - 1)
+                if unknown and st.M:
+                    x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks)
+                    out[first:first + st.M] = x
+                    first += st.M
+                    advance(st.M)
+            for a in range(first, stop, batch.CHUNK):
                 b = min(stop, a + batch.CHUNK)
-                out[a:b] = batch.run(est, v[a:b], i[a:b])
-                done += b - a
-                if progress is not None:
-                    progress(done, len(t))
+                out[a:b] = batch.run(est, v[a:b], i[a:b], blocks=blocks, offset=a - reset)
+                advance(b - a)
+            if smooth:
+                xs = smoothing.smooth(est, v[reset:stop], i[reset:stop], s0, st, blocks, progress=advance)
+                out[reset + 1:stop] = xs[1:]
+                if reset == 0:
+                    out[0] = xs[0]
+    if progress is not None:
+        progress(total, total)
     require_finite_estimate(rec, axis, out, v, i)
     return t, out, est
 

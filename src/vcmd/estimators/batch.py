@@ -30,15 +30,20 @@ from .kalman import KalmanEstimator
 CHUNK = 1 << 20
 
 
-def run(est, v: np.ndarray, i: np.ndarray) -> np.ndarray:
-    """Positions for samples ``v, i`` (offsets not yet removed), continuing from ``est``'s state."""
+def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: int = 0) -> np.ndarray:
+    """Positions for samples ``v, i`` (offsets not yet removed), continuing from ``est``'s state.
+
+    ``blocks``, if given, gets one ``(sample, dR, P_dR, M)`` per update of the resistance filter
+    (the sample's index plus ``offset``, the estimate and variance after it, the prior variance
+    ``M`` it started from): what the smoother (:mod:`.smoother`) runs backwards over.
+    """
     if not est.started:
         raise ValueError("reset() the estimator with the sample before the first one")
     out = np.empty(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
         if isinstance(est, KalmanEstimator):
-            out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
+            out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, blocks, offset + start)
         elif isinstance(est, BackEmfEstimator):
             out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
         else:
@@ -61,7 +66,7 @@ def _modal(est: KalmanEstimator):
     cache = getattr(est, "_batch_modal", None)
     if cache is None:
         d = est.d
-        A = (np.eye(4) - d.K @ d.H) @ d.F
+        A = (np.eye(len(d.F)) - d.K @ d.H) @ d.F
         lam, W = np.linalg.eig(A)
         cache = est._batch_modal = (A, lam, W, np.linalg.inv(W))
     return cache
@@ -79,16 +84,26 @@ def _lti(lam: np.ndarray, W: np.ndarray, Winv: np.ndarray, s0: np.ndarray, d: np
     return out
 
 
-def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndarray:
-    d = est.d
-    A, lam, W, Winv = _modal(est)
+def measurements(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, v_prev: float | None = None,
+                 i_prev: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(c, z, w)`` of samples ``v, i`` (offsets removed): dR's coefficient, the measurement
+    and the control vector ``[u(n-1), u(n)]`` of each. The sample before them is ``v_prev,
+    i_prev``, by default the one ``est`` last took."""
     dt, alpha, L, r0 = est.dt, est.alpha, est.inductance, est.r0
-    vp = np.concatenate(([est.v_prev], v[:-1]))
-    ip = np.concatenate(([est.i_prev], i[:-1]))
+    vp = np.concatenate(([est.v_prev if v_prev is None else v_prev], v[:-1]))
+    ip = np.concatenate(([est.i_prev if i_prev is None else i_prev], i[:-1]))
     c = 0.5 * dt * (i + ip) / alpha
     z = (0.5 * dt * (v + vp) - L * (i - ip)) / alpha - r0 * c
-    w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
-    IKH = np.eye(4) - d.K @ d.H
+    w = np.column_stack((alpha * ip, alpha * i))
+    return c, z, w
+
+
+def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, blocks: list | None = None,
+                  offset: int = 0) -> np.ndarray:
+    d = est.d
+    A, lam, W, Winv = _modal(est)
+    c, z, w = measurements(est, v, i)
+    IKH = np.eye(len(d.F)) - d.K @ d.H
     drive = np.einsum("nu,ku->nk", w, IKH @ d.B) + z[:, None] * d.K[:, 0]
     s_prev0 = np.array(est.s)
     s = _lti(lam, W, Winv, s_prev0, drive)
@@ -102,7 +117,7 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
         V = _lti(lam, W, Winv, V_prev0, -c[:, None] * d.K[:, 0])
         V_before = np.vstack((V_prev0, V[:-1]))
         S = np.einsum("nk,k->n", V_before, HF) + c
-        dr_path = _resistance_filter(est, S, r)
+        dr_path = _resistance_filter(est, S, r, blocks, offset)
         x += V[:, 0] * dr_path
         est.V = V[-1].tolist()
     est.s = s[-1].tolist()
@@ -113,8 +128,10 @@ def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray) -> np.ndar
     return x
 
 
-def _resistance_filter(est: KalmanEstimator, S: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """dR at every sample: the estimator's block updates, with the block sums vectorised."""
+def _resistance_filter(est: KalmanEstimator, S: np.ndarray, r: np.ndarray, blocks: list | None = None,
+                       offset: int = 0) -> np.ndarray:
+    """dR at every sample: the estimator's block updates, with the block sums vectorised.
+    ``blocks``: see :func:`run`."""
     block = est._block
     n = len(S)
     ss, sr = S * S, S * r
@@ -130,8 +147,11 @@ def _resistance_filter(est: KalmanEstimator, S: np.ndarray, r: np.ndarray) -> np
         est._acc_sr += cs_sr[e + 1] - cs_sr[start]
         est._acc_n += e + 1 - start
         out[start:e] = est.dr                          # held over the block ...
+        prior = est.p_dr + est.d.q_resistance * est._acc_n
         est._update_resistance()
         out[e] = est.dr                                # ... updated at its last tick
+        if blocks is not None:
+            blocks.append((offset + e, est.dr, est.p_dr, prior))
         start = e + 1
     if start < n:
         out[start:] = est.dr
