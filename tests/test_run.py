@@ -156,13 +156,14 @@ def test_run_job_checks_the_scan_before_opening_a_device(monkeypatch):
 
 
 def test_estimate_reproduces_the_live_estimate(tmp_path):
-    """`vcmd estimate` on a `vcmd run` recording gives back the loop's own xhat, bit for bit."""
+    """`vcmd estimate --causal` on a `vcmd run` recording gives back the loop's own xhat, bit for bit
+    (without --causal the estimate is smoothed: tests/test_smoother.py)."""
     rec_path = tmp_path / "rec.csv"
     proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz",
                    "--duration", "0.5", "--record", str(rec_path))
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "x.csv"
-    proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec_path), "--axis", "y", "-o", str(out))
+    proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec_path), "--axis", "y", "--causal", "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     live = recording.read(rec_path)
     offline = recording.read(out)

@@ -14,6 +14,7 @@ import importlib
 import json
 import math
 import sys
+import textwrap
 
 from .. import __version__
 from ..errors import VcmdError
@@ -42,6 +43,26 @@ trajectory specs (units on every value; lengths must name theirs, other bare num
   lissajous:amplitude=1mm,fx=5Hz,fy=4Hz    zigzag:amplitude=1mm,fx=0.15Hz,fy=0.75Hz
   raster:width=2mm,height=2mm,lines=10,frequency=0.5Hz
   every scan also takes ramp=S (smooth blend-in time) and duration=S
+"""
+
+
+ESTIMATE_DESCRIPTION = "\n\n".join(textwrap.fill(p, 88, break_on_hyphens=False) for p in (
+    "Run an axis's estimator on a CSV recording with columns t [s], v [V] and i [A] (axis-prefixed "
+    "columns such as x.v_V are found by --axis). Writes t_s,x_m with one row per input row.",
+    "By default the estimate is smoothed: the observer runs forward from an unknown state (the "
+    "position anywhere in the stroke, any velocity the stage can reach) with a time-varying gain, "
+    "then backwards over the whole recording (a Rauch-Tung-Striebel smoother), so every row uses the "
+    "rows after it too. That is the better answer offline, and a recording that starts with the "
+    "stage moving is right within a fraction of a second.",
+    "--causal gives what a live loop would have seen instead: each row from the rows before it "
+    "only. On a vcmd run recording that is the loop's own xhat."))
+
+ESTIMATE_EPILOG = """\
+examples:
+  vcmd estimate config/sim-xy.yaml out.csv --axis x -o x.csv
+  vcmd estimate config/sim-xy.yaml out.csv --axis x --causal -o live.csv
+
+docs/estimator.md ("Offline") says what each assumes.
 """
 
 
@@ -84,13 +105,16 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("--json", action="store_true", help="print the resolved config as JSON")
 
     est = sub.add_parser("estimate", help="run the estimator on a recording (t, v, i columns)",
-                         description="Run an axis's estimator on a CSV recording with columns t [s], "
-                                     "v [V] and i [A] (axis-prefixed columns such as x.v_V are found by "
-                                     "--axis). Writes t_s,x_m with one row per input row.")
+                         description=ESTIMATE_DESCRIPTION, epilog=ESTIMATE_EPILOG,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     est.add_argument("config")
     est.add_argument("recording")
     est.add_argument("--axis", help="which axis (needed when the recording has several)")
     est.add_argument("-o", "--output", required=True, metavar="OUT.csv")
+    est.add_argument("--causal", action="store_true",
+                     help="no smoothing: each row estimated from the rows before it, as the live loop "
+                          "does (a vcmd run recording gives back its xhat); a recording that does not "
+                          "start disabled starts from an unknown state")
     run.set_defaults(func=cmd_run)
     check.set_defaults(func=cmd_check)
     est.set_defaults(func=cmd_estimate)
@@ -222,7 +246,7 @@ def cmd_estimate(args) -> int:
     check_writable(args.output, "the estimate")
     bar = Progress("vcmd estimate", unit="samples")
     try:
-        t, x, _ = estimate(cfg, rec, axis, progress=bar)
+        t, x, _ = estimate(cfg, rec, axis, smooth=not args.causal, progress=bar)
     finally:
         bar.close()
     try:

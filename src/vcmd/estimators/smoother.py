@@ -13,8 +13,8 @@ stroke, the velocity anything the stage can reach, the voltage-equivalent offset
 anything a converter leaves when the offsets were not measured, dR within the
 commissioning tolerance (``p_resistance0``), every other state at its steady-state
 covariance. The Kalman gain is then time-varying, from the Riccati recursion on that
-covariance, until every variance is within :data:`CONVERGED` of the steady state
-(:func:`startup`); from there the steady-state gain runs, on the existing vectorised
+covariance, until every variance and gain is within :data:`CONVERGED` of the steady
+state (:func:`startup`); from there the steady-state gain runs, on the existing vectorised
 path (:mod:`.batch`). The gains depend only on the design and the start, not on the
 data, so they are computed once. dR keeps Friedland's two-stage form with time-varying
 gains: the sensitivity ``V`` follows the time-varying gain, and the dR filter weights
@@ -67,9 +67,9 @@ from ..kernel import smoother as loops
 from . import batch
 from .kalman import KalmanEstimator
 
-#: the start-up's time-varying gain ends when every variance is within this fraction of the
-#: steady state's: the gains then differ by about as much, and the steady-state filter is
-#: stable, so what is left of the start decays at its own rate from there
+#: the start-up's time-varying gain ends when every variance and every gain is within this
+#: fraction of the steady state's: the steady-state filter is stable, so what is left of the
+#: start decays at its own rate from there, and the switch costs a 1 % suboptimal gain once
 CONVERGED = 1e-2
 #: at most this long a time-varying stretch [s] (the gains are kept in memory: about 130 bytes
 #: a sample for four states); reached only with offsets far outside UNKNOWN_OFFSET_V's
@@ -134,8 +134,12 @@ def startup(est: KalmanEstimator, P0: np.ndarray, samples: int) -> Startup:
     K = np.zeros((max_n + 1, n))
     S = np.ones(max_n + 1)
     P = np.zeros((max_n + 1, n, n))
+    k_ss = np.ascontiguousarray(d.K[:, 0], float)
+    # a zero steady-state gain: "converged" within a part in 10^12 of that state's own scale
+    k_floor = 1e-12 * np.sqrt(np.diag(d.P_post) / d.innovation_var)
     M = int(loops.riccati_gains(F, h, Q, float(d.R[0, 0]), np.ascontiguousarray(P0, float),
-                                np.ascontiguousarray(np.diag(d.P_post), float), CONVERGED, max_n, K, S, P))
+                                np.ascontiguousarray(np.diag(d.P_post), float), k_ss, k_floor, CONVERGED,
+                                max_n, K, S, P))
     out = cache[key] = Startup(M, K[:M + 1].copy(), S[:M + 1].copy(), P[:M + 1].copy())
     return out
 

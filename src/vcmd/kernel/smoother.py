@@ -21,14 +21,16 @@ from . import kernel
 
 
 @kernel
-def riccati_gains(F, h, Q, R, P0, p_steady, tol, max_n, K_out, S_out, P_out):
-    """The Kalman gains from ``P0`` until the covariance has converged to the steady state.
+def riccati_gains(F, h, Q, R, P0, p_steady, k_steady, k_floor, tol, max_n, K_out, S_out, P_out):
+    """The Kalman gains from ``P0`` until the filter has converged to the steady state.
 
     ``K_out[n]`` is the gain of sample ``n`` (n >= 1), ``S_out[n]`` its innovation variance
     ``h P-(n) h' + R``, ``P_out[n]`` the a-posteriori covariance (``P_out[0] = P0``).
-    Converged: every variance within ``tol`` (relative) of ``p_steady``, the steady-state
-    a-posteriori diagonal. Returns ``M``, the last sample whose gain is time-varying (0 when
-    ``P0`` is already converged). The covariance update is Joseph's form, as filterpy's.
+    Converged at sample ``M``: every a-posteriori variance within ``tol`` (relative) of
+    ``p_steady``, the steady state's, and every gain within ``tol`` of ``k_steady``'s (relative,
+    or ``k_floor`` for a gain that is zero). Returns ``M``, the last sample whose gain is
+    time-varying (0 when ``P0``'s variances already are the steady state's). The covariance
+    update is Joseph's form, as filterpy's.
     """
     n = F.shape[0]
     P = P0.copy()
@@ -38,8 +40,9 @@ def riccati_gains(F, h, Q, R, P0, p_steady, tol, max_n, K_out, S_out, P_out):
     IKH = np.empty((n, n))
     tmp = np.empty((n, n))
     M = 0
+    gains_done = True                          # at M = 0 there is no gain yet to compare
     while True:
-        done = True
+        done = gains_done
         for a in range(n):
             for b in range(n):
                 P_out[M, a, b] = P[a, b]
@@ -68,9 +71,12 @@ def riccati_gains(F, h, Q, R, P0, p_steady, tol, max_n, K_out, S_out, P_out):
             k[a] = acc
             S += h[a] * acc
         S_out[M] = S
+        gains_done = True
         for a in range(n):
             k[a] /= S
             K_out[M, a] = k[a]
+            if abs(k[a] - k_steady[a]) > tol * abs(k_steady[a]) + k_floor[a]:
+                gains_done = False
         for a in range(n):
             for b in range(n):
                 IKH[a, b] = (1.0 if a == b else 0.0) - k[a] * h[b]
