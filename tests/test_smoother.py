@@ -192,19 +192,20 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
 
 def test_estimate_smooths_by_default_and_causal_is_the_live_loop(tmp_path):
     """On a vcmd run recording: --causal gives back the live xhat; the default is the smoothed
-    estimate, closer to the truth."""
+    estimate, closer to the truth on the biflex stage (on the Table 1 stage at 5-10 Hz it is not:
+    docs/estimator.md, "Offline")."""
     full = tmp_path / "rec.csv"
-    proc = run_cli("run", str(CONFIG / "sim-dpf.yaml"), "--scan", "sine:axis=x,amplitude=1mm,frequency=5Hz",
-                   "--duration", "0.6", "--record", str(full))
+    proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", "circle:diameter=1mm,frequency=1Hz",
+                   "--duration", "2", "--record", str(full))
     assert proc.returncode == 0, proc.stderr
     live = recording.read(full)
     outs = {}
     for flag in ((), ("--causal",)):
         out = tmp_path / f"x{len(flag)}.csv"
-        proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(full), "-o", str(out), *flag)
+        proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(full), "--axis", "x", "-o", str(out), *flag)
         assert proc.returncode == 0, proc.stderr
         outs[flag] = recording.read(out).data[:, 1]
     np.testing.assert_allclose(outs[("--causal",)], live.find("xhat", "x"), rtol=0, atol=1e-11)
     truth = live.find("x", "x")
     err = {k: float(np.sqrt(np.mean((v - truth) ** 2))) for k, v in outs.items()}
-    assert err[()] < err[("--causal",)], err
+    assert err[()] < 0.9 * err[("--causal",)], err

@@ -46,8 +46,8 @@ inherits.
 The backward pass is the RTS smoother in Bierman's modified Bryson-Frazier form
 (:func:`vcmd.kernel.smoother.smoothed_states`): the same estimates, from the forward
 pass's innovations and gains, without inverting the a-priori covariance, which the
-textbook RTS gain ``P F' (P-)^-1`` needs and which a start many decades above the steady
-state makes numerically singular. Its steady-state part is linear time-invariant. It and
+textbook RTS gain ``P F' (P-)^-1`` needs and which a start 10^9 above the steady state
+makes numerically singular. Its steady-state part is linear time-invariant. It and
 the time-varying stretch run as compiled loops (:mod:`vcmd.kernel.smoother`), chunk by chunk: the forward pass keeps one
 state per chunk, and the backward pass recomputes each chunk's forward states from it,
 so memory stays a few chunks whatever the length (an hour at 10 kHz is 36 M samples;
