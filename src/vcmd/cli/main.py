@@ -244,6 +244,13 @@ def cmd_estimate(args) -> int:
         if axis is None:
             raise VcmdError(f"the config has axes {', '.join(cfg.axes)}: choose one with --axis")
     check_writable(args.output, "the estimate")
+    if not args.causal:
+        from ..estimators.smoother import warm_up
+
+        def announce(message: str) -> None:
+            if sys.stderr.isatty():
+                print(message, file=sys.stderr, flush=True)
+        warm_up(announce)
     bar = Progress("vcmd estimate", unit="samples")
     try:
         t, x, _ = estimate(cfg, rec, axis, smooth=not args.causal, progress=bar)

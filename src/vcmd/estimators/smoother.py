@@ -268,3 +268,33 @@ def _smoothed_resistance(blocks: list) -> Callable[[np.ndarray], np.ndarray]:
         return out[np.minimum(np.searchsorted(ends, idx, side="left"), last)]
 
     return at
+
+
+#: printed on a terminal while a first run compiles the loops
+COMPILING_MESSAGE = "compiling the offline smoother, first run only"
+
+
+def warm_up(announce: Callable[[str], None] | None = None) -> bool:
+    """Compile (first run) or load the smoother's loops before the work starts, so a progress
+    bar does not sit at zero for the seconds a first compile takes; ``announce`` is told
+    :data:`COMPILING_MESSAGE` first when something must be compiled. Returns whether it did."""
+    from ..kernel.compile import _is_cached, jit_enabled
+
+    n = 2
+    F, P, K = np.eye(n), np.eye(n), np.zeros((2, n))
+    h, w, one = np.ones(n), np.zeros(1), np.ones(1)
+    calls = [
+        (loops.riccati_gains, (F, h, P, 1.0, P, np.ones(n), np.ones(n), np.zeros(n), 0.0, 1, K.copy(),
+                               np.ones(2), np.zeros((2, n, n)))),
+        (loops.filter_states, (F, np.zeros((n, 2)), h, K, 0, h, h, w, w, w, np.zeros((1, n)), w.copy())),
+        (loops.sensitivity_states, (F, h, K, w, h, w.copy(), np.zeros((1, n)))),
+        (loops.smoothed_states, (F, h, K, one, np.zeros((1, n, n)), 0, h, 1.0, P, np.zeros((1, n)), w, h.copy(),
+                                 np.zeros((1, n)))),
+        (loops.smooth_random_walk, (one, one, one, one.copy())),
+    ]
+    compiling = jit_enabled() and not all(_is_cached(fn) for fn, _ in calls)
+    if compiling and announce is not None:
+        announce(COMPILING_MESSAGE)
+    for fn, args in calls:
+        fn(*args)
+    return compiling

@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from ..row import row_width
-from . import block, estimator, layout, pid, plant, tick, trajectory
+from . import block, estimator, layout, pid, plant, smoother, tick, trajectory
 
 #: printed on a terminal while a first run compiles
 COMPILING_MESSAGE = "compiling the control kernel, first run only"
@@ -82,11 +82,13 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
 
 
 def _dispatchers() -> list:
-    """Every compiled function of the kernel, entry points and the functions they call."""
+    """Every compiled function of the kernel, entry points and the functions they call (and the
+    offline smoother's loops, which ``vcmd estimate`` compiles at its first use, not here: a cache
+    made from other sources is flushed for them too)."""
     from numba.core.registry import CPUDispatcher
 
     out = []
-    for mod in (block, estimator, pid, plant, tick, trajectory):
+    for mod in (block, estimator, pid, plant, smoother, tick, trajectory):
         out += [v for v in vars(mod).values() if isinstance(v, CPUDispatcher) and v.__module__ == mod.__name__]
     return out
 
