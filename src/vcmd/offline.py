@@ -19,7 +19,8 @@ Two answers (docs/estimator.md, "Offline"):
   each stretch the live loop ran without a restart, so every sample is estimated from
   the whole recording, and the start converges as well as the rest.
 
-``backemf`` is an integrator with no model to smooth or to start from: it runs causal.
+``backemf`` is an integrator with no model to smooth or to start from: it runs causal, as
+does an observer with adaptive states (:func:`_linear`).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     spec = sense_spec_for(config, axis)
     axis_cfg = config.axes[axis]
     est = make_estimator(axis_cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
-    kalman = isinstance(est, KalmanEstimator)
+    kalman = isinstance(est, KalmanEstimator) and _linear(est)
     zero_at = -1
     offsets = (0.0, 0.0)
     if enabled is not None and axis_cfg.estimator.zero_offsets:
@@ -146,6 +147,14 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
         progress(total, total)
     require_finite_estimate(rec, axis, out, v, i)
     return t, out, est
+
+
+def _linear(est) -> bool:
+    """Whether the observer is linear in the samples, as the start from an unknown state and the
+    smoother assume: adaptive states (a tracked stiffness, a force state; attributes of later
+    observers, absent from this one) make it nonlinear, and such an observer runs causal, from
+    the live loop's start."""
+    return not (getattr(est, "track_stiffness", False) or getattr(est, "force_hold_s", 0.0))
 
 
 def require_finite_estimate(rec: Recording, axis: str, x: np.ndarray, v: np.ndarray, i: np.ndarray) -> None:
