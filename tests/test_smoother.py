@@ -38,16 +38,20 @@ def _start(track: bool, big: bool):
     else:
         # wide enough to be many decades above the steady state (the gain is time-varying
         # throughout), narrow enough that filterpy's rts_smoother can invert its priors
-        P0 = est.d.P_post + np.diag([(20e-6) ** 2, (2e-3) ** 2, (20e-6) ** 2, (50e-6) ** 2])
+        wide = np.zeros(len(est.d.F))
+        wide[:4] = [(20e-6) ** 2, (2e-3) ** 2, (20e-6) ** 2, (50e-6) ** 2]      # x, x', x_prev, e
+        P0 = est.d.P_post + np.diag(wide)
     return est, P0
 
 
 def _reference(est, s0, P0, data):
-    """filterpy's five-state filter from the same start; its states and covariances."""
+    """filterpy's filter (the observer's states and dR last) from the same start; its states and
+    covariances."""
+    n = len(s0)
     kf, step = reference_filter(COIL, BIFLEX, est.config, DT, *NOISE)
     kf.x[:] = 0.0
-    kf.x[:4, 0] = s0
-    kf.P[:4, :4] = P0
+    kf.x[:n, 0] = s0
+    kf.P[:n, :n] = P0
     xs, Ps = [kf.x.copy()], [kf.P.copy()]
     for k in range(1, len(data)):
         step(kf, data[k, 0], data[k, 1], data[k - 1, 0], data[k - 1, 1])
@@ -74,7 +78,7 @@ def test_start_from_an_unknown_state_is_filterpy_from_the_same_covariance(track,
     np.testing.assert_allclose(x, ref[1:, 0], rtol=0, atol=1e-9 if big else 1e-13)
     np.testing.assert_allclose(x[200:], ref[201:, 0], rtol=0, atol=5e-11 if big else 1e-13)
     if track:
-        assert est.resistance_ohm == pytest.approx(COIL.resistance_ohm + ref[-1, 4], abs=1e-9)
+        assert est.resistance_ohm == pytest.approx(COIL.resistance_ohm + ref[-1, -1], abs=1e-9)
     # a quarter of a second pins what the first sample knew to millimetres
     assert abs(x[0] - data[1, 2]) > 100e-6 if big else 10e-6
     assert abs(x[-1] - data[-1, 2]) < (5e-6 if track else 200e-6)     # (R is 2 % off)
@@ -102,11 +106,14 @@ def _smoothed_reference(kf, xs, Ps, data):
     rts_smoother leaves out the control input, so it smooths the states less their
     deterministic response to the current (linearity); and it inverts the a-priori
     covariance, in which x and x_prev are correlated to 1 - 1e-10 (their difference is what
-    the back-EMF measures, to picometres), so it works on [x, x', x - x_prev, e, dR], each
-    scaled by its own spread. dR is left out when it is not tracked (its variance is 0).
+    the back-EMF measures, to picometres), so it works on [x, x', x - x_prev, e, ..., dR], each
+    scaled by its own spread. A state with no variance (dR when it is not tracked) is left out.
     """
-    n = 5 if Ps[0][4, 4] > 0 else 4
-    F, B, Q = kf.F[:n, :n], kf.B[:n], kf.Q[:n, :n]
+    keep = np.nonzero(np.diag(Ps[-1]) > 0)[0]
+    n = len(keep)
+    F, B, Q = kf.F[np.ix_(keep, keep)], kf.B[keep], kf.Q[np.ix_(keep, keep)]
+    xs = xs[:, keep]
+    Ps = np.array([P[np.ix_(keep, keep)] for P in Ps])
     det = np.zeros((len(data), n))
     for k in range(1, len(data)):
         u = np.array([COIL.force_constant_n_per_a * data[k - 1, 1], COIL.force_constant_n_per_a * data[k, 1]])
@@ -117,8 +124,8 @@ def _smoothed_reference(kf, xs, Ps, data):
     spread = np.sqrt(np.diag(T @ Ps[-1][:n, :n] @ T.T))
     G = np.diag(1.0 / spread) @ T              # the new variables are G x
     Gi = np.linalg.inv(G)
-    Xg = (xs[:, :n] - det) @ G.T
-    Pg = np.array([G @ P[:n, :n] @ G.T for P in Ps])
+    Xg = (xs - det) @ G.T
+    Pg = np.array([G @ P @ G.T for P in Ps])
     Fg, Qg = G @ F @ Gi, G @ Q @ G.T
     sm, _, _, _ = kf.rts_smoother(Xg[:, :, None], Pg, [Fg] * len(data), [Qg] * len(data))
     return sm[:, :, 0] @ Gi.T + det
@@ -147,12 +154,12 @@ def test_smoother_is_filterpy_rts(track, big):
     finally:
         batch.CHUNK = old
     kf, xs, Ps = _reference(est, s0, P0, data)
-    ref = _smoothed_reference(kf, xs, Ps, data)
+    ref = _smoothed_reference(kf, xs, Ps, data)        # its last column is dR when tracked
     # through the start with dR tracked, filterpy's own rounding shows: its smoothed dR, which for
     # a constant dR is the last filtered one at every sample, is off that by 4e-7 of itself
     np.testing.assert_allclose(x, ref[:, 0], rtol=0, atol=5e-10 if (big and track) else 2e-11)
     if track:
-        assert ref[-1, 4] == pytest.approx(est.dr, rel=1e-8)
+        assert ref[-1, -1] == pytest.approx(est.dr, rel=1e-8)
     # smoothing is not filtering: the two differ by far more than that
     assert np.max(np.abs(ref[:, 0] - xs[:, 0])) > 1e-8
 
