@@ -200,7 +200,6 @@ def smooth(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, s0: np.ndarray, s
     F, B = np.ascontiguousarray(d.F, float), np.ascontiguousarray(d.B, float)
     h = np.ascontiguousarray(d.H[0], float)
     K = d.K[:, 0].copy()
-    alpha = est.alpha
     vc = v - est.v_offset
     ic = i - est.i_offset
     dr_at = _smoothed_resistance(blocks) if est.track else None
