@@ -77,6 +77,9 @@ def test_serve_is_ready_only_once_the_kernel_is_compiled(tmp_path):
         assert listener.has("READY=1", wait_s=COMPILE_TIMEOUT_S), (tmp_path / "serve.log").read_text()
         text = (tmp_path / "serve.log").read_text()
         assert COMPILING_MESSAGE in text and "control kernel compiled in" in text, text
+        # the compile asked systemd for more time than TimeoutStartSec, before READY=1
+        order = [m for _, m in listener.messages if "EXTEND_TIMEOUT_USEC=" in m or "READY=1" in m]
+        assert "EXTEND_TIMEOUT_USEC=300000000" in order[0] and "READY=1" in order[-1], order
         c = Conn(sock)
         try:
             status = c.request("status")

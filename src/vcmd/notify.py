@@ -68,6 +68,11 @@ class Notifier:
     def status(self, status: str) -> bool:
         return self.send(f"STATUS={_one_line(status)}")
 
+    def extend_start(self, seconds: float, status: str) -> bool:
+        """Ask for ``seconds`` more before READY=1 (systemd 236+: EXTEND_TIMEOUT_USEC), for a
+        start that is slow for a known reason: the unit's TimeoutStartSec is for a hung start."""
+        return self.send(f"EXTEND_TIMEOUT_USEC={int(seconds * 1e6)}\nSTATUS={_one_line(status)}")
+
     def watchdog(self) -> bool:
         """Only the control loop calls this, after a good tick."""
         return self.send("WATCHDOG=1")

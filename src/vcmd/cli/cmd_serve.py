@@ -24,6 +24,10 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=cmd_serve)
 
 
+#: what a first start asks systemd for while the kernel compiles (28 s on the CI machine)
+COMPILE_ALLOWANCE_S = 300.0
+
+
 def cmd_serve(args) -> int:
     from .. import config as cfgmod
     from .. import journal as jl
@@ -40,11 +44,18 @@ def cmd_serve(args) -> int:
         # only reachable through daemon.unsafe_world_writable_socket: say so where the admin looks
         journal.write(jl.WARNING, f"socket mode {cfg.daemon.socket_mode:04o}: every local user may command "
                                   "the stage (daemon.unsafe_world_writable_socket)")
-    # compiled (first run) or loaded before the daemon exists: READY=1 means the loop is ready
-    warm = prepare_kernel(lambda message: journal.write(jl.NOTICE, message))
+    # compiled (first run) or loaded before the daemon exists: READY=1 means the loop is ready.
+    # A first compile takes longer than the unit's TimeoutStartSec allows a hung start, so it
+    # asks systemd for the time it needs
+    notifier = Notifier()
+
+    def compiling(message: str) -> None:
+        journal.write(jl.NOTICE, message)
+        notifier.extend_start(COMPILE_ALLOWANCE_S, message)
+    warm = prepare_kernel(compiling)
     if warm.compiled:
         journal.write(jl.NOTICE, f"control kernel compiled in {warm.seconds:.1f} s; cached for the next start")
-    daemon = Daemon(cfg, journal=journal, notifier=Notifier(), recordings_dir=args.recordings)
+    daemon = Daemon(cfg, journal=journal, notifier=notifier, recordings_dir=args.recordings)
     socket_path = args.socket or cfg.daemon.socket_path
     return daemon.run(lambda d: Server(d, socket_path, mode=cfg.daemon.socket_mode,
                                        group=cfg.daemon.socket_group))
