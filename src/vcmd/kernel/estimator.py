@@ -9,15 +9,16 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (STEP_HISTORY, EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF,
-                     EST_DF_APPLIED, EST_DF_MAX, EST_DF_PRIOR, EST_STEP_BAD, EST_HIST, EST_HIST_N, EST_HIST_R, EST_HIST_W, EST_INV_SIGMA, EST_SF_SR, EST_SF_SS, EST_SIG, EST_STEP_N,
-                     EST_STEP_BLEND, EST_STEP_SHARE, EST_STEP_TICKS, EST_VF, EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA, EST_BLOCK,
-                     EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_I_OFFSET, EST_I_PREV, EST_INNOVATION, EST_K0,
-                     EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
-                     EST_POSITION, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SIGMA_K, EST_SIGMA_R, EST_SLEW_K, EST_STARTED,
-                     EST_STEP, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
-                     EST_V_OFFSET, EST_V_PREV, EST_VELOCITY, EST_W0, EST_W1, EST_W2, EST_W3, EST_W4, EST_X,
-                     EST_XD, EST_XP)
+from .layout import (STEP_HISTORY, EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS,
+                     EST_ALPHA, EST_BLOCK, EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF,
+                     EST_DF_APPLIED, EST_DF_MAX, EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_HIST,
+                     EST_HIST_N, EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0,
+                     EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR,
+                     EST_P_DR0, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K,
+                     EST_SIGMA_R, EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
+                     EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2,
+                     EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1, EST_W2, EST_W3,
+                     EST_W4, EST_X, EST_XD, EST_XP)
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
@@ -280,8 +281,9 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
             best_ss = ss
             best_sr = sr
     # a coil warmer than R0 (dR still catching up) leaves innovations of one sign too, in
-    # phase with the current: the step is taken only if it explains, beyond what a change of
-    # R explains over the same ticks, more than the CUSUM's limit (in sigma^2)
+    # phase with the current: the step is taken only if it fits them better than a change of R
+    # over the same ticks, adds to what R explains, and stands out of the noise by the CUSUM's
+    # limit (in sigma^2)
     rr = 0.0
     rs = 0.0
     fr = 0.0
