@@ -58,6 +58,7 @@ DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 VARIANTS: dict[str, dict] = {
     "today": {},
     "force": {"track_force": True},
+    "adaptive": {"track_stiffness": True, "track_force": True},
 }
 
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"

@@ -199,8 +199,7 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
 
 def test_estimate_smooths_by_default_and_causal_is_the_live_loop(tmp_path):
     """On a vcmd run recording: --causal gives back the live xhat; the default is the smoothed
-    estimate, closer to the truth on the biflex stage (on the Table 1 stage at 5-10 Hz it is not:
-    docs/estimator.md, "Offline")."""
+    estimate, closer to the truth on the biflex stage (docs/estimator.md, "Offline")."""
     full = tmp_path / "rec.csv"
     proc = run_cli("run", str(CONFIG / "sim-xy.yaml"), "--scan", "circle:diameter=1mm,frequency=1Hz",
                    "--duration", "2", "--record", str(full))

@@ -50,6 +50,30 @@ class StageConfig:
 
 
 @dataclass(frozen=True)
+class AmplifierConfig:
+    """How the current amplifier answers a command, for the estimator's sampled model.
+
+    The estimator integrates the coil equation over each tick from the samples at its two ends
+    (the trapezoid rule). Inside a tick the current slews towards the new command at the
+    amplifier's bandwidth, and the voltage sampled at each end carries ``L di/dt`` at that
+    instant: the trapezoid of those two values is not ``L (i(n) - i(n-1))``. The difference
+    looks like an error in L, and it follows the command, so it biases what the estimator
+    learns from the back-EMF (docs/estimator.md, "The amplifier inside a tick"). Given the
+    response below, the estimator runs a noise-free model of the amplifier on the commands it
+    sent and removes that difference. The response is ``i'' + 2 z w0 i' + w0^2 i = w0^2 u`` with
+    the command held for each tick, what a PI current loop behind a reconstruction filter is;
+    ``vcmd identify electrical`` measures it (``details.current_loop``). Leave ``bandwidth_hz``
+    unset for no model (the trapezoid alone).
+    """
+
+    bandwidth_hz: float | None = bounds(gt=0, le=1e6, default=None,
+                                        doc="natural frequency of the current's response to a command "
+                                            "(second order); unset: no model")
+    damping_ratio: float = bounds(gt=0, le=20, default=1.0,
+                                  doc="its damping; 1 = a reconstruction filter and a loop at one bandwidth")
+
+
+@dataclass(frozen=True)
 class ChannelRef:
     """Which device and which of its channels an axis reads (``sense``) or drives (``drive``)."""
 
@@ -99,10 +123,10 @@ class EstimatorConfig:
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
                                     doc="track_stiffness: |k - k0| / k0 is held within this")
-    stiffness_averaging_s: float = bounds(gt=0, le=1000, default=0.001,
-                                          doc="track_stiffness: time over which innovations count as one")
     stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-4,
                                                doc="track_stiffness: relative random-walk rate of k")
+    stiffness_averaging_s: float = bounds(gt=0, le=1000, default=1e-4,
+                                          doc="track_stiffness: time over which innovations count as one")
 
 
 @dataclass(frozen=True)
@@ -196,6 +220,7 @@ class AxisConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     pid: PidConfig = field(default_factory=PidConfig)
     protection: ProtectionConfig = field(default_factory=ProtectionConfig)
+    amplifier: AmplifierConfig = field(default_factory=AmplifierConfig)
 
     def validate(self) -> None:
         rated = self.protection.rated_current_a

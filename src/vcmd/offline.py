@@ -35,6 +35,7 @@ from .config import Config
 from .controller import REST_SPREAD_FACTOR, rest_window_ticks
 from .errors import RecordingError
 from .estimators import KalmanEstimator, batch, make_estimator
+from .estimators import amplifier as amplifier_model
 from .estimators import smoother as smoothing
 from .recording import Recording, require_finite
 
@@ -75,9 +76,12 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     require_finite(rec, "v", v)
     require_finite(rec, "i", i)
     enabled = rec.find("enabled", col_axis, required=False)
+    u = rec.find("u", col_axis, required=False)        # the commands, for the amplifier model
     spec = sense_spec_for(config, axis)
     axis_cfg = config.axes[axis]
     est = make_estimator(axis_cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
+    if u is None:
+        est.models_amplifier = False                   # (no commands: the trapezoid alone)
     kalman = isinstance(est, KalmanEstimator) and _linear(est)
     zero_at = -1
     offsets = (0.0, 0.0)
@@ -121,6 +125,11 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
                 out[0] = est.position
             if stop - reset < 2:
                 continue
+            # the commands each sample followed, and what the amplifier model makes of them
+            u_held = corr = None
+            if est.models_amplifier:
+                u_held = amplifier_model.held_commands(u[reset:stop])
+                corr = np.concatenate(([0.0], amplifier_model.corrections(est, u_held[1:])))   # (not the reset's)
             s0 = np.array(est.s, dtype=float) if kalman else None
             blocks = [] if smooth else None
             first = reset + 1
@@ -130,16 +139,19 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
                       else np.array(est.d.P_post, dtype=float))
                 st = smoothing.startup(est, P0, stop - reset - 1)
                 if unknown and st.M:
-                    x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks)
+                    x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks, corr)
                     out[first:first + st.M] = x
                     first += st.M
                     advance(st.M)
             for a in range(first, stop, batch.CHUNK):
                 b = min(stop, a + batch.CHUNK)
-                out[a:b] = batch.run(est, v[a:b], i[a:b], blocks=blocks, offset=a - reset)
+                seg = slice(a - reset, b - reset)
+                out[a:b] = batch.run(est, v[a:b], i[a:b], blocks=blocks, offset=a - reset,
+                                     u_held=None if u_held is None else u_held[seg],
+                                     corr=None if corr is None else corr[seg])
                 advance(b - a)
             if smooth:
-                xs = smoothing.smooth(est, v[reset:stop], i[reset:stop], s0, st, blocks, progress=advance)
+                xs = smoothing.smooth(est, v[reset:stop], i[reset:stop], s0, st, blocks, progress=advance, corr=corr)
                 out[reset + 1:stop] = xs[1:]
                 if reset == 0:
                     out[0] = xs[0]
@@ -151,10 +163,9 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
 
 def _linear(est) -> bool:
     """Whether the observer is linear in the samples, as the start from an unknown state and the
-    smoother assume: adaptive states (a tracked stiffness, a force state; attributes of later
-    observers, absent from this one) make it nonlinear, and such an observer runs causal, from
-    the live loop's start."""
-    return not (getattr(est, "track_stiffness", False) or getattr(est, "force_hold_s", 0.0))
+    smoother assume: adaptive states (a tracked stiffness, the force-step detector) make it
+    nonlinear, and such an observer runs causal, from the live loop's start."""
+    return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False))
 
 
 def require_finite_estimate(rec: Recording, axis: str, x: np.ndarray, v: np.ndarray, i: np.ndarray) -> None:

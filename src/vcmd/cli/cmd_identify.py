@@ -1,6 +1,6 @@
 """``vcmd identify``: commissioning tests on a recording, and their live form in ``vcmd run``.
 
-The result file starts with the ``coil`` and/or ``stage`` sections under exactly the config's
+The result file starts with the ``coil``, ``stage`` and/or ``amplifier`` sections under exactly the config's
 keys, so they can be pasted under ``axes.NAME`` as they are. How far to trust them lives in
 separate top-level keys (``uncertainty``, ``fit``, ``details``, ``notes``) that a config never
 has, plus comments; keys a test does not measure are copied from the config and marked so.
@@ -167,7 +167,7 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
              f"# {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
              f"# Paste the section(s) below under axes.{axis} in the config. The keys under 'uncertainty'",
              "# are 1-sigma in the same units; 'fit', 'details' and 'notes' say how good the fit was."]
-    for section in ("coil", "stage"):
+    for section in ("coil", "stage", "amplifier"):
         values = getattr(result, section)
         if not values:
             continue
@@ -187,13 +187,16 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
 
 def format_result(result, axis: str) -> str:
     out = [f"identify {result.test}, axis {axis}:"]
-    for section in ("coil", "stage"):
+    for section in ("coil", "stage", "amplifier"):
         values = getattr(result, section) or {}
         sig = result.uncertainty.get(section, {})
         for key, value in values.items():
             if key in sig:
                 rel = 100 * sig[key] / abs(value) if value else float("nan")
                 out.append(f"  {section}.{key:24s} {value:12.6g} +- {sig[key]:.2g} ({rel:.2g} %)")
+            elif section == "amplifier":
+                fit = result.details.get("current_loop", {}).get("r_squared", float("nan"))
+                out.append(f"  {section}.{key:24s} {value:12.6g}    (the current loop's fit, R^2 = {fit:.7f})")
             else:
                 out.append(f"  {section}.{key:24s} {value:12.6g}    (not measured: copied)")
     q = result.quality

@@ -20,8 +20,8 @@ def make_estimator(axis: AxisConfig, dt: float, voltage_noise_v: float, current_
     if est.current_noise_a is not None:
         current_noise_a = est.current_noise_a
     if est.kind == "backemf":
-        return BackEmfEstimator(axis.coil, dt)
-    return KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a)
+        return BackEmfEstimator(axis.coil, dt, axis.amplifier)
+    return KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier)
 
 
 __all__ = ["BackEmfEstimator", "KalmanEstimator", "make_estimator"]

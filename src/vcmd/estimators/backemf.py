@@ -14,10 +14,11 @@ its Python face over an axis block (:mod:`vcmd.kernel.views`).
 
 from __future__ import annotations
 
-from ..config import CoilConfig
+from ..config import AmplifierConfig, CoilConfig
 from ..kernel import layout as L
-from ..kernel.estimator import KIND_BACKEMF, backemf_reset, backemf_update
+from ..kernel.estimator import KIND_BACKEMF, amplifier_step, backemf_reset, backemf_update
 from ..kernel.views import KernelState, flag, scalar
+from . import amplifier as amplifier_model
 
 
 class BackEmfEstimator(KernelState):
@@ -32,14 +33,16 @@ class BackEmfEstimator(KernelState):
     v_prev = scalar(L.EST_V_PREV)
     i_prev = scalar(L.EST_I_PREV)
     started = flag(L.EST_STARTED)
+    models_amplifier = flag(L.EST_AMP_ON, "whether the amplifier's slew inside a tick is modelled")
     dt = scalar(L.EST_STEP + 8, "the interval the next sample is integrated over [s]")
     alpha = scalar(L.EST_ALPHA)
     inductance = scalar(L.EST_L)
 
-    def __init__(self, coil: CoilConfig, dt: float):
+    def __init__(self, coil: CoilConfig, dt: float, amplifier: AmplifierConfig | None = None):
         super().__init__()
         self._ws[L.EST_KIND] = KIND_BACKEMF
         self._ws[L.EST_DT] = dt
+        amplifier_model.install(self._ws, 0, amplifier, dt)
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
         self.resistance_ohm = coil.resistance_ohm
@@ -56,5 +59,10 @@ class BackEmfEstimator(KernelState):
         see :meth:`KalmanEstimator.set_interval`)."""
         self.dt = h
 
-    def update(self, v: float, i: float) -> float:
+    def update(self, v: float, i: float, u_prev: float | None = None) -> float:
+        """Fold in one sample (``u_prev``: the command held till it, for the amplifier model)."""
+        if u_prev is None:
+            self._ws[self._b + L.EST_AMP_CORR] = 0.0
+        else:
+            amplifier_step(self._ws, self._b, float(u_prev))
         return backemf_update(self._ws, self._b, float(v), float(i))

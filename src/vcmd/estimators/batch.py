@@ -31,35 +31,47 @@ from .kalman import KalmanEstimator
 CHUNK = 1 << 20
 
 
-def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: int = 0) -> np.ndarray:
+def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: int = 0,
+        u_held: np.ndarray | None = None, corr: np.ndarray | None = None) -> np.ndarray:
     """Positions for samples ``v, i`` (offsets not yet removed), continuing from ``est``'s state.
 
     ``blocks``, if given, gets one ``(sample, dR, P_dR, M)`` per update of the resistance filter
     (the sample's index plus ``offset``, the estimate and variance after it, the prior variance
     ``M`` it started from): what the smoother (:mod:`.smoother`) runs backwards over.
+
+    For an estimator that models the amplifier, ``u_held`` are the commands held before each
+    sample (:func:`.amplifier.held_commands`) and ``corr`` their corrections
+    (:func:`.amplifier.corrections`, from the state the estimator was reset to): the linear
+    paths take ``corr``, the adaptive one runs the model itself on ``u_held``.
     """
     if not est.started:
         raise ValueError("reset() the estimator with the sample before the first one")
+    if est.models_amplifier and (u_held is None or corr is None):
+        raise ValueError("an estimator that models the amplifier needs the commands (u_held, corr)")
     out = np.empty(len(v))
+    if corr is None:
+        corr = u_held = np.zeros(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
         if isinstance(est, KalmanEstimator) and (est.track_stiffness or est.track_force):
             # the adaptive states are not linear in the samples: the live update, compiled, in a loop
             kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),
-                       np.ascontiguousarray(i[sl], dtype=float), out[sl])
+                       np.ascontiguousarray(i[sl], dtype=float), np.ascontiguousarray(u_held[sl], dtype=float),
+                       out[sl])
         elif isinstance(est, KalmanEstimator):
-            out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, blocks, offset + start)
+            out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, blocks, offset + start,
+                                    corr[sl])
         elif isinstance(est, BackEmfEstimator):
-            out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset)
+            out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, corr[sl])
         else:
             raise TypeError(f"no batch form for {type(est).__name__}")
     return out
 
 
-def _backemf_chunk(est: BackEmfEstimator, v: np.ndarray, i: np.ndarray) -> np.ndarray:
+def _backemf_chunk(est: BackEmfEstimator, v: np.ndarray, i: np.ndarray, corr: np.ndarray) -> np.ndarray:
     vp = np.concatenate(([est.v_prev], v[:-1]))
     ip = np.concatenate(([est.i_prev], i[:-1]))
-    dpsi = 0.5 * est.dt * (v + vp - est.resistance_ohm * (i + ip)) - est.inductance * (i - ip)
+    dpsi = 0.5 * est.dt * (v + vp - est.resistance_ohm * (i + ip)) - est.inductance * (i - ip) - corr
     x = est.position + np.cumsum(dpsi / est.alpha)
     est.position = float(x[-1])
     est.velocity = float(dpsi[-1] / est.alpha / est.dt)
@@ -90,24 +102,26 @@ def _lti(lam: np.ndarray, W: np.ndarray, Winv: np.ndarray, s0: np.ndarray, d: np
 
 
 def measurements(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, v_prev: float | None = None,
-                 i_prev: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 i_prev: float | None = None, corr: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(c, z, w)`` of samples ``v, i`` (offsets removed): dR's coefficient, the measurement
     and the control vector ``[u(n-1), u(n)]`` of each. The sample before them is ``v_prev,
-    i_prev``, by default the one ``est`` last took."""
+    i_prev``, by default the one ``est`` last took; ``corr``, each sample's amplifier
+    correction [V s] (none: zeros)."""
     dt, alpha, L, r0 = est.dt, est.alpha, est.inductance, est.r0
     vp = np.concatenate(([est.v_prev if v_prev is None else v_prev], v[:-1]))
     ip = np.concatenate(([est.i_prev if i_prev is None else i_prev], i[:-1]))
     c = 0.5 * dt * (i + ip) / alpha
-    z = (0.5 * dt * (v + vp) - L * (i - ip)) / alpha - r0 * c
+    z = (0.5 * dt * (v + vp) - L * (i - ip) - (0.0 if corr is None else corr)) / alpha - r0 * c
     w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
     return c, z, w
 
 
 def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, blocks: list | None = None,
-                  offset: int = 0) -> np.ndarray:
+                  offset: int = 0, corr: np.ndarray | None = None) -> np.ndarray:
     d = est.d
     A, lam, W, Winv = _modal(est)
-    c, z, w = measurements(est, v, i)
+    c, z, w = measurements(est, v, i, corr=corr)
     IKH = np.eye(len(d.F)) - d.K @ d.H
     drive = np.einsum("nu,ku->nk", w, IKH @ d.B) + z[:, None] * d.K[:, 0]
     s_prev0 = np.array(est.s)

@@ -44,11 +44,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from ..config import CoilConfig, EstimatorConfig, StageConfig
+from ..config import AmplifierConfig, CoilConfig, EstimatorConfig, StageConfig
 from ..kernel import layout as L
-from ..kernel.estimator import KIND_KALMAN, kalman_reset, kalman_update, kalman_update_resistance
+from ..kernel.estimator import KIND_KALMAN, amplifier_step, kalman_reset, kalman_update, kalman_update_resistance
 from ..model import discretise_foh, discretise_noise, stage_matrices
 from ..kernel.views import KernelState, counter, flag, scalar, vector
+from . import amplifier as amplifier_model
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,12 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
     # The dR filter sees the bias-free innovations, whose errors are not white: what is left of
     # the electrical model (the trapezoid on v during fast current changes, L's own error) is
     # correlated over many ticks. Counting one averaging window as one independent measurement
-    # keeps dR from chasing those errors, which would feed straight back into x through V.
+    # keeps dR from chasing those errors, which would feed straight back into x through V. It
+    # also keeps dR from explaining a fault away: with the amplifier modelled the innovations
+    # are nearly white, and at face value (a window of one tick) dR tracks a 3 % warm coil
+    # better (0.23 / 0.75 um against 0.50 / 3.7), but takes up a stuck stage, a shorted coil or
+    # an offset step as a change of R for 350-370 ticks, past their 300-tick budget
+    # (docs/estimator.md).
     window = max(1.0, est.resistance_averaging_s / dt)
     return KalmanDesign(dt=dt, F=F, B=B, H=H, Q=Q, R=Rm, P_prior=P_prior, P_post=P_post, K=K,
                         q_resistance=q_r, p_resistance0=p_r0, innovation_var=S,
@@ -172,6 +178,7 @@ class KalmanEstimator(KernelState):
     v_prev = scalar(L.EST_V_PREV)
     i_prev = scalar(L.EST_I_PREV)
     started = flag(L.EST_STARTED)
+    models_amplifier = flag(L.EST_AMP_ON, "whether the amplifier's slew inside a tick is modelled")
     track = flag(L.EST_TRACK)
     track_stiffness = flag(L.EST_TRACK_K)
     _acc_n = counter(L.EST_ACC_N)
@@ -183,7 +190,7 @@ class KalmanEstimator(KernelState):
     _block = counter(L.EST_BLOCK)
 
     def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
-                 voltage_noise_v: float, current_noise_a: float):
+                 voltage_noise_v: float, current_noise_a: float, amplifier: AmplifierConfig | None = None):
         super().__init__()
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
@@ -199,6 +206,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_STIFFNESS] = stage.stiffness_n_per_m
         ws[b + L.EST_K0:b + L.EST_K4 + 1] = K[:, 0]
         ws[b + L.EST_DT] = dt
+        amplifier_model.install(ws, b, amplifier, dt)
         #: what one model step of the nominal period needs, in the order the kernel reads it
         self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
                                                  B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt) \
@@ -214,8 +222,8 @@ class KalmanEstimator(KernelState):
         self.track_stiffness = est.track_stiffness
         ws[b + L.EST_Q_K] = float(self.d.q_stiffness)
         ws[b + L.EST_P_DK0] = float(self.d.p_stiffness0)
-        ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_SLEW_K] = (SAMPLED_L_ERROR * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
+        ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         self.track_force = est.track_force
         if est.track_force:
@@ -281,8 +289,13 @@ class KalmanEstimator(KernelState):
         kalman_update_resistance(self._ws, self._b)
 
     # -- the per-tick update -------------------------------------------------------------------
-    def update(self, v: float, i: float) -> float:
-        """Fold in one sample; return the position estimate [m]."""
+    def update(self, v: float, i: float, u_prev: float | None = None) -> float:
+        """Fold in one sample; return the position estimate [m]. ``u_prev`` is the command held
+        over the tick that ended at this sample, for the amplifier model (none: no correction)."""
+        if u_prev is None:
+            self._ws[self._b + L.EST_AMP_CORR] = 0.0
+        else:
+            amplifier_step(self._ws, self._b, float(u_prev))
         return kalman_update(self._ws, self._b, float(v), float(i))
 
 

@@ -24,11 +24,14 @@ MAX_RELATIVE_SIGMA = 0.1
 
 @dataclass
 class Result:
-    """What a test measured: pasteable ``coil``/``stage`` sections and how far to trust them."""
+    """What a test measured: pasteable ``coil``/``stage``/``amplifier`` sections and how far to
+    trust them."""
 
     test: str
     coil: dict[str, float] | None = None
     stage: dict[str, float] | None = None
+    #: the current's response to a command (vcmd.config.AmplifierConfig), where the test saw it
+    amplifier: dict[str, float] | None = None
     #: 1-sigma of each measured value, under the same section and key
     uncertainty: dict[str, dict[str, float]] = field(default_factory=dict)
     #: keys copied from the config because this test does not measure them
@@ -250,6 +253,7 @@ def _current_loop_or_none(u: np.ndarray | None, i: np.ndarray, dt: float, result
     loop = current_loop(u, i, dt)
     result.details["current_loop"] = {"bandwidth_hz": loop.bandwidth_hz, "damping_ratio": loop.damping,
                                       "gain": loop.gain, "r_squared": loop.r_squared}
+    result.amplifier = {"bandwidth_hz": loop.bandwidth_hz, "damping_ratio": loop.damping}
     if not loop.r_squared > 0.999:
         raise RecordingError(f"the current does not follow its command as a linear current loop "
                              f"(R^2 = {loop.r_squared:.5f}): the amplifier saturated or the command "

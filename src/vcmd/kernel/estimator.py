@@ -9,16 +9,17 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (STEP_HISTORY, EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS,
-                     EST_ALPHA, EST_BLOCK, EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF,
-                     EST_DF_APPLIED, EST_DF_MAX, EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_HIST,
-                     EST_HIST_N, EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0,
-                     EST_K1, EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR,
-                     EST_P_DR0, EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K,
-                     EST_SIGMA_R, EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
-                     EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2,
-                     EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1, EST_W2, EST_W3,
-                     EST_W4, EST_X, EST_XD, EST_XP)
+from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
+                     EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
+                     EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF, EST_DF_APPLIED, EST_DF_MAX,
+                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_HIST, EST_HIST_N, EST_HIST_R,
+                     EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1, EST_K2,
+                     EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0, EST_Q_K,
+                     EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
+                     EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N, EST_STEP_SHARE,
+                     EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
+                     EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1, EST_W2, EST_W3, EST_W4, EST_X,
+                     EST_XD, EST_XP, STEP_HISTORY)
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
@@ -57,6 +58,51 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_POSITION] = x
     ws[b + EST_VELOCITY] = 0.0
     ws[b + EST_STARTED] = 1.0
+    amplifier_reset(ws, b, i)
+
+
+@kernel
+def amplifier_reset(ws, b, i):
+    """The amplifier model at rest at the current ``i`` (offset removed)."""
+    ws[b + EST_AMP_I] = i
+    ws[b + EST_AMP_D] = 0.0
+    ws[b + EST_AMP_CORR] = 0.0
+    ws[b + EST_AMP_DI] = 0.0
+
+
+@kernel
+def amplifier_step(ws, b, u):
+    """Run the amplifier model over the tick just ended, with ``u`` the command held over it.
+
+    The sample at each end of a tick reads ``v = R i + L di/dt + alpha x'`` with ``di/dt`` of
+    that instant; the measurement integrates ``v`` by the trapezoid and takes ``L di`` exactly,
+    so it is off by ``L (dt/2 (di/dt(n) + di/dt(n-1)) - (i(n) - i(n-1)))``: large while the
+    current slews inside a tick, at a bandwidth near the loop rate. The model is driven by the
+    commands alone (no sensor noise): the second-order response ``vcmd identify electrical``
+    fits (a PI loop behind a reconstruction filter), and its value of that difference is what
+    the update takes out of ``z`` (``EST_AMP_CORR``). Without a model (``EST_AMP_ON`` = 0) it
+    stays 0.
+    """
+    if ws[b + EST_AMP_ON] == 0.0:
+        return
+    c = b + EST_AMP_COEF
+    i = ws[b + EST_AMP_I]
+    d = ws[b + EST_AMP_D]
+    ni = ws[c] * i + ws[c + 1] * d + ws[c + 4] * u          # exact over the held step (ZOH)
+    nd = ws[c + 2] * i + ws[c + 3] * d + ws[c + 5] * u
+    ws[b + EST_AMP_CORR] = ws[b + EST_L] * (0.5 * ws[b + EST_DT] * (nd + d) - (ni - i))
+    ws[b + EST_AMP_DI] = ni - i
+    ws[b + EST_AMP_I] = ni
+    ws[b + EST_AMP_D] = nd
+
+
+@kernel
+def amplifier_run(ws, b, u_held, out):
+    """:func:`amplifier_step` over a recording's commands (``u_held[n]`` held over the tick that
+    ended at sample n): ``out[n]`` is sample n's correction."""
+    for n in range(len(u_held)):
+        amplifier_step(ws, b, u_held[n])
+        out[n] = ws[b + EST_AMP_CORR]
 
 
 @kernel
@@ -141,9 +187,11 @@ def kalman_update(ws, b, v, i):
     xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u + gf1 * f
     xpm = x
     fm = lam * f
-    # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact
+    # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact, less
+    # what the trapezoid makes of the amplifier's slew inside the tick (amplifier_step; else 0)
     c = half_dt * (i + i_prev) / alpha
-    z = (half_dt * (v + v_prev) - ws[b + EST_L] * (i - i_prev)) / alpha - ws[b + EST_R0] * c
+    z = (half_dt * (v + v_prev) - ws[b + EST_L] * (i - i_prev) - ws[b + EST_AMP_CORR]) / alpha \
+        - ws[b + EST_R0] * c
     r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
     # update: s = s- + K y
     k0 = ws[b + EST_K0]
@@ -159,6 +207,17 @@ def kalman_update(ws, b, v, i):
     ws[b + EST_E] = e + k3 * r
     ws[b + EST_F] = fm + k4 * r
     s_r = 0.0                                          # S, for the force-step detector
+    wk = 1.0                                           # the tick's weight in the biases' filter
+    # a tick whose current steps hard carries what the sampled model misses of L di (less with
+    # the amplifier modelled, docs/estimator.md): the dk filter and the force-step detector
+    # weigh it down. The step is the amplifier model's when there is one: the measured one holds
+    # the sensor's noise, and a weight that depends on the noise in the innovation biases what
+    # it weighs (dk on the biflex stage by -25 N/m from 76 uA)
+    slew_w = 1.0
+    if ws[b + EST_TRACK_K] != 0.0 or ws[b + EST_CUSUM_LIMIT] != 0.0:
+        di = ws[b + EST_AMP_DI] if ws[b + EST_AMP_ON] != 0.0 else i - i_prev
+        slew_w = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
+        wk = slew_w if ws[b + EST_STEP_N] <= 0.0 else 0.0     # (none while a force step is measured)
     if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
         V1 = ws[b + EST_V1]
@@ -201,10 +260,6 @@ def kalman_update(ws, b, v, i):
             ws[b + EST_W2] = T2 - k2 * Sk
             ws[b + EST_W3] = W3 - k3 * Sk
             ws[b + EST_W4] = T4 - k4 * Sk
-            # a tick whose current steps hard carries the sampled model's L-di error
-            # (docs/faults.md): weighed down by it, as the model check allows for it
-            di = i - i_prev
-            wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di) if ws[b + EST_STEP_N] <= 0.0 else 0.0
             ws[b + EST_ACC_KK] += wk * Sk * Sk
             ws[b + EST_ACC_RKW] += wk * S * Sk
             ws[b + EST_ACC_KR] += wk * Sk * r
@@ -229,7 +284,7 @@ def kalman_update(ws, b, v, i):
         ws[b + EST_VELOCITY] = s1
         ws[b + EST_INNOVATION] = r
     if ws[b + EST_CUSUM_LIMIT] != 0.0:
-        dx, dv = _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, i - i_prev, s_r)
+        dx, dv = _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, slew_w, s_r)
         position += dx
         ws[b + EST_VELOCITY] += dv
     ws[b + EST_POSITION] = position
@@ -315,7 +370,7 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
 
 
 @kernel
-def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, di, s_r):
+def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r):
     """A force step, found and measured from the innovations; returns (dx, dv) for this tick.
 
     A step shows in the back-EMF only while the stage moves to its new rest (tens of ms to a
@@ -329,8 +384,7 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, di, s_r
     n = int(ws[b + EST_HIST_N])
     ws[b + EST_HIST + n % STEP_HISTORY] = r
     ws[b + EST_HIST_R + n % STEP_HISTORY] = s_r
-    # a tick whose current steps hard carries the sampled model's L-di error: weighed down
-    wk = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
+    # (wk: the tick's slew weight, kalman_update)
     ws[b + EST_HIST_W + n % STEP_HISTORY] = wk
     ws[b + EST_HIST_N] = n + 1
     if ws[b + EST_STEP_N] > 0.0:
@@ -392,9 +446,12 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, di, s_r
 
 
 @kernel
-def kalman_run(ws, b, v, i, out):
-    """:func:`kalman_update` over arrays of samples (offsets not yet removed): a recording."""
+def kalman_run(ws, b, v, i, u_held, out):
+    """:func:`kalman_update` over arrays of samples (offsets not yet removed): a recording;
+    ``u_held[n]`` is the command held over the tick that ended at sample n (for the amplifier
+    model; unused without one)."""
     for n in range(len(v)):
+        amplifier_step(ws, b, u_held[n])
         out[n] = kalman_update(ws, b, v[n], i[n])
 
 
@@ -404,6 +461,7 @@ def backemf_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_V_PREV] = v - ws[b + EST_V_OFFSET]
     ws[b + EST_I_PREV] = i - ws[b + EST_I_OFFSET]
     ws[b + EST_STARTED] = 1.0
+    amplifier_reset(ws, b, i - ws[b + EST_I_OFFSET])
 
 
 @kernel
@@ -417,7 +475,8 @@ def backemf_update(ws, b, v, i):
     dt = ws[b + EST_STEP + 8]
     v_prev = ws[b + EST_V_PREV]
     i_prev = ws[b + EST_I_PREV]
-    dpsi = 0.5 * dt * (v + v_prev - ws[b + EST_RESISTANCE] * (i + i_prev)) - ws[b + EST_L] * (i - i_prev)
+    dpsi = 0.5 * dt * (v + v_prev - ws[b + EST_RESISTANCE] * (i + i_prev)) - ws[b + EST_L] * (i - i_prev) \
+        - ws[b + EST_AMP_CORR]
     step = dpsi / ws[b + EST_ALPHA]
     ws[b + EST_VELOCITY] = step / dt
     position = ws[b + EST_POSITION] + step
@@ -428,7 +487,9 @@ def backemf_update(ws, b, v, i):
 
 
 @kernel
-def estimator_update(ws, b, v, i):
+def estimator_update(ws, b, v, i, u_prev):
+    """Fold in the sample ``v, i``, taken after ``u_prev`` was held over the tick."""
+    amplifier_step(ws, b, u_prev)
     if ws[b + EST_KIND] == KIND_BACKEMF:
         return backemf_update(ws, b, v, i)
     return kalman_update(ws, b, v, i)

@@ -112,8 +112,14 @@ EST_SIGMA_R = _a()
 EST_SIGMA_K = _a()        # what the dk filter takes one innovation's variance to be
 EST_BLOCK = _a()
 EST_DT = _a()             # the nominal period
+EST_AMP_ON = _a()         # 1: the amplifier's response is modelled inside a tick (AmplifierConfig)
+EST_AMP_I = _a()          # the model's current at the last sample [A]
+EST_AMP_D = _a()          # and its di/dt there [A/s]
+EST_AMP_CORR = _a()       # L (trapezoid of di/dt - the change of i) over the last tick [V s]
+EST_AMP_DI = _a()         # the model's change of current over the last tick [A]
+EST_AMP_COEF = _a(6)      # [i, i'](n) = [[c0, c1], [c2, c3]] [i, i'](n-1) + [c4, c5] u(n-1)
 #: the estimator's part of an axis block
-EST_FIELDS = range(EST_KIND, EST_DT + 1)
+EST_FIELDS = range(EST_KIND, EST_AMP_COEF + 6)
 # -- PID -------------------------------------------------------------------------------------
 PID_P = _a()
 PID_I = _a()

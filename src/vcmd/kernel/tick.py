@@ -168,7 +168,7 @@ def control_tick(ws, ring, slot, t):
         v_range = ws[b + AX_V_RANGE]
         i_range = ws[b + AX_I_RANGE]
         if -v_range < v < v_range and -i_range < i < i_range:
-            xhat = estimator_update(ws, b, v, i)
+            xhat = estimator_update(ws, b, v, i, ws[int(ws[b + AX_DRIVE_AT])])   # (the command held till now)
             valid = True
         else:
             xhat = ws[b + EST_POSITION] if ws[b + EST_STARTED] != 0.0 else 0.0   # never feed a bad sample

@@ -1,0 +1,64 @@
+"""The amplifier inside a tick: what both estimators know of the current between two samples.
+
+The measurement integrates the coil equation ``v = R i + L i' + alpha x'`` over a tick from
+the samples at its ends. ``L i'`` integrates exactly to ``L (i(n) - i(n-1))``, but the
+voltage samples carry ``L i'`` of their own instants, and the trapezoid of those two is not
+that difference while the current slews inside the tick: with a 2 kHz current loop at a
+10 kHz loop rate it reads L 12-16 % low, tick after tick, following the command. To the
+estimator that looks like a wrong L, and on a slow scan like a wrong stiffness
+(docs/estimator.md, "The amplifier inside a tick").
+
+With :class:`~vcmd.config.AmplifierConfig` given, the kernel runs the current's response to
+the commands it sent (:func:`vcmd.kernel.estimator.amplifier_step`), noise-free, and takes
+its value of that difference out of each measurement. This module designs the model's step
+and runs it over a recording's commands for the offline paths.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..config import AmplifierConfig
+from ..kernel import layout as L
+from ..kernel.estimator import amplifier_run
+
+
+def step_coefficients(amp: AmplifierConfig, dt: float) -> np.ndarray:
+    """``[c0 .. c5]`` of ``[i, i'](n) = [[c0, c1], [c2, c3]] [i, i'](n-1) + [c4, c5] u(n-1)``:
+    ``i'' + 2 z w0 i' + w0^2 i = w0^2 u`` over a step of ``dt`` with ``u`` held (exact)."""
+    w0 = 2.0 * math.pi * amp.bandwidth_hz
+    a = np.array([[0.0, 1.0], [-w0 * w0, -2.0 * amp.damping_ratio * w0]])
+    b = np.array([0.0, w0 * w0])
+    m = np.zeros((3, 3))
+    m[:2, :2] = a * dt
+    m[:2, 2] = b * dt
+    e = expm(m)                                  # [[Phi, Gamma], [0, 1]]
+    return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
+
+
+def install(ws: np.ndarray, b: int, amp: AmplifierConfig | None, dt: float) -> None:
+    """Give an estimator's block the model of ``amp`` (none if ``amp`` has no bandwidth)."""
+    on = amp is not None and amp.bandwidth_hz is not None
+    ws[b + L.EST_AMP_ON] = 1.0 if on else 0.0
+    ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = step_coefficients(amp, dt) if on else 0.0
+
+
+def held_commands(u: np.ndarray) -> np.ndarray:
+    """A recording's command column as each sample saw it: the loop writes ``u[n]`` after it
+    reads sample n, so sample n follows ``u[n - 1]`` (sample 0: nothing known, 0)."""
+    return np.concatenate(([0.0], np.asarray(u[:-1], dtype=float)))
+
+
+def corrections(est, u_held: np.ndarray | None) -> np.ndarray:
+    """What :func:`~vcmd.kernel.estimator.amplifier_step` takes out of each sample that follows
+    the estimator's last one, given the commands ``u_held`` held before them
+    (:func:`held_commands`), from the model's present state in ``est``, which is left as it
+    was. Zeros without a model or without commands."""
+    if u_held is None or est._ws[est._b + L.EST_AMP_ON] == 0.0:
+        return np.zeros(0 if u_held is None else len(u_held))
+    out = np.zeros(len(u_held))
+    amplifier_run(est._ws[est._b:est._b + L.AXIS_BLOCK].copy(), 0, np.ascontiguousarray(u_held, dtype=float), out)
+    return out
