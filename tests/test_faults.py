@@ -74,12 +74,14 @@ FORCE_ON = "estimator: {kind: kalman, track_force: true"
                                               ("offset_step", "x", ", offset_v: 0.5")])
 def test_the_force_step_detector_does_not_hide_a_fault(kind, axis, extra, tmp_path):
     """track_force explains one-signed innovations with a force: a stuck stage or a coil with no
-    force looks like a large one. They still latch "model inconsistent" within the budget
-    (measured: in 0-5 ticks, the step measured beyond estimator.force_step_max_n)."""
+    force looks like a large one. They still latch within the budget, as "model inconsistent" or
+    as the step measured beyond estimator.force_step_max_n, "external force implausible"
+    (measured: in 0-5 ticks)."""
     text = faulted_config(kind, axis, extra).replace("estimator: {kind: kalman", FORCE_ON)
     result, rec = run_faulted(text, tmp_path)
     first = next(f for f in result.faults if f.axis == axis)
-    assert first.cause == "model inconsistent" and first.tick == result.faults[0].tick
+    assert first.cause in ("model inconsistent", "external force implausible"), str(first)
+    assert first.tick == result.faults[0].tick
     assert 0 <= first.tick - int(round(AT_S / DT)) <= 300
     assert_outputs_zero_from(first.tick, rec, result.summary)
 

@@ -146,7 +146,8 @@ def test_pid_equals_simple_pid_where_the_laws_agree():
 
 def test_the_kernel_reports_faultcause_codes():
     for name in ("POSITION_LIMIT", "FOLLOWING_ERROR", "COMMAND_NAN", "READING_NAN", "READING_RANGE", "I2T",
-                 "OVERSPEED", "FROZEN", "MODEL", "DAQ_TIMEOUT", "LINK_LOST", "FRAME_ERROR", "DRIVER_ERROR"):
+                 "OVERSPEED", "FROZEN", "MODEL", "DAQ_TIMEOUT", "LINK_LOST", "FRAME_ERROR", "DRIVER_ERROR",
+                 "FORCE_IMPLAUSIBLE"):
         assert getattr(kt, name) == getattr(FaultCause, name).code, name
     assert len(FaultCause) < 16                # each has a latch slot in the axis block (LATCH)
 

@@ -713,8 +713,8 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
                 f"{format_milli_range(axis.x_low, axis.x_high, 'm')}")
     if cause is FaultCause.I2T:
         return f"rms current {math.sqrt(a):.3f} A over the rating {math.sqrt(b):.3f} A"
-    if cause is FaultCause.MODEL and a < 0:
-        return (f"an external force of {-a:.2f} N measured, beyond the {b:.2f} N a bench may apply "
+    if cause is FaultCause.FORCE_IMPLAUSIBLE:
+        return (f"an external force of {a:.2f} N measured, beyond the {b:.2f} N a bench may apply "
                 "(estimator.force_step_max_n): stuck, disconnected or mis-wired")
     if cause is FaultCause.MODEL:
         return (f"innovation beyond {axis.cfg.protection.model_check_sigma:g} sigma in {a * 100:.0f} % "

@@ -44,6 +44,7 @@ class FaultCause(str, enum.Enum):
     FRAME_ERROR = "frame error"
     DRIVER_ERROR = "driver error"
     LOOP_OVERRUN = "loop overrun"
+    FORCE_IMPLAUSIBLE = "external force implausible"
 
     def __str__(self) -> str:
         return self.value

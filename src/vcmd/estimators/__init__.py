@@ -21,7 +21,8 @@ def make_estimator(axis: AxisConfig, dt: float, voltage_noise_v: float, current_
         current_noise_a = est.current_noise_a
     if est.kind == "backemf":
         return BackEmfEstimator(axis.coil, dt, axis.amplifier)
-    return KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier)
+    return KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier,
+                           axis.protection.inductance_error(1.0 / dt))
 
 
 __all__ = ["BackEmfEstimator", "KalmanEstimator", "make_estimator"]

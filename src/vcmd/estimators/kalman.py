@@ -19,8 +19,11 @@ Prediction, first-order hold of the measured current (no half-sample lag)::
 Measurement, the paper's eq. 3 over one sample, with the L term integrated
 exactly (never differentiate the current)::
 
-    z(n) = [dt/2 (v(n) + v(n-1)) - R0 dt/2 (i(n) + i(n-1)) - L (i(n) - i(n-1))] / alpha
+    z(n) = [dt/2 (v(n) + v(n-1)) - R0 dt/2 (i(n) + i(n-1)) - L (i(n) - i(n-1)) - a(n)] / alpha
          = x(n) - x_prev(n) + e dt + dR * c(n) + noise,    c(n) = dt/2 (i(n) + i(n-1)) / alpha
+
+where ``a(n)`` is what the trapezoid makes of the current amplifier's slew inside the tick, from
+a model of the amplifier run on the commands (:mod:`.amplifier`; 0 without one).
 
 ``dR = R - R0`` (the coil heats) enters through a measurement coefficient
 that changes every tick with the current, so it is estimated by Friedland's
@@ -147,9 +150,6 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
                         stiffness_innovation_var=S * max(1.0, est.stiffness_averaging_s / dt))
 
 
-#: the share of the coil's L di term the sampled measurement misses while the current slews
-#: (docs/faults.md measures 12-16 % at 10 kHz); the dk filter weighs such ticks down by it
-SAMPLED_L_ERROR = 0.25
 #: the time constant through which x takes a found force step as it is measured [s]
 STEP_BLEND_S = 0.01
 
@@ -190,7 +190,8 @@ class KalmanEstimator(KernelState):
     _block = counter(L.EST_BLOCK)
 
     def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
-                 voltage_noise_v: float, current_noise_a: float, amplifier: AmplifierConfig | None = None):
+                 voltage_noise_v: float, current_noise_a: float, amplifier: AmplifierConfig | None = None,
+                 sampled_l_error: float = 0.25):
         super().__init__()
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
@@ -222,7 +223,10 @@ class KalmanEstimator(KernelState):
         self.track_stiffness = est.track_stiffness
         ws[b + L.EST_Q_K] = float(self.d.q_stiffness)
         ws[b + L.EST_P_DK0] = float(self.d.p_stiffness0)
-        ws[b + L.EST_SLEW_K] = (SAMPLED_L_ERROR * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
+        # the share of the coil's L di term the sampled measurement misses while the current slews
+        # (protection.model_check_inductance_error, which the model check allows for): the dk
+        # filter and the force-step detector weigh such ticks down by it
+        ws[b + L.EST_SLEW_K] = (sampled_l_error * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         self.track_force = est.track_force

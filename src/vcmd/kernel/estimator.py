@@ -11,7 +11,7 @@ from __future__ import annotations
 from . import kernel
 from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
-                     EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF, EST_DF_APPLIED, EST_DF_MAX,
+                     EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_HIST, EST_HIST_N, EST_HIST_R,
                      EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1, EST_K2,
                      EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0, EST_Q_K,
@@ -37,7 +37,6 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_E] = 0.0
     ws[b + EST_F] = 0.0
     ws[b + EST_STEP_N] = 0.0
-    ws[b + EST_DF] = 0.0
     ws[b + EST_DF_APPLIED] = 0.0
     ws[b + EST_STEP_SHARE] = 0.0
     ws[b + EST_STEP_BAD] = 0.0
@@ -393,7 +392,6 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SS] += wk * sf * sf
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
-        ws[b + EST_DF] = df
         if abs(df) > ws[b + EST_DF_MAX]:
             ws[b + EST_STEP_BAD] = abs(df)
         # (the model check still judges the innovation with the step's share in it: a stuck stage
@@ -413,7 +411,6 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
             for j in range(4):                           # fold: s += V_f dF, f += dF
                 ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
             ws[b + EST_F] += applied
-            ws[b + EST_DF] = 0.0
             ws[b + EST_DF_APPLIED] = 0.0
             ws[b + EST_STEP_SHARE] = 0.0
             ws[b + EST_CUSUM_HI] = 0.0
@@ -433,7 +430,6 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         if _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
             ws[b + EST_STEP_N] = ws[b + EST_STEP_TICKS]
             df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + ws[b + EST_DF_PRIOR])
-            ws[b + EST_DF] = df
             if abs(df) > ws[b + EST_DF_MAX]:
                 ws[b + EST_STEP_BAD] = abs(df)
             applied = df * ws[b + EST_STEP_BLEND]

@@ -97,7 +97,6 @@ EST_DF_PRIOR = _a()       # innovation variance / the step's prior variance
 EST_STEP_N = _a()         # ticks left while a detected step is measured (0: none)
 EST_STEP_TICKS = _a()
 EST_STEP_BLEND = _a()     # dt / the time constant x takes the measured step through
-EST_DF = _a()             # the step as measured so far [N]
 EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]

@@ -47,6 +47,7 @@ DAQ_TIMEOUT = 10
 LINK_LOST = 11
 FRAME_ERROR = 12
 DRIVER_ERROR = 13
+FORCE_IMPLAUSIBLE = 15
 
 
 @kernel
@@ -129,7 +130,7 @@ def _check_model(ws, b, k, v, i):
     elif ws[b + EST_STEP_BAD] != 0.0:
         # the force-step detector (track_force) measured more than a bench's force: a stuck
         # stage or a coil with no force looks like one, and the step would hide it
-        report(ws, k, MODEL, -ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
+        report(ws, k, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
     vel = ws[b + EST_VELOCITY]
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
