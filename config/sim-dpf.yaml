@@ -24,7 +24,7 @@ axes:
     stage: {stiffness_n_per_m: 630.0, damping_n_s_per_m: 34.5, mass_kg: 0.0117}
     sense: {device: plant, channel: x}
     drive: {device: plant, channel: x}
-    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0}   # the current's response: vcmd identify electrical
+    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0, supply_v: 24.0}   # response: vcmd identify electrical; supply: its rating
     estimator: {kind: kalman}
     pid: {kp: 200.0, ki: 20000.0, kd: 0.0}
     limits: {current_a: 2.0, position_m: [-0.0075, 0.0075], following_error_m: 0.0005}

@@ -31,7 +31,7 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: plant, channel: x}
     drive: {device: plant, channel: x}
-    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0}   # the current's response: vcmd identify electrical
+    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0, supply_v: 24.0}   # response: vcmd identify electrical; supply: its rating
     estimator: {kind: kalman}          # or: backemf (the paper's eq. 3)
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
@@ -40,7 +40,7 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: plant, channel: y}
     drive: {device: plant, channel: y}
-    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0}
+    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0, supply_v: 24.0}
     estimator: {kind: kalman}
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}

@@ -24,15 +24,15 @@ DT = 1e-4
 #: kind, axis, extra keys, the cause latched first, the documented detection budget [ticks]
 CASES = [
     ("stuck", "x", "", "model inconsistent", 300),
-    ("open_coil", "y", "", "model inconsistent", 300),
+    ("open_coil", "y", "", "amplifier saturated", 20),
     ("shorted_coil", "x", "", "model inconsistent", 300),
-    ("current_sign_flip", "y", "", "model inconsistent", 300),
+    ("current_sign_flip", "y", "", "current off its command", 20),
     ("offset_step", "x", ", offset_v: 0.5", "model inconsistent", 300),
     ("nan_reading", "y", "", "reading not a number", 0),
     ("out_of_range", "x", "", "reading out of range", 0),
     ("daq_timeout", "y", "", "daq timeout", 0),
     ("frozen", "x", "", "frozen reading", 100),
-    ("supply_collapse", "y", ", supply_v: 0.5", "following error", 600),
+    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost", 20),
     ("disturbance", "x", ", force_n: 20.0", "model inconsistent", 300),
 ]
 
@@ -103,14 +103,41 @@ def test_a_cable_pull_is_found_and_pushed_back():
     assert worst[True] < 20e-6
 
 
+SPREAD_SCANS = ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplitude=0.8mm,fx=3Hz,fy=2Hz",
+                "raster:width=2mm,height=1mm,lines=10,frequency=1Hz")
+
+
+@pytest.mark.parametrize("scan", SPREAD_SCANS)
+def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_path):
+    """The amplifier check (docs/faults.md) on the faults it is for, over moving scans, on x and
+    y, at three injection times (one mid-acceleration): each latches as its own cause while the
+    stage is still within 2 um of its path. A supply collapsed while the demand is below what it
+    can still drive (55 mA at 0.5 V) does no harm yet, and is found when the demand passes it:
+    the ticks vary (4 to ~2200 measured), the excursion does not (0.5 um at most)."""
+    for kind, extra, causes in (("supply_collapse", ", supply_v: 0.5", ("supply lost",)),
+                                # (an open coil while the demand is small: the model check may be first)
+                                ("open_coil", "", ("amplifier saturated", "model inconsistent"))):
+        for axis in "xy":
+            for at_s in (0.6, 0.8371, 1.3717):
+                cfg = config.loads(faulted_config(kind, axis, extra, at_s=at_s))
+                out = tmp_path / "rec.csv"
+                result = run_job(cfg, resolve_scan(cfg, scan, 1.6), record=str(out))
+                first = next(f for f in result.faults if f.axis == axis)
+                assert first.cause in causes, (kind, axis, at_s, str(first))
+                rec = recording.read(out)
+                k0 = int(round(at_s / DT))
+                path_error = rec.find("x", axis)[k0:first.tick + 1] - rec.find("r", axis)[k0:first.tick + 1]
+                assert np.max(np.abs(path_error)) < 2e-6, (kind, axis, at_s, first.tick - k0)
+
+
 def test_cli_json_shows_a_config_injected_fault(write_config):
     path = write_config(faulted_config("open_coil", "y"))
     proc = run_cli("run", str(path), "--scan", SCAN, "--duration", "1", "--json")
     assert proc.returncode == 3, proc.stderr
     summary = json.loads(proc.stdout)
     first = summary["faults"][0]
-    assert first["axis"] == "y" and first["cause"] == "model inconsistent"
-    assert 0 <= first["tick"] - int(round(AT_S / DT)) <= 300
+    assert first["axis"] == "y" and first["cause"] == "amplifier saturated"
+    assert 0 <= first["tick"] - int(round(AT_S / DT)) <= 20
 
 
 def test_fault_that_ends_leaves_the_axis_latched(tmp_path):
@@ -278,8 +305,9 @@ def test_at_low_rates_hard_starts_do_not_trip_and_model_faults_still_do(rate_hz)
     cfg = config.loads(text)
     for scan in ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms"):
         assert run_job(cfg, resolve_scan(cfg, scan, 1.0)).faults == [], scan
-    for kind in ("stuck", "open_coil", "current_sign_flip"):
+    for kind, cause in (("stuck", "model inconsistent"), ("open_coil", "amplifier saturated"),
+                        ("current_sign_flip", "current off its command")):
         faulted = config.loads(text.replace("    seed: 1", f"    seed: 1\n    faults: [{{kind: {kind}, channel: x, at_s: 0.6}}]", 1))
         first = run_job(faulted, resolve_scan(faulted, SCAN, 1.0)).faults[0]
-        assert (first.axis, first.cause) == ("x", "model inconsistent"), kind
+        assert (first.axis, first.cause) == ("x", cause), kind
         assert 0 <= first.tick - int(0.6 * rate_hz) <= 0.03 * rate_hz, kind     # within 30 ms, as at 10 kHz

@@ -147,9 +147,9 @@ def test_pid_equals_simple_pid_where_the_laws_agree():
 def test_the_kernel_reports_faultcause_codes():
     for name in ("POSITION_LIMIT", "FOLLOWING_ERROR", "COMMAND_NAN", "READING_NAN", "READING_RANGE", "I2T",
                  "OVERSPEED", "FROZEN", "MODEL", "DAQ_TIMEOUT", "LINK_LOST", "FRAME_ERROR", "DRIVER_ERROR",
-                 "FORCE_IMPLAUSIBLE"):
+                 "FORCE_IMPLAUSIBLE", "AMP_SATURATED", "SUPPLY_LOST", "CURRENT_MISMATCH"):
         assert getattr(kt, name) == getattr(FaultCause, name).code, name
-    assert len(FaultCause) < 16                # each has a latch slot in the axis block (LATCH)
+    assert len(FaultCause) < 32                # each has a latch slot in the axis block (LATCH)
 
 
 @pytest.mark.parametrize("spec", ["circle:diameter=2mm,frequency=0.7Hz", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz",

@@ -192,7 +192,9 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
         results[name] = math.sqrt(float(np.mean((x[late] - truth[late]) ** 2)))
     sigma = math.sqrt(est.d.P_post[0, 0])                      # the steady state's 1-sigma position error
     assert results["forward"] < 2 * sigma and results["smoothed"] < 2 * sigma, (results, sigma)
-    assert results["smoothed"] <= results["forward"]
+    # (with the amplifier modelled both are at the noise floor, 0.11-0.12 um: the smoother is no
+    # worse, within 10 %; without the model it won by 0.26 against 0.21 um)
+    assert results["smoothed"] <= 1.1 * results["forward"], results
     assert results["guess"] > 10 * results["forward"], results
     assert results["forward"] < 2e-6                           # the bound on the biflex stage
 

@@ -71,6 +71,9 @@ class AmplifierConfig:
                                             "(second order); unset: no model")
     damping_ratio: float = bounds(gt=0, le=20, default=1.0,
                                   doc="its damping; 1 = a reconstruction filter and a loop at one bandwidth")
+    supply_v: float | None = bounds(gt=0, le=1000, default=None,
+                                    doc="the amplifier's supply: a current that stops following its command "
+                                        "with the coil voltage well below it is 'supply lost'")
 
 
 @dataclass(frozen=True)
@@ -198,7 +201,16 @@ class ProtectionConfig:
     max_velocity_m_per_s: float = bounds(gt=0, le=10, default=0.5, doc="over-speed on |estimated velocity|")
     frozen_reading_s: float = bounds(gt=0, le=1.0, default=0.01,
                                      doc="trip when v and i both repeat exactly for this long (and 20 samples at least)")
+    amplifier_check_sigma: float = bounds(ge=3, le=1000, default=10.0,
+                                          doc="the amplifier check: the measured current off the amplifier "
+                                              "model's by more than this many sigmas of the current sensor ...")
+    amplifier_check_fraction: float = bounds(ge=0.005, le=0.5, default=0.05,
+                                             doc="... plus this fraction of the modelled current ...")
+    amplifier_check_s: float = bounds(gt=0, le=0.05, default=0.001,
+                                      doc="... on every tick for this long latches 'amplifier saturated' or "
+                                          "'supply lost' (needs axes.<name>.amplifier)")
     unsafe_disable_model_check: bool = False
+    unsafe_disable_amplifier_check: bool = False
     unsafe_disable_i2t: bool = False
     unsafe_disable_overspeed: bool = False
     unsafe_disable_frozen_check: bool = False

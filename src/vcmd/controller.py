@@ -151,7 +151,7 @@ class Axis:
         # is at rest (a ringing stage shows its back-EMF)
         self.voltage_noise_v = spec.voltage_noise_v
         self.window_ticks = 1                  # set by the Controller
-        self._arm_protections(cfg, dt, sense.max_held_samples)
+        self._arm_protections(cfg, dt, sense.max_held_samples, spec.current_noise_a)
 
     @property
     def trajectory(self) -> AxisTrajectory | None:
@@ -206,7 +206,7 @@ class Axis:
             ws[b + K.RW_WIN_N:b + K.RW_WIN_V2 + 1] = value
             ws[b + K.RW_OK] = 1.0
 
-    def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0) -> None:
+    def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0, current_noise_a: float = 0.0) -> None:
         """Per-axis protection state, as plain floats (docs/faults.md).
 
         A protection switched off (``unsafe_disable_*``) gets an infinite threshold rather
@@ -243,6 +243,18 @@ class Axis:
             self.frozen_ticks = 1 << 62
         self.frozen_n = 0
         self.last_v = self.last_i = math.nan
+        # the amplifier check (with the amplifier modelled): the current off the model's answer
+        # to the commands by more than the sensor's noise allows, plus a share of the current
+        # for the amplifier's gain and the model's own error, floored at 0.1 % of the current
+        # limit (ideal converters), on every tick for amplifier_check_s
+        modelled = cfg.amplifier.bandwidth_hz is not None
+        self._ws[self._b + K.PR_AMP_MISS] = max(pr.amplifier_check_sigma * current_noise_a,
+                                                1e-3 * cfg.limits.current_a)
+        self._ws[self._b + K.PR_AMP_FRAC] = pr.amplifier_check_fraction
+        ticks = max(1, int(round(pr.amplifier_check_s / dt)))
+        self._ws[self._b + K.PR_AMP_TICKS] = ticks if modelled and not pr.unsafe_disable_amplifier_check else 0
+        self._ws[self._b + K.PR_AMP_N] = 0
+        self._ws[self._b + K.PR_AMP_SUPPLY] = cfg.amplifier.supply_v or 0.0
 
     def at_rest(self) -> bool | None:
         """Whether the latest disabled window looks like a stage at rest (None: no window yet).
@@ -719,6 +731,16 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
     if cause is FaultCause.MODEL:
         return (f"innovation beyond {axis.cfg.protection.model_check_sigma:g} sigma in {a * 100:.0f} % "
                 "of recent ticks: stuck, disconnected or mis-wired")
+    if cause is FaultCause.CURRENT_MISMATCH:
+        return (f"the current is {a * 1e3:+.1f} mA off what its commands make (the coil at {b:.2f} V): "
+                "a reversed or failing current sensor, or a mis-wired drive")
+    if cause in (FaultCause.AMP_SATURATED, FaultCause.SUPPLY_LOST):
+        amp = axis.cfg.amplifier
+        supply = f" of its {amp.supply_v:g} V supply" if amp.supply_v else ""
+        what = ("the supply is lost or has collapsed" if cause is FaultCause.SUPPLY_LOST else
+                "the amplifier is at its limit or its supply, or the coil is open")
+        return (f"the current is {a * 1e3:+.1f} mA off what its commands make, the coil at {b:.2f} V"
+                f"{supply}: {what}")
     if cause is FaultCause.OVERSPEED:
         return f"|v| = {format_milli(a, 'm/s', '.1f')} > {format_milli(b, 'm/s')}"
     if cause is FaultCause.FROZEN:

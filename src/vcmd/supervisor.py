@@ -45,6 +45,9 @@ class FaultCause(str, enum.Enum):
     DRIVER_ERROR = "driver error"
     LOOP_OVERRUN = "loop overrun"
     FORCE_IMPLAUSIBLE = "external force implausible"
+    AMP_SATURATED = "amplifier saturated"
+    SUPPLY_LOST = "supply lost"
+    CURRENT_MISMATCH = "current off its command"
 
     def __str__(self) -> str:
         return self.value

@@ -39,6 +39,31 @@ def step_coefficients(amp: AmplifierConfig, dt: float) -> np.ndarray:
     return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
 
 
+class IntervalSteps:
+    """The model's step for the intervals a host-paced loop's late ticks take, by the whole
+    microsecond (as the observer's own, KalmanEstimator.set_interval), for one estimator."""
+
+    def __init__(self, amp: AmplifierConfig | None, dt: float, cap: int = 4096):
+        self.amp, self.cap = amp, cap
+        self.on = amp is not None and amp.bandwidth_hz is not None
+        self.nominal = step_coefficients(amp, dt) if self.on else None
+        self._by_us: dict[int, np.ndarray] = {}
+
+    def put(self, ws: np.ndarray, b: int, key_us: int | None) -> None:
+        """Write the step for ``key_us`` microseconds (None: the nominal dt) into the block."""
+        if not self.on:
+            return
+        if key_us is None:
+            coef = self.nominal
+        else:
+            coef = self._by_us.get(key_us)
+            if coef is None:
+                if len(self._by_us) >= self.cap:
+                    self._by_us.clear()
+                coef = self._by_us[key_us] = step_coefficients(self.amp, key_us * 1e-6)
+        ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = coef
+
+
 def install(ws: np.ndarray, b: int, amp: AmplifierConfig | None, dt: float) -> None:
     """Give an estimator's block the model of ``amp`` (none if ``amp`` has no bandwidth)."""
     on = amp is not None and amp.bandwidth_hz is not None

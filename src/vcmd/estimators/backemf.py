@@ -43,6 +43,8 @@ class BackEmfEstimator(KernelState):
         self._ws[L.EST_KIND] = KIND_BACKEMF
         self._ws[L.EST_DT] = dt
         amplifier_model.install(self._ws, 0, amplifier, dt)
+        self._amp_steps = amplifier_model.IntervalSteps(amplifier, dt)
+        self._nominal_us = int(round(dt * 1e6))
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
         self.resistance_ohm = coil.resistance_ohm
@@ -58,6 +60,8 @@ class BackEmfEstimator(KernelState):
         """Integrate the next samples over ``h`` s instead of dt (a late tick's sample is late;
         see :meth:`KalmanEstimator.set_interval`)."""
         self.dt = h
+        key = int(round(h * 1e6))
+        self._amp_steps.put(self._ws, self._b, None if key == self._nominal_us or key <= 0 else key)
 
     def update(self, v: float, i: float, u_prev: float | None = None) -> float:
         """Fold in one sample (``u_prev``: the command held till it, for the amplifier model)."""

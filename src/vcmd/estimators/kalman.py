@@ -208,6 +208,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_K0:b + L.EST_K4 + 1] = K[:, 0]
         ws[b + L.EST_DT] = dt
         amplifier_model.install(ws, b, amplifier, dt)
+        self._amp_steps = amplifier_model.IntervalSteps(amplifier, dt)
         #: what one model step of the nominal period needs, in the order the kernel reads it
         self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
                                                  B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt) \
@@ -275,7 +276,9 @@ class KalmanEstimator(KernelState):
         key = int(round(h * 1e6))
         if key == int(round(self.dt * 1e6)) or key <= 0:
             self._step = self._nominal
+            self._amp_steps.put(self._ws, self._b, None)
             return
+        self._amp_steps.put(self._ws, self._b, key)       # (the amplifier model steps over h too)
         step = self._steps.get(key)
         if step is None:
             if len(self._steps) >= _MAX_CACHED_INTERVALS:

@@ -12,7 +12,7 @@ from . import kernel
 from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
-                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_HIST, EST_HIST_N, EST_HIST_R,
+                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_HIST, EST_HIST_N, EST_HIST_R,
                      EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1, EST_K2,
                      EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0, EST_Q_K,
                      EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
@@ -89,7 +89,8 @@ def amplifier_step(ws, b, u):
     d = ws[b + EST_AMP_D]
     ni = ws[c] * i + ws[c + 1] * d + ws[c + 4] * u          # exact over the held step (ZOH)
     nd = ws[c + 2] * i + ws[c + 3] * d + ws[c + 5] * u
-    ws[b + EST_AMP_CORR] = ws[b + EST_L] * (0.5 * ws[b + EST_DT] * (nd + d) - (ni - i))
+    # (over the interval the estimator steps now: dt, or a late tick's, EST_STEP + 8)
+    ws[b + EST_AMP_CORR] = ws[b + EST_L] * (0.5 * ws[b + EST_STEP + 8] * (nd + d) - (ni - i))
     ws[b + EST_AMP_DI] = ni - i
     ws[b + EST_AMP_I] = ni
     ws[b + EST_AMP_D] = nd

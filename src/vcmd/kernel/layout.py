@@ -165,6 +165,11 @@ PR_FROZEN_TICKS = _a()
 PR_FROZEN_N = _a()
 PR_LAST_V = _a()
 PR_LAST_I = _a()
+PR_AMP_MISS = _a()        # the amplifier check: |i - model| beyond MISS + FRAC |model| ...
+PR_AMP_FRAC = _a()
+PR_AMP_TICKS = _a()       # ... on this many ticks in a row latches (0: no check)
+PR_AMP_N = _a()           # ticks in a row so far
+PR_AMP_SUPPLY = _a()      # the amplifier's supply [V] (0: not known)
 # -- the disabled readings' windows (offsets, and whether the stage is at rest) --------------
 RW_N = _a()
 RW_V = _a()
@@ -184,7 +189,7 @@ TR_RAMP = _a()
 TR_PARAMS = _a(8)
 TR_EXT = _a(3)            # TR_KIND == SHAPE_EXTERNAL: r, r', r'' for this tick
 # -- latched faults of this axis, by FaultCause.code -----------------------------------------
-LATCH = _a(16)
+LATCH = _a(32)
 AXIS_BLOCK = _a.n
 
 # the controller's workspace header

@@ -20,13 +20,15 @@ import math
 
 from . import kernel
 from .estimator import estimator_update
-from .layout import (AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
-                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_X_HIGH,
-                     AX_X_LOW, AX_XHAT, AXIS_BLOCK, EST_DF_MAX, EST_INNOVATION, EST_STEP_BAD, EST_POSITION, EST_RESISTANCE,
-                     EST_STARTED, EST_VELOCITY, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
-                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V,
-                     PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N,
-                     RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
+from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
+                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
+                     AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET, EST_L, EST_POSITION,
+                     EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH,
+                     MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N, PR_AMP_SUPPLY, PR_AMP_TICKS,
+                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC,
+                     PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V,
+                     RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS,
+                     WS_HEADER, WS_NAXES)
 from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
 from ..row import I as I_
 from ..row import R as R_
@@ -48,6 +50,9 @@ LINK_LOST = 11
 FRAME_ERROR = 12
 DRIVER_ERROR = 13
 FORCE_IMPLAUSIBLE = 15
+AMP_SATURATED = 16
+SUPPLY_LOST = 17
+CURRENT_MISMATCH = 18
 
 
 @kernel
@@ -141,6 +146,45 @@ def _check_model(ws, b, k, v, i):
             report(ws, k, FROZEN, ws[b + PR_FROZEN_N], 0.0, True)
     else:
         ws[b + PR_FROZEN_N] = 0.0
+
+
+@kernel
+def _check_amplifier(ws, b, k, v, i):
+    """The current against the amplifier model's answer to the commands (docs/faults.md).
+
+    A healthy current loop follows its command to the sensor's noise: on the sim within 0.42 mA
+    at most against 76 uA of noise, through a 50 ms Lissajous start and commissioning's square
+    waves. A saturated or unpowered amplifier cannot: its current falls short of the model's from
+    the tick the demand passes what the supply allows. Off the model for ``PR_AMP_TICKS`` ticks
+    in a row latches. What the current and the voltage do says which: short of the model with
+    the coil at the supply, or with more voltage than the coil needs for the modelled current (an
+    open coil: the loop winds up), the amplifier is saturated; short of it with less voltage than
+    the coil needs and far from the supply, the supply is lost; the wrong sign, or more than the
+    model, is a current that does not follow its command (a reversed or failing sensor, a
+    mis-wired drive). A reading that repeats exactly is the frozen
+    check's to judge, not this one's.
+    """
+    if ws[b + PR_FROZEN_N] != 0.0:
+        ws[b + PR_AMP_N] = 0.0
+        return
+    model = ws[b + EST_AMP_I]
+    meas = i - ws[b + EST_I_OFFSET]
+    e = meas - model
+    n = ws[b + PR_AMP_N] + 1.0 if abs(e) > ws[b + PR_AMP_MISS] + ws[b + PR_AMP_FRAC] * abs(model) else 0.0
+    ws[b + PR_AMP_N] = n
+    if n >= ws[b + PR_AMP_TICKS]:
+        vv = v - ws[b + EST_V_OFFSET]
+        supply = ws[b + PR_AMP_SUPPLY]
+        # what the coil needs for the modelled current: R i + L i' + alpha x'
+        needed = ws[b + EST_RESISTANCE] * model + ws[b + EST_L] * ws[b + EST_AMP_D] \
+            + ws[b + EST_ALPHA] * ws[b + EST_VELOCITY]
+        if abs(meas) > abs(model) or (meas * model < 0.0 and abs(meas) > ws[b + PR_AMP_MISS]):
+            code = CURRENT_MISMATCH                    # (an open coil reads noise about zero: short)
+        elif supply > 0.0 and abs(vv) < 0.9 * supply and abs(vv) < abs(needed):
+            code = SUPPLY_LOST                         # less voltage than the coil needs, far from the rail
+        else:
+            code = AMP_SATURATED                       # at the rail, or more than enough and still short
+        report(ws, k, code, e, vv, True)
 
 
 @kernel
@@ -240,6 +284,10 @@ def control_tick(ws, ring, slot, t):
                 report(ws, k, I2T, i2t, ws[b + PR_I2T_LIMIT], True)
             if ws[b + AX_ENABLED] != 0.0:     # (not if a trip earlier in this tick disabled it)
                 _check_model(ws, b, k, v, i)
+                if ws[b + PR_AMP_TICKS] != 0.0 and ws[b + EST_AMP_ON] != 0.0:
+                    _check_amplifier(ws, b, k, v, i)
+            else:
+                ws[b + PR_AMP_N] = 0.0
             ws[b + PR_LAST_V] = v
             ws[b + PR_LAST_I] = i
         if not ws[b + AX_X_LOW] <= xhat <= ws[b + AX_X_HIGH]:
