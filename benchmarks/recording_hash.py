@@ -5,16 +5,22 @@ refactor) is checked by this: the same hash, job for job, means the same floats 
 bit for bit. Each job runs through ``vcmd run``'s own path (``run_job``, virtual time); the ring
 is drained into the hash instead of the statistics.
 
-    python benchmarks/recording_hash.py
+    python benchmarks/recording_hash.py [--no-amplifier-model]
+
+``--no-amplifier-model`` runs the configs with their axes' ``amplifier:`` sections removed (the
+estimator's model of the amplifier and the amplifier check off): the recordings from before they
+existed, to the bit.
 """
 
 from __future__ import annotations
 
 import hashlib
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from vcmd import config, job
+from vcmd.config import AmplifierConfig
 from vcmd.telemetry import Telemetry
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,6 +49,8 @@ def main() -> int:
     for name, spec, seconds in JOBS:
         HashingTelemetry.digest, HashingTelemetry.rows = hashlib.sha256(), 0
         cfg = config.load(ROOT / "config" / name)
+        if "--no-amplifier-model" in sys.argv[1:]:
+            cfg = replace(cfg, axes={k: replace(a, amplifier=AmplifierConfig()) for k, a in cfg.axes.items()})
         result = job.run_job(cfg, job.resolve_scan(cfg, spec, seconds), virtual=True)
         print(f"{name:13s} {str(spec or cfg.scan):52s} {HashingTelemetry.rows:6d} rows  "
               f"{HashingTelemetry.digest.hexdigest()[:16]}  faults {len(result.faults)}")

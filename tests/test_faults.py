@@ -110,7 +110,8 @@ SPREAD_SCANS = ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplit
 @pytest.mark.parametrize("scan", SPREAD_SCANS)
 def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_path):
     """The amplifier check (docs/faults.md) on the faults it is for, over moving scans, on x and
-    y, at three injection times (one mid-acceleration): each latches as its own cause while the
+    y, at two injection times (one mid-acceleration; benchmarks/fault_spread.py runs three, and
+    a hold and a slow circle): each latches as its own cause while the
     stage is still within 2 um of its path. A supply collapsed while the demand is below what it
     can still drive (55 mA at 0.5 V) does no harm yet, and is found when the demand passes it:
     the ticks vary (4 to ~2200 measured), the excursion does not (0.5 um at most)."""
@@ -118,7 +119,7 @@ def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_
                                 # (an open coil while the demand is small: the model check may be first)
                                 ("open_coil", "", ("amplifier saturated", "model inconsistent"))):
         for axis in "xy":
-            for at_s in (0.6, 0.8371, 1.3717):
+            for at_s in (0.8371, 1.3717):
                 cfg = config.loads(faulted_config(kind, axis, extra, at_s=at_s))
                 out = tmp_path / "rec.csv"
                 result = run_job(cfg, resolve_scan(cfg, scan, 1.6), record=str(out))

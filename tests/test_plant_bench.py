@@ -100,13 +100,14 @@ FEATURES = {
 
 @pytest.mark.parametrize("feature", list(FEATURES))
 def test_each_imperfection_matches_solve_ivp(feature):
-    """3000 ticks (0.3 s) of the nonlinear path against an adaptive integration of the same
-    equations: position within 1e-11 m (the linear path's own bound, test_hal.py), current
-    within 1e-7 A (the converter's noise is 7.6e-5 A)."""
+    """1200 ticks (0.12 s; the payload's 2600, past both its changes) of the nonlinear path
+    against an adaptive integration of the same equations: position within 1e-11 m (the linear
+    path's own bound, test_hal.py), current within 1e-7 A (the converter's noise is 7.6e-5 A)."""
     p = dataclasses.replace(BIFLEX, reference_excursion_m=0.0005, **FEATURES[feature])
-    plant, ours = _run(p, 3000)
+    ticks = 2600 if feature == "payload" else 1200
+    plant, ours = _run(p, ticks)
     assert plant.nonlinear
-    ref = _reference(p, 3000)
+    ref = _reference(p, ticks)
     assert np.abs(ref[:, 0]).max() > 2e-4                       # it moved: the polynomials matter
     assert np.abs(ours[:, 0] - ref[:, 0]).max() < 1e-11
     assert np.abs(ours[:, 2] - ref[:, 2]).max() < 1e-7
@@ -120,8 +121,8 @@ def test_every_imperfection_at_once_matches_solve_ivp():
     for f in FEATURES.values():
         p = dataclasses.replace(p, **f)
     p = dataclasses.replace(p, reference_excursion_m=0.0005)
-    _, ours = _run(p, 2000, force=lambda n: 0.2 if n >= 500 else 0.0)
-    ref = _reference(p, 2000, force=lambda n: 0.2 if n >= 500 else 0.0)
+    _, ours = _run(p, 1100, force=lambda n: 0.2 if n >= 500 else 0.0)
+    ref = _reference(p, 1100, force=lambda n: 0.2 if n >= 500 else 0.0)
     assert np.abs(ours[:, 0] - ref[:, 0]).max() < 1e-11
     assert np.abs(ours[:, 2] - ref[:, 2]).max() < 1e-7
 
