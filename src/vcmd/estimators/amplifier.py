@@ -64,11 +64,14 @@ class IntervalSteps:
         ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = coef
 
 
-def install(ws: np.ndarray, b: int, amp: AmplifierConfig | None, dt: float) -> None:
-    """Give an estimator's block the model of ``amp`` (none if ``amp`` has no bandwidth)."""
-    on = amp is not None and amp.bandwidth_hz is not None
-    ws[b + L.EST_AMP_ON] = 1.0 if on else 0.0
-    ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = step_coefficients(amp, dt) if on else 0.0
+def install(ws: np.ndarray, b: int, amp: AmplifierConfig | None, dt: float) -> IntervalSteps:
+    """Give an estimator's block the model of ``amp`` (none if ``amp`` has no bandwidth); the
+    steps for other intervals come from what it returns (``put``)."""
+    steps = IntervalSteps(amp, dt)
+    ws[b + L.EST_AMP_ON] = 1.0 if steps.on else 0.0
+    ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = 0.0
+    steps.put(ws, b, None)
+    return steps
 
 
 def held_commands(u: np.ndarray) -> np.ndarray:

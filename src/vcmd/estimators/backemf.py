@@ -42,8 +42,7 @@ class BackEmfEstimator(KernelState):
         super().__init__()
         self._ws[L.EST_KIND] = KIND_BACKEMF
         self._ws[L.EST_DT] = dt
-        amplifier_model.install(self._ws, 0, amplifier, dt)
-        self._amp_steps = amplifier_model.IntervalSteps(amplifier, dt)
+        self._amp_steps = amplifier_model.install(self._ws, 0, amplifier, dt)
         self._nominal_us = int(round(dt * 1e6))
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a

@@ -207,8 +207,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_STIFFNESS] = stage.stiffness_n_per_m
         ws[b + L.EST_K0:b + L.EST_K4 + 1] = K[:, 0]
         ws[b + L.EST_DT] = dt
-        amplifier_model.install(ws, b, amplifier, dt)
-        self._amp_steps = amplifier_model.IntervalSteps(amplifier, dt)
+        self._amp_steps = amplifier_model.install(ws, b, amplifier, dt)
         #: what one model step of the nominal period needs, in the order the kernel reads it
         self._nominal = tuple(float(v) for v in (F[0, 0], F[0, 1], F[1, 0], F[1, 1],
                                                  B[0, 0], B[0, 1], B[1, 0], B[1, 1])) + (dt, 0.5 * dt) \
