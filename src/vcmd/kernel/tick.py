@@ -22,13 +22,13 @@ from . import kernel
 from .estimator import estimator_update
 from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
-                     AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET, EST_L, EST_POSITION,
-                     EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH,
-                     MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N, PR_AMP_SUPPLY, PR_AMP_TICKS,
-                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC,
-                     PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V,
-                     RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS,
-                     WS_HEADER, WS_NAXES)
+                     AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
+                     EST_L, EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET,
+                     EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N,
+                     PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT,
+                     PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I,
+                     RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N,
+                     WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
 from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
 from ..row import I as I_
 from ..row import R as R_
@@ -161,8 +161,8 @@ def _check_amplifier(ws, b, k, v, i):
     open coil: the loop winds up), the amplifier is saturated; short of it with less voltage than
     the coil needs and far from the supply, the supply is lost; the wrong sign, or more than the
     model, is a current that does not follow its command (a reversed or failing sensor, a
-    mis-wired drive). A reading that repeats exactly is the frozen
-    check's to judge, not this one's.
+    mis-wired drive). A reading that repeats exactly is the frozen check's to judge, not this
+    one's.
     """
     if ws[b + PR_FROZEN_N] != 0.0:
         ws[b + PR_AMP_N] = 0.0
