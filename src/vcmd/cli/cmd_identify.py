@@ -23,7 +23,8 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "identify", help="measure coil and stage parameters from a recording (commissioning)",
         description="Identify an axis's coil (R, L) and stage (k, c, m) from a CSV recording, for pasting "
-                    "into the config. electrical: a current square wave with the stage at rest -> R, L. "
+                    "into the config. electrical: a current square wave with the stage at rest -> R, L, "
+                    "and the amplifier's current response (the amplifier: section, as sweep gives too). "
                     "step: a current step with a validation encoder column x [m] -> k, c, m (alpha from "
                     "the config). sweep: a current chirp, only v and i, the weighed mass given -> R, L, "
                     "alpha, k, c. The same tests run live with: vcmd run CONFIG --identify TEST --axis NAME. "
