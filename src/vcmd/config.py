@@ -207,8 +207,9 @@ class ProtectionConfig:
     amplifier_check_fraction: float = bounds(ge=0.005, le=0.5, default=0.05,
                                              doc="... plus this fraction of the modelled current ...")
     amplifier_check_s: float = bounds(gt=0, le=0.05, default=0.001,
-                                      doc="... on every tick for this long latches 'amplifier saturated' or "
-                                          "'supply lost' (needs axes.<name>.amplifier)")
+                                      doc="... on every tick for this long latches 'amplifier saturated', "
+                                          "'supply lost' or 'current off its command' (docs/faults.md; needs "
+                                          "axes.<name>.amplifier)")
     unsafe_disable_model_check: bool = False
     unsafe_disable_amplifier_check: bool = False
     unsafe_disable_i2t: bool = False
