@@ -29,6 +29,25 @@ def stage_matrices(stage: StageConfig) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def current_loop_matrices(w0_rad_s: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """A current amplifier's response to its command, ``i'' + 2 z w0 i' + w0^2 i = w0^2 u``:
+    ``A, B`` of the state ``[i, i']``. What ``vcmd identify`` fits (a PI loop behind a
+    reconstruction filter) and what the estimators run (vcmd.estimators.amplifier)."""
+    a = np.array([[0.0, 1.0], [-w0_rad_s * w0_rad_s, -2.0 * damping * w0_rad_s]])
+    b = np.array([[0.0], [w0_rad_s * w0_rad_s]])
+    return a, b
+
+
+def discretise_zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: ``s(n) = Phi s(n-1) + Gamma u(n-1)`` with ``u``
+    held over the step (a DAC command), from ``expm([[A dt, B dt], [0, 0]])``."""
+    n = a.shape[0]
+    block = np.zeros((n + b.shape[1], n + b.shape[1]))
+    block[:n, :n], block[:n, n:] = a * dt, b * dt
+    e = expm(block)
+    return e[:n, :n], e[:n, n:]
+
+
 def discretise_foh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact first-order-hold discretisation (Franklin, Powell & Workman, sec. 6.3.2).
 

@@ -19,24 +19,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..config import AmplifierConfig
 from ..kernel import layout as L
-from ..kernel.estimator import amplifier_run
+from ..kernel.estimator import amplifier_run, amplifier_step
+from ..model import current_loop_matrices, discretise_zoh
 
 
 def step_coefficients(amp: AmplifierConfig, dt: float) -> np.ndarray:
     """``[c0 .. c5]`` of ``[i, i'](n) = [[c0, c1], [c2, c3]] [i, i'](n-1) + [c4, c5] u(n-1)``:
     ``i'' + 2 z w0 i' + w0^2 i = w0^2 u`` over a step of ``dt`` with ``u`` held (exact)."""
-    w0 = 2.0 * math.pi * amp.bandwidth_hz
-    a = np.array([[0.0, 1.0], [-w0 * w0, -2.0 * amp.damping_ratio * w0]])
-    b = np.array([0.0, w0 * w0])
-    m = np.zeros((3, 3))
-    m[:2, :2] = a * dt
-    m[:2, 2] = b * dt
-    e = expm(m)                                  # [[Phi, Gamma], [0, 1]]
-    return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
+    phi, gamma = discretise_zoh(*current_loop_matrices(2.0 * math.pi * amp.bandwidth_hz, amp.damping_ratio), dt)
+    return np.array([phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1], gamma[0, 0], gamma[1, 0]])
 
 
 class IntervalSteps:
@@ -47,7 +41,14 @@ class IntervalSteps:
         self.amp, self.cap = amp, cap
         self.on = amp is not None and amp.bandwidth_hz is not None
         self.nominal = step_coefficients(amp, dt) if self.on else None
+        self._nominal_us = int(round(dt * 1e6))
         self._by_us: dict[int, np.ndarray] = {}
+
+    def put_interval(self, ws: np.ndarray, b: int, h: float) -> None:
+        """Write the step for ``h`` seconds into the block: the nominal one within half a
+        microsecond of dt, as the observer rounds its own (KalmanEstimator.set_interval)."""
+        key = int(round(h * 1e6))
+        self.put(ws, b, None if key == self._nominal_us or key <= 0 else key)
 
     def put(self, ws: np.ndarray, b: int, key_us: int | None) -> None:
         """Write the step for ``key_us`` microseconds (None: the nominal dt) into the block."""
@@ -72,6 +73,15 @@ def install(ws: np.ndarray, b: int, amp: AmplifierConfig | None, dt: float) -> I
     ws[b + L.EST_AMP_COEF:b + L.EST_AMP_COEF + 6] = 0.0
     steps.put(ws, b, None)
     return steps
+
+
+def advance(est, u_prev: float | None) -> None:
+    """Before an estimator's update: run its model over the tick with ``u_prev`` held (None: no
+    command known, no correction for this sample)."""
+    if u_prev is None:
+        est._ws[est._b + L.EST_AMP_CORR] = 0.0
+    else:
+        amplifier_step(est._ws, est._b, float(u_prev))
 
 
 def held_commands(u: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from ..config import AmplifierConfig, CoilConfig
 from ..kernel import layout as L
-from ..kernel.estimator import KIND_BACKEMF, amplifier_step, backemf_reset, backemf_update
+from ..kernel.estimator import KIND_BACKEMF, backemf_reset, backemf_update
 from ..kernel.views import KernelState, flag, scalar
 from . import amplifier as amplifier_model
 
@@ -43,7 +43,6 @@ class BackEmfEstimator(KernelState):
         self._ws[L.EST_KIND] = KIND_BACKEMF
         self._ws[L.EST_DT] = dt
         self._amp_steps = amplifier_model.install(self._ws, 0, amplifier, dt)
-        self._nominal_us = int(round(dt * 1e6))
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
         self.resistance_ohm = coil.resistance_ohm
@@ -59,13 +58,9 @@ class BackEmfEstimator(KernelState):
         """Integrate the next samples over ``h`` s instead of dt (a late tick's sample is late;
         see :meth:`KalmanEstimator.set_interval`)."""
         self.dt = h
-        key = int(round(h * 1e6))
-        self._amp_steps.put(self._ws, self._b, None if key == self._nominal_us or key <= 0 else key)
+        self._amp_steps.put_interval(self._ws, self._b, h)
 
     def update(self, v: float, i: float, u_prev: float | None = None) -> float:
         """Fold in one sample (``u_prev``: the command held till it, for the amplifier model)."""
-        if u_prev is None:
-            self._ws[self._b + L.EST_AMP_CORR] = 0.0
-        else:
-            amplifier_step(self._ws, self._b, float(u_prev))
+        amplifier_model.advance(self, u_prev)
         return backemf_update(self._ws, self._b, float(v), float(i))

@@ -49,7 +49,7 @@ from scipy.linalg import solve_discrete_are
 
 from ..config import AmplifierConfig, CoilConfig, EstimatorConfig, StageConfig
 from ..kernel import layout as L
-from ..kernel.estimator import KIND_KALMAN, amplifier_step, kalman_reset, kalman_update, kalman_update_resistance
+from ..kernel.estimator import KIND_KALMAN, kalman_reset, kalman_update, kalman_update_resistance
 from ..model import discretise_foh, discretise_noise, stage_matrices
 from ..kernel.views import KernelState, counter, flag, scalar, vector
 from . import amplifier as amplifier_model
@@ -273,11 +273,10 @@ class KalmanEstimator(KernelState):
         ``h`` within half a microsecond of dt is the nominal step itself.
         """
         key = int(round(h * 1e6))
+        self._amp_steps.put_interval(self._ws, self._b, h)     # (the amplifier model steps over h too)
         if key == int(round(self.dt * 1e6)) or key <= 0:
             self._step = self._nominal
-            self._amp_steps.put(self._ws, self._b, None)
             return
-        self._amp_steps.put(self._ws, self._b, key)       # (the amplifier model steps over h too)
         step = self._steps.get(key)
         if step is None:
             if len(self._steps) >= _MAX_CACHED_INTERVALS:
@@ -298,10 +297,7 @@ class KalmanEstimator(KernelState):
     def update(self, v: float, i: float, u_prev: float | None = None) -> float:
         """Fold in one sample; return the position estimate [m]. ``u_prev`` is the command held
         over the tick that ended at this sample, for the amplifier model (none: no correction)."""
-        if u_prev is None:
-            self._ws[self._b + L.EST_AMP_CORR] = 0.0
-        else:
-            amplifier_step(self._ws, self._b, float(u_prev))
+        amplifier_model.advance(self, u_prev)
         return kalman_update(self._ws, self._b, float(v), float(i))
 
 

@@ -9,7 +9,6 @@ from typing import Callable
 
 import numpy as np
 from scipy import signal
-from scipy.linalg import expm
 from scipy.optimize import least_squares
 
 from .. import model
@@ -96,12 +95,9 @@ def _discrete_filter(a_m: np.ndarray, b_m: np.ndarray, c_m: np.ndarray, dt: floa
     it reads). ``hold="foh"``: ``u`` is joined linearly between samples (a measured, smooth
     current).
     """
-    n = a_m.shape[0]
     if hold == "zoh":
-        block = np.zeros((n + 1, n + 1))
-        block[:n, :n], block[:n, n:] = a_m * dt, b_m * dt
-        e = expm(block)
-        ad, bd, dd = e[:n, :n], e[:n, n:], np.zeros((1, 1))
+        ad, bd = model.discretise_zoh(a_m, b_m, dt)
+        dd = np.zeros((1, 1))
     else:
         phi, g0, g1 = model.discretise_foh(a_m, b_m, dt)
         # s(n) = phi s(n-1) + g1 u(n) + (g0 - g1) u(n-1); with xi = s - g1 u it is standard
@@ -151,8 +147,7 @@ class CurrentLoop:
 
 
 def _loop_outputs(u: np.ndarray, dt: float, w0: float, z0: float) -> tuple[np.ndarray, np.ndarray]:
-    a_m = np.array([[0.0, 1.0], [-w0 * w0, -2.0 * z0 * w0]])
-    b_m = np.array([[0.0], [w0 * w0]])
+    a_m, b_m = model.current_loop_matrices(w0, z0)
     return tuple(signal.lfilter(*_discrete_filter(a_m, b_m, np.eye(2)[[row]], dt, "zoh"), u) for row in (0, 1))
 
 
