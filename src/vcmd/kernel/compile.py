@@ -76,6 +76,7 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
         (estimator.kalman_run, (ws.copy(), b, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))),
         (estimator.amplifier_run, (ws.copy(), b, np.zeros(2), np.zeros(2))),
         (estimator.amplifier_reset, (ws.copy(), b, 0.0)),
+        (estimator.amplifier_step, (ws.copy(), b, 0.0)),      # (the estimators' Python update calls it)
         (estimator.backemf_update, (ws.copy(), b, 0.0, 0.0)),
         (estimator.backemf_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
         (pid.pid_update, (ws.copy(), b, 0.0, 0.0, -1.0, 1.0, 0.0)),
