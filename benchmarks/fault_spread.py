@@ -41,6 +41,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("faults", nargs="*", default=list(DEFAULT),
                    help="KIND or KIND:EXTRA (the extra keys as in tests/test_faults.py)")
+    p.add_argument("--track-force", action="store_true",
+                   help="with the estimator's force state on (estimator.track_force: true)")
     args = p.parse_args()
     summary = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -49,7 +51,10 @@ def main() -> int:
             kind, _, extra = spec.partition(":")
             moving = []
             for scan, axis, at_s in itertools.product(SCANS, "xy", TIMES):
-                cfg = config.loads(faulted_config(kind, axis, extra, at_s=at_s))
+                text = faulted_config(kind, axis, extra, at_s=at_s)
+                if args.track_force:
+                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: true")
+                cfg = config.loads(text)
                 result = run_job(cfg, resolve_scan(cfg, SCANS[scan], 1.6), virtual=True, record=str(out))
                 rec = recording.read(out)
                 first = next((f for f in result.faults if f.axis == axis), None)

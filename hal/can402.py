@@ -40,6 +40,7 @@ Faults, each raised from ``read()`` with the node and the cause:
 =================================  ===============  ==================================
 what                               raised as        when
 =================================  ===============  ==================================
+EMCY 0x3220 (undervoltage)         SupplyLost       the cycle it arrives (that node's axis)
 EMCY from a drive                  DriverError      the cycle it arrives
 drive in FAULT / left "enabled"    DriverError      the cycle the statusword says so
 no TPDO for a SYNC                 DaqTimeout       after ``max_missed_tpdo`` + 1 cycles
@@ -72,13 +73,13 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from vcmd.errors import ConfigError, DaqTimeout, DriverError, FrameError, LinkLost
+from vcmd.errors import ConfigError, DaqTimeout, DriverError, FrameError, LinkLost, SupplyLost
 from vcmd.schema import bounds
 
 from . import can402_states as sm
 from .amplifier import LinearAmplifier
 from .base import Driver, SenseSpec
-from .can402_states import CAN_ERR_BUSOFF, EMCY_OVERCURRENT
+from .can402_states import CAN_ERR_BUSOFF, EMCY_OVERCURRENT, EMCY_UNDERVOLTAGE
 from .plant_config import AmplifierOptions, HeatingOptions, PlantParams, SimChannelOptions, check_masses, plant_params
 
 if TYPE_CHECKING:
@@ -88,7 +89,7 @@ _INT = {"int16": ("h", 16, 2 ** 15 - 1), "int32": ("i", 32, 2 ** 31 - 1)}
 _STATE_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
 _NMT_START, _NMT_RESET_COMMUNICATION = 0x01, 0x82
 _SYNC_COB = 0x080
-_EMCY_TEXT = {0x2310: "overcurrent", 0x5000: "device hardware", 0x8100: "communication (SYNC timeout)",
+_EMCY_TEXT = {0x2310: "overcurrent", EMCY_UNDERVOLTAGE: "DC link undervoltage", 0x5000: "device hardware", 0x8100: "communication (SYNC timeout)",
               0x8130: "heartbeat consumer (host heartbeat lost)", 0x8210: "PDO length"}
 
 
@@ -250,7 +251,7 @@ class Can402Driver(Driver):
         self.rack: DriveRack | None = None
         self.clock = time.monotonic
         self.tick = 0
-        self._problems: list[tuple[type, str]] = []
+        self._problems: list[tuple[type, str, str | None]] = []
         self._next_heartbeat = 0.0
         self._sync_msg = can.Message(arbitration_id=_SYNC_COB, data=b"", is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=0x700 + o.host_node_id, data=b"\x05", is_extended_id=False)
@@ -361,7 +362,12 @@ class Can402Driver(Driver):
                 out[3 * k + 2] = node.emulated.sampled_position_m
         if self._problems:
             problems, self._problems = self._problems, []
-            raise problems[0][0]("; ".join(text for _, text in problems))
+            channels = {channel for _, _, channel in problems}
+            # an undervoltage says nothing against the readings: they go to the loop with it
+            good = all(kind is SupplyLost for kind, _, _ in problems)
+            raise problems[0][0]("; ".join(text for _, text, _ in problems),
+                                 channel=channels.pop() if len(channels) == 1 else None,
+                                 sample=out if good else None)
         return out
 
     def write(self, amps: Sequence[float]) -> None:
@@ -411,7 +417,7 @@ class Can402Driver(Driver):
                 self._send_controlword(node, sm.CW_DISABLE_VOLTAGE, quiet=True)
             except Exception as err:                    # noqa: BLE001 - see docstring
                 self.counters["send_failures"] += 1
-                self._problems.append((LinkLost, f"node {node.node_id} ({node.channel}): disable not sent: {err}"))
+                self._problems.append((LinkLost, f"node {node.node_id} ({node.channel}): disable not sent: {err}", None))
 
     def close(self) -> None:
         self.disable()
@@ -495,8 +501,10 @@ class Can402Driver(Driver):
         node.controlword = cw
         node.controlword_tick = self.tick
 
-    def _problem(self, kind: type, text: str) -> None:
-        self._problems.append((kind, text))
+    def _problem(self, kind: type, text: str, channel: str | None = None) -> None:
+        """Raise ``kind`` from this cycle's read(); ``channel``: the one axis's channel it is
+        about (an undervoltage is one drive's), None for the whole bus."""
+        self._problems.append((kind, text, channel))
 
     # -- start-up --------------------------------------------------------------------------------
     def _boot(self, node: "_Node") -> None:
@@ -723,7 +731,11 @@ class _Node:
         emcy_now = bool(self.emcy_pending)
         for code, register in self.emcy_pending:
             what = _EMCY_TEXT.get(code, canopen.emcy.EmcyError(code, register, b"", 0).get_desc().lower())
-            drv._problem(DriverError, f"{label}: EMCY 0x{code:04X} ({what}), error register 0x{register:02X}")
+            if code == EMCY_UNDERVOLTAGE:
+                drv._problem(SupplyLost, f"{label}: EMCY 0x{code:04X} ({what}), error register 0x{register:02X}",
+                             channel=self.channel)
+            else:
+                drv._problem(DriverError, f"{label}: EMCY 0x{code:04X} ({what}), error register 0x{register:02X}")
         self.emcy_pending.clear()
         state = self.state
         if state in (sm.FAULT, sm.FAULT_REACTION):

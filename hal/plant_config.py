@@ -75,6 +75,11 @@ class PlantParams:
 class AmplifierOptions:
     bandwidth_hz: float = bounds(gt=0, le=1e6, default=2000.0, doc="current-loop bandwidth")
     supply_v: float = bounds(gt=0, le=1000, default=24.0, doc="output clips at +-supply")
+    undervoltage_fraction: float = bounds(
+        ge=0, lt=1, default=0.8,
+        doc="the amplifier reports undervoltage (as a drive's DC-link monitor does) once its supply "
+            "falls under this fraction of supply_v; 0 = it reports nothing, and only vcmd's amplifier "
+            "check sees a collapse")
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
-from vcmd.errors import ConfigError, DaqTimeout, DriverError, FrameError, LinkLost
+from vcmd.errors import ConfigError, DaqTimeout, DriverError, FrameError, LinkLost, SupplyLost
 from vcmd.schema import bounds
 
 from . import serial_protocol as sp
@@ -156,7 +156,7 @@ class SerialAdcDriver(Driver):
         self._layout: sp.SampleLayout | None = None
         self._conv: list[tuple] = []
         self._dac: list[tuple[int, float, int, int, LinearAmplifier]] = []
-        self._pending: deque = deque()          # (flat sample, arrival estimate [s])
+        self._pending: deque = deque()          # (flat sample, arrival estimate [s], report or None)
         self._leftover: list[bytes] = []        # chunks read with the last handshake reply
         self._last: list[float] | None = None   # the previous sample, for interpolation
         self._last_seq: int | None = None
@@ -174,7 +174,8 @@ class SerialAdcDriver(Driver):
         self._replies: dict[int, tuple[int, int]] = {}
         self.counters = {"frames_good": 0, "frames_bad": 0, "frames_lost": 0, "frames_interpolated": 0,
                          "frames_unexpected": 0, "late_reads": 0,
-                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "writes": 0, "writes_superseded": 0,
+                         "board_rx_errors": 0, "board_overruns": 0, "dac_clamped": 0, "supply_low": 0,
+                         "writes": 0, "writes_superseded": 0,
                          "host_ticks_over_period": 0}
         self.fault_time_s: float | None = None  # CLOCK_MONOTONIC when the link failure was found
         self.fault_latency_periods: float | None = None
@@ -219,6 +220,7 @@ class SerialAdcDriver(Driver):
         self._last = self._last_seq = None
         self._index = 0
         self._consecutive_bad = 0
+        self._supply_low = False                 # the board's SUPPLY_LOW as last seen
 
     def _handshake(self) -> None:
         opt = self.options
@@ -388,10 +390,12 @@ class SerialAdcDriver(Driver):
             self._poll(block=True)
             if self._failed is not None:
                 raise self._failed
-        values, _arrival = self._pending.popleft()
+        values, _arrival, report = self._pending.popleft()
         out = self.sample
         out[:] = values
         self._returned_at = time.monotonic()
+        if report is not None:                  # the board's news of this sample: the tick it came
+            raise report                        # (with the sample, which is good)
         return out
 
     def _poll(self, *, block: bool) -> None:
@@ -529,10 +533,21 @@ class SerialAdcDriver(Driver):
             prev = self._last if self._last is not None else values
             for g in range(1, gap + 1):
                 w = g / (gap + 1)
-                self._pending.append(([p + w * (v - p) for p, v in zip(prev, values)], arrival))
+                self._pending.append(([p + w * (v - p) for p, v in zip(prev, values)], arrival, None))
         c["frames_good"] += 1
         self._last = values
-        self._pending.append((values, arrival))
+        self._pending.append((values, arrival, self._supply_report(status, values)))
+
+    def _supply_report(self, status: int, values: list[float]) -> SupplyLost | None:
+        """The board's supply flag, as news: a SupplyLost for the sample where it rises (the
+        level stays set while the supply is low; one drop is one fault, not one per tick)."""
+        low = bool(status & sp.ST_SUPPLY_LOW)
+        rose, self._supply_low = low and not self._supply_low, low
+        if not rose:
+            return None
+        self.counters["supply_low"] += 1
+        return SupplyLost(f"board at {self.options.url} reports its amplifier supply under its "
+                          "undervoltage limit (SAMPLE status SUPPLY_LOW)", sample=values)
 
     def _convert(self, f: tuple) -> list[float]:
         out = []

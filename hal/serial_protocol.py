@@ -72,6 +72,7 @@ ST_ADC_OVERRANGE = 1 << 3        # a converter in this sample is at the end of i
 ST_RX_ERROR = 1 << 4             # a bad host frame arrived since the previous SAMPLE
 ST_SAMPLE_OVERRUN = 1 << 5       # the board missed its own sample deadline since the previous SAMPLE
 ST_DAC_CLAMPED = 1 << 6          # a DAC code was outside the DAC's range and was clamped
+ST_SUPPLY_LOW = 1 << 7           # the amplifier's supply is under the board's undervoltage limit (a level)
 
 _HEADER = struct.Struct("<BH")
 _CRC = struct.Struct("<H")

@@ -29,7 +29,10 @@ controller's protections can be seen to catch every one (docs/faults.md):
 ``out_of_range``       the current reads at full scale (a clipped converter)
 ``daq_timeout``        ``read()`` raises :class:`~vcmd.errors.DaqTimeout`
 ``frozen``             the same sample returned again and again (a hung ADC)
-``supply_collapse``    the amplifier supply drops to ``supply_v``: it saturates
+``supply_collapse``    the amplifier supply drops to ``supply_v``: it saturates. Under
+                       ``amplifier.undervoltage_fraction`` of its supply the amplifier
+                       reports it, as a drive does: ``read()`` raises
+                       :class:`~vcmd.errors.SupplyLost` once, at the drop
 ``disturbance``        a sudden external force ``force_n``
 ``stall``              ``read()`` sleeps ``stall_s`` once (real time only: in
                        virtual time a stall costs nothing and is not a fault)
@@ -101,7 +104,7 @@ from typing import Literal, Mapping, Sequence
 
 import numpy as np
 
-from vcmd.errors import ConfigError, DaqTimeout
+from vcmd.errors import ConfigError, DaqTimeout, SupplyLost
 from vcmd.schema import bounds
 
 from vcmd.kernel import layout as L
@@ -163,7 +166,7 @@ class FaultOptions:
 class _Active:
     """A fault at run time: its window in ticks and the plant state it needs."""
 
-    __slots__ = ("f", "k", "start", "end", "on", "held", "saved")
+    __slots__ = ("f", "k", "start", "end", "on", "held", "saved", "report")
 
     def __init__(self, f: FaultOptions, k: int, dt: float):
         self.f, self.k = f, k
@@ -172,12 +175,16 @@ class _Active:
         self.on = False
         self.held = None       # stuck: the position held; frozen: the sample repeated
         self.saved = None      # what the fault replaced, put back when it ends
+        self.report = None     # supply_collapse: what the amplifier's monitor says, once
 
 
 class SimDriver(Driver):
     name = "sim"
     simulated = True
     samples_when_read = False          # the plant advances exactly dt per read(), in any clock
+    #: read() raises SupplyLost at a supply drop (the driver's part); an emulator that reports
+    #: the drop its own way (a board's flag, a drive's EMCY) sets this False and asks supply_low()
+    reports_undervoltage = True
 
     @dataclass(frozen=True)
     class Options:
@@ -412,6 +419,10 @@ class SimDriver(Driver):
         elif f.kind == "supply_collapse":
             a.saved = plant.p
             plant.p = dataclasses.replace(plant.p, supply_v=f.supply_v)
+            if self.reports_undervoltage and self.supply_low(a.k):
+                amp = self.options.amplifier
+                a.report = (f"sim: channel {f.channel!r}: amplifier undervoltage, supply {f.supply_v:g} V "
+                            f"of {amp.supply_v:g} V (its limit {amp.undervoltage_fraction * amp.supply_v:g} V)")
         elif f.kind == "disturbance":
             self.external_force[a.k] += f.force_n
         elif f.kind == "shorted_coil":
@@ -471,6 +482,15 @@ class SimDriver(Driver):
                 out[k], out[k + 1] = a.held
             elif kind == "daq_timeout":
                 raise DaqTimeout(f"sim: injected DAQ timeout on channel {a.f.channel!r} at tick {self.ticks - 1}")
+            elif kind == "supply_collapse" and a.report is not None:
+                report, a.report = a.report, None
+                raise SupplyLost(f"{report} at tick {self.ticks - 1}", channel=a.f.channel, sample=out)
+
+    def supply_low(self, k: int) -> bool:
+        """Whether channel ``k``'s amplifier supply is under its undervoltage limit now (what a
+        board's supply flag says; the board emulator sets its flag from it)."""
+        amp = self.options.amplifier
+        return self.plants[k].p.supply_v < amp.undervoltage_fraction * amp.supply_v
 
     # -- the driver contract -------------------------------------------------------------------
     def open(self) -> None:

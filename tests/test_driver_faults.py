@@ -30,6 +30,7 @@ SCAN = "circle:diameter=2mm,frequency=1Hz"
 #: kind, cause latched first, words of its detail, the documented budget [ticks after injection]
 CAN_CASES = [
     ("emcy", "driver error", "node 6 (y): EMCY 0x2310 (overcurrent)", 0),
+    ("emcy, code: 0x3220", "supply lost", "node 6 (y): EMCY 0x3220 (DC link undervoltage)", 0),
     ("drive_fault", "driver error", "node 6 (y): drive in FAULT", 0),
     ("silent", "daq timeout", "node 6 (y): no TPDO for 2 SYNCs", 1),
     ("bus_off", "link lost", "bus-off", 0),
@@ -37,10 +38,12 @@ CAN_CASES = [
 ]
 
 
-@pytest.mark.parametrize("kind,cause,words,budget", CAN_CASES, ids=[c[0] for c in CAN_CASES])
+@pytest.mark.parametrize("kind,cause,words,budget", CAN_CASES, ids=[c[0].replace(", code: ", "-") for c in CAN_CASES])
 def test_can_drive_fault_latches_in_budget_with_outputs_zero(kind, cause, words, budget, write_config, tmp_path):
     pytest.importorskip("can")
-    text = CAN_CONFIG.replace("      seed: 1\n", f"      seed: 1\n      faults: [{{kind: {kind}, channel: y, at_s: {AT_S}}}]\n", 1)
+    kind, _, code = kind.partition(", ")
+    code = f", {code}" if code else ""
+    text = CAN_CONFIG.replace("      seed: 1\n", f"      seed: 1\n      faults: [{{kind: {kind}, channel: y, at_s: {AT_S}{code}}}]\n", 1)
     assert text != CAN_CONFIG
     rec_path = tmp_path / "rec.csv"
     proc = run_cli("run", str(write_config(text)), "--scan", SCAN, "--duration", "1", "--json",
@@ -49,7 +52,9 @@ def test_can_drive_fault_latches_in_budget_with_outputs_zero(kind, cause, words,
     summary = json.loads(proc.stdout)
     first = summary["faults"][0]
     assert first["cause"] == cause and words in first["detail"], first
-    assert {f["axis"] for f in summary["faults"] if f["tick"] == first["tick"]} == {"x", "y"}
+    # a link serves every axis on it; an undervoltage is one drive's, and names its axis alone
+    blamed = {"y"} if cause == "supply lost" else {"x", "y"}
+    assert {f["axis"] for f in summary["faults"] if f["tick"] == first["tick"]} == blamed
     injected = int(round(AT_S * CAN_RATE_HZ))
     ticks = first["tick"] - injected
     print(f"\n[can {kind}] detected {ticks} ticks after injection: {first['detail'][:80]}")
@@ -87,6 +92,8 @@ def board(tmp_path):
 SERIAL_CASES = [
     # every frame fails its CRC from then on: the 8th bad frame in a row (max_bad_frames) is a fault
     ("--garble-after", "garble", lambda e: e["first_garbled_sample"], "frame error", 0, None, {}),
+    # the board's supply monitor: SUPPLY_LOW rises in one sample, "supply lost" in that tick
+    ("--supply-low-after", "supply_low", lambda e: e["first_low_sample"], "supply lost", 0, None, {}),
 ]
 
 
@@ -115,8 +122,9 @@ def test_serial_board_fault_latches_in_budget_with_outputs_zero(option, event, s
     assert first["cause"] == cause, first
     assert {f["axis"] for f in summary["faults"] if f["tick"] == first["tick"]} == {"x", "y"}
     ticks = first["tick"] - sample_of(injected[0])
-    periods = summary["devices"]["board"]["fault_latency_periods"]
-    print(f"\n[serial {event}] detected {ticks} ticks, {periods:.2f} sample periods after it: {first['cause']}")
+    periods = summary["devices"]["board"]["fault_latency_periods"]     # a link's failure only
+    after = f", {periods:.2f} sample periods after it" if periods is not None else ""
+    print(f"\n[serial {event}] detected {ticks} ticks{after}: {first['cause']}")
     assert 0 <= ticks <= budget
     rec = recording.read(rec_path)
     assert np.any(rec.find("u", "x")[:first["tick"]] != 0.0)

@@ -32,7 +32,7 @@ CASES = [
     ("out_of_range", "x", "", "reading out of range", 0),
     ("daq_timeout", "y", "", "daq timeout", 0),
     ("frozen", "x", "", "frozen reading", 100),
-    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost", 20),
+    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost", 0),     # the amplifier reports it
     ("disturbance", "x", ", force_n: 20.0", "model inconsistent", 300),
 ]
 
@@ -107,20 +107,28 @@ SPREAD_SCANS = ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplit
                 "raster:width=2mm,height=1mm,lines=10,frequency=1Hz")
 
 
+#: the simulated amplifier without its own undervoltage report: vcmd's amplifier check alone
+SILENT_AMPLIFIER = ("amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}",
+                    "amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0, undervoltage_fraction: 0.0}")
+
+
 @pytest.mark.parametrize("scan", SPREAD_SCANS)
 def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_path):
-    """The amplifier check (docs/faults.md) on the faults it is for, over moving scans, on x and
-    y, at two injection times (one mid-acceleration; benchmarks/fault_spread.py runs three, and
-    a hold and a slow circle): each latches as its own cause while the
-    stage is still within 2 um of its path. A supply collapsed while the demand is below what it
-    can still drive (55 mA at 0.5 V) does no harm yet, and is found when the demand passes it:
-    the ticks vary (4 to ~2200 measured), the excursion does not (0.5 um at most)."""
+    """The amplifier check (docs/faults.md) on the faults it is for, with an amplifier that
+    reports nothing itself, over moving scans, on x and y, at two injection times (one
+    mid-acceleration; benchmarks/fault_spread.py runs three, and a hold and a slow circle): each
+    latches as its own cause while the stage is still within 2 um of its path. A supply
+    collapsed while the demand is below what it can still drive (55 mA at 0.5 V) does no harm
+    yet, and is found when the demand passes it: the ticks vary (4 to ~2200 measured), the
+    excursion does not (0.5 um at most)."""
     for kind, extra, causes in (("supply_collapse", ", supply_v: 0.5", ("supply lost",)),
                                 # (an open coil while the demand is small: the model check may be first)
                                 ("open_coil", "", ("amplifier saturated", "model inconsistent"))):
         for axis in "xy":
             for at_s in (0.8371, 1.3717):
-                cfg = config.loads(faulted_config(kind, axis, extra, at_s=at_s))
+                text = faulted_config(kind, axis, extra, at_s=at_s).replace(*SILENT_AMPLIFIER)
+                assert SILENT_AMPLIFIER[1] in text
+                cfg = config.loads(text)
                 out = tmp_path / "rec.csv"
                 result = run_job(cfg, resolve_scan(cfg, scan, 1.6), record=str(out))
                 first = next(f for f in result.faults if f.axis == axis)
@@ -129,6 +137,27 @@ def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_
                 k0 = int(round(at_s / DT))
                 path_error = rec.find("x", axis)[k0:first.tick + 1] - rec.find("r", axis)[k0:first.tick + 1]
                 assert np.max(np.abs(path_error)) < 2e-6, (kind, axis, at_s, first.tick - k0)
+
+
+@pytest.mark.parametrize("scan", ("hold",) + SPREAD_SCANS)
+def test_an_amplifier_that_reports_undervoltage_is_believed_in_the_tick_it_says_so(scan, tmp_path):
+    """An amplifier with its own undervoltage monitor (the simulator's, as a drive's EMCY 0x3220
+    or a board's supply flag) is heard the tick it reports: "supply lost" on that axis, 0 ticks
+    after the drop, on every scan, outputs zero from that tick, and nothing else latched: the
+    report leaves the tick's reading in the recording."""
+    for axis in "xy":
+        for at_s in (0.6, 0.8371, 1.3717):
+            cfg = config.loads(faulted_config("supply_collapse", axis, ", supply_v: 0.5", at_s=at_s))
+            out = tmp_path / "rec.csv"
+            result = run_job(cfg, resolve_scan(cfg, scan, 1.5), record=str(out))
+            first = result.faults[0]
+            assert (first.axis, first.cause) == (axis, "supply lost"), str(first)
+            assert len(result.faults) == 1, [str(f) for f in result.faults]   # nothing else: the sample was good
+            assert "amplifier undervoltage, supply 0.5 V of 24 V" in first.detail, first.detail
+            assert first.tick == int(round(at_s / DT)), (axis, at_s, first.tick)
+            rec = recording.read(out)
+            assert_outputs_zero_from(first.tick, rec, result.summary)
+            assert np.isfinite(rec.find("v", axis)[first.tick])     # the report kept that tick's sample
 
 
 def test_cli_json_shows_a_config_injected_fault(write_config):

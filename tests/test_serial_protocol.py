@@ -225,17 +225,17 @@ def _sample(seq: int, v_count: int, status: int = sp.ST_STREAMING) -> bytes:
 def test_driver_scales_counts_to_si_and_saturation_trips():
     drv = _streaming_driver()
     drv._feed(_sample(0, 3277) + _sample(1, 32767), 1.0, fresh=True)
-    (v0, i0, x0), _ = drv._pending.popleft()
+    (v0, i0, x0), _, _ = drv._pending.popleft()
     assert v0 == pytest.approx(3277 * 25 / 32768) and i0 == pytest.approx(100 * 25 / 32768)
     assert x0 == pytest.approx(1000 * 1e-9)
-    (v1, _, _), _ = drv._pending.popleft()
+    (v1, _, _), _, _ = drv._pending.popleft()
     assert v1 == 25.0                                  # saturated: reads as the range, so it trips
 
 
 def test_driver_interpolates_a_short_gap_and_counts_it():
     drv = _streaming_driver(max_sequence_gap=4)
     drv._feed(_sample(10, 0) + _sample(13, 300), 1.0, fresh=True)   # 11 and 12 lost
-    volts = [values[0] for values, _ in drv._pending]
+    volts = [values[0] for values, _, _ in drv._pending]
     lsb = 25 / 32768
     assert volts == pytest.approx([0.0, 100 * lsb, 200 * lsb, 300 * lsb])
     assert drv.counters["frames_lost"] == drv.counters["frames_interpolated"] == 2
@@ -276,5 +276,5 @@ def test_fuzz_the_drivers_stream_handling(data):
     for k in range(0, len(data), 17):                  # arbitrary read boundaries
         drv._feed(data[k:k + 17], 1.0, fresh=True)     # never raises: failures latch
     assert drv._failed is None or isinstance(drv._failed, DriverError)
-    for values, _ in drv._pending:
+    for values, _, _ in drv._pending:
         assert len(values) == 3

@@ -18,7 +18,8 @@ bench's linear current amplifier turning DAC volts into coil current.
 
 Faults to inject (for tests and for trying the driver's protections):
 ``--corrupt-rate`` and ``--drop-rate`` (per byte sent), ``--garble-after`` (every
-SAMPLE frame fails its CRC from then on), ``--stall-after``
+SAMPLE frame fails its CRC from then on), ``--supply-low-after`` (the amplifier's
+supply collapses to 0.5 V: SUPPLY_LOW set from then on), ``--stall-after``
 (stop sending samples but keep obeying commands), ``--disconnect-after``
 (close the pty), ``--protocol-version`` (answer HELLO with another
 version), ``--noise-v`` / ``--noise-i`` (extra converter noise).
@@ -93,6 +94,7 @@ class Faults:
     stall_after_s: float | None = None       # after START
     disconnect_after_s: float | None = None  # after START
     garble_after_s: float | None = None      # after START: every SAMPLE frame fails its CRC
+    supply_low_after_s: float | None = None  # after START: every channel's supply falls to 0.5 V
     protocol_version: int = sp.PROTOCOL_VERSION
     noise_v: float = 0.0
     noise_i: float = 0.0
@@ -130,6 +132,7 @@ class Board:
         self.last_sample_t: float | None = None
         self.stalled_at: float | None = None
         self.garbled_at: float | None = None
+        self.supply_dropped = self.supply_reported = False
         self.counts = {"samples_sent": 0, "host_frames": 0, "host_bad_frames": 0, "overruns": 0, "max_late_s": 0.0}
         self.adc_scales, self.v_conv, self.i_conv = self._scales()
         self.dac_scale = sp.DacScale(DAC_RANGE_V / 2 ** (DAC_BITS - 1), -2 ** (DAC_BITS - 1), 2 ** (DAC_BITS - 1) - 1)
@@ -158,6 +161,7 @@ class Board:
         self.sim = SimDriver(self.plant_options, list(self.wiring), dt=self.period)
         self.sim.open()
         self.sim.enable()           # the board, not the sim, decides what reaches the coil
+        self.sim.reports_undervoltage = False   # the board says it, in its status word
         self.names = list(self.wiring)
         # per configured ADC channel: (kind, plant slot) to read it from the sim's sample
         self.sources = {}
@@ -312,6 +316,11 @@ class Board:
                 quiet = now - self.last_host_rx
                 self.outputs_off(now, "command timeout")
                 self.emit("command_timeout", quiet_s=quiet, limit_s=self.command_timeout_s)
+        if self.faults.supply_low_after_s is not None and not self.supply_dropped and self.streaming \
+                and now - self.started_at >= self.faults.supply_low_after_s:
+            self.supply_dropped = True
+            for name in self.names:
+                self.sim.inject("supply_collapse", name, at_s=self.sim.ticks * self.period, supply_v=0.5)
         values = self.sim.read()           # the plant ran the last period with the codes applied then
         if self.outputs:
             for ch, code in self.pending.items():
@@ -338,6 +347,11 @@ class Board:
             status |= sp.ST_SAMPLE_OVERRUN
         if self.clamped:
             status |= sp.ST_DAC_CLAMPED
+        if any(self.sim.supply_low(k) for k in range(len(self.names))):
+            status |= sp.ST_SUPPLY_LOW
+            if not self.supply_reported:
+                self.supply_reported = True
+                self.emit("supply_low", first_low_sample=self.counts["samples_sent"])
         self.rx_error = self.overrun = self.clamped = False
         counts = []
         for ch in cfg.adc_channels:
@@ -554,6 +568,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--disconnect-after", type=float, metavar="S", help="close the pty S seconds after START, and exit")
     p.add_argument("--garble-after", type=float, metavar="S",
                    help="from S seconds after START, corrupt every SAMPLE frame (an EMI burst that does not end)")
+    p.add_argument("--supply-low-after", type=float, metavar="S",
+                   help="S seconds after START, collapse the amplifier's supply to 0.5 V on every channel "
+                        "(SUPPLY_LOW set from then on)")
     p.add_argument("--protocol-version", type=int, default=sp.PROTOCOL_VERSION, metavar="N",
                    help="protocol version to claim in IDENTITY (to test refusal)")
     p.add_argument("--noise-v", type=float, default=0.0, metavar="V", help="extra 1-sigma voltage noise")
@@ -574,6 +591,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"serial_board: {err}") from None
     faults = Faults(corrupt_rate=args.corrupt_rate, drop_rate=args.drop_rate, stall_after_s=args.stall_after,
                     disconnect_after_s=args.disconnect_after, garble_after_s=args.garble_after,
+                    supply_low_after_s=args.supply_low_after,
                     protocol_version=args.protocol_version, noise_v=args.noise_v, noise_i=args.noise_i,
                     seed=args.seed)
     emit = event_emitter(sys.stdout)

@@ -34,7 +34,7 @@ from vcmd.hal.base import Driver
 import numpy as np
 
 from .config import AxisConfig, Config, LimitsConfig
-from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip
+from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip, SupplyLost
 from .estimators import make_estimator
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
@@ -49,7 +49,7 @@ from .trajectory import AxisTrajectory, Scan, constant
 from .units import format_milli, format_milli_range
 
 _DRIVER_CAUSE = {DaqTimeout: FaultCause.DAQ_TIMEOUT, LinkLost: FaultCause.LINK_LOST,
-                 FrameError: FaultCause.FRAME_ERROR}
+                 FrameError: FaultCause.FRAME_ERROR, SupplyLost: FaultCause.SUPPLY_LOST}
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
 #: the fewest identical (v, i) samples in a row that make a frozen reading, at any rate. A quiet
@@ -600,15 +600,15 @@ class Controller:
             dev, at, width, commands = one
             try:
                 dev.read_into(ws, at)
-            except DriverError as err:
-                ws[at:at + width] = math.nan
+            except DriverError as err:         # a report with a good sample keeps it
+                ws[at:at + width] = math.nan if err.sample is None else err.sample
                 self._driver_fault(dev, err)
         else:
             for dev, at, width in self._reads:
                 try:
                     dev.read_into(ws, at)
-                except DriverError as err:
-                    ws[at:at + width] = math.nan
+                except DriverError as err:         # a report with a good sample keeps it
+                    ws[at:at + width] = math.nan if err.sample is None else err.sample
                     self._driver_fault(dev, err)
         if self._python_axes:
             for axis in self._python_axes:
@@ -704,8 +704,10 @@ class Controller:
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
         cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), FaultCause.DRIVER_ERROR)
-        for axis in self.axes:
-            if (axis.sense is dev or axis.drive is dev) and not self._has_fault(axis.name, cause):
+        blamed = [a for a in self.axes if (a.sense is dev or a.drive is dev)
+                  and (err.channel is None or err.channel in (a.cfg.sense.channel, a.cfg.drive.channel))]
+        for axis in blamed or [a for a in self.axes if a.sense is dev or a.drive is dev]:
+            if not self._has_fault(axis.name, cause):
                 self.trip(axis.name, cause, str(err))
 
     def _has_fault(self, axis: str, cause: str) -> bool:

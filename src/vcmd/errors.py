@@ -12,6 +12,7 @@ bugs propagate with their traceback::
      |    +-- DaqTimeout    no sample arrived in time
      |    +-- LinkLost      the link to the device is gone
      |    +-- FrameError    a frame arrived but was malformed
+     |    +-- SupplyLost    the device reports its amplifier's supply under its undervoltage limit
      +-- SafetyTrip         a protection tripped: carries the axis and the reason
  +-- Refused            a setpoint or scan the limits do not allow (refused before it is driven)
 
@@ -64,7 +65,19 @@ class RecordingError(VcmdError):
 
 
 class DriverError(VcmdError):
-    """The device behind a driver failed or misbehaved."""
+    """The device behind a driver failed or misbehaved.
+
+    ``channel``: the one channel the device blames, when it names one (a drive's EMCY comes
+    from one node); None when the whole device is at fault (a link, a board).
+    ``sample``: this tick's reading, flat as ``read()`` returns it, when the device's report
+    leaves it good (an undervoltage says nothing against the converters): the loop records it
+    and checks it as any other, rather than a tick of NaN on every axis of the device.
+    """
+
+    def __init__(self, *args, channel: str | None = None, sample=None):
+        super().__init__(*args)
+        self.channel = channel
+        self.sample = sample
 
 
 class DaqTimeout(DriverError):
@@ -77,6 +90,12 @@ class LinkLost(DriverError):
 
 class FrameError(DriverError):
     """A frame arrived but failed its checks (CRC, length, sequence)."""
+
+
+class SupplyLost(DriverError):
+    """The device says its amplifier's supply fell under its own undervoltage limit: a drive's
+    EMCY 0x3220, a board's supply flag, the simulator's monitor. It is reported once per drop,
+    the tick the device sees it, before any position error has grown from it."""
 
 
 class SafetyTrip(VcmdError):
