@@ -130,12 +130,22 @@ def _check_model(ws, b, k, v, i):
     mc = ws[b + PR_MC]
     mc = mc + ((1.0 if miss else 0.0) - mc) * ws[b + PR_MC_GAIN]
     ws[b + PR_MC] = mc
+    # Either verdict below asks the amplifier check (run before this) first: a current already
+    # off what its commands make is the amplifier's fault, named as such in this same tick
     if mc > ws[b + PR_MC_LIMIT]:
-        report(ws, k, MODEL, mc, 0.0, True)
+        if ws[b + PR_AMP_N] != 0.0:
+            code, e, vv = _amplifier_verdict(ws, b, v, i)
+            report(ws, k, code, e, vv, True)
+        else:
+            report(ws, k, MODEL, mc, 0.0, True)
     elif ws[b + EST_STEP_BAD] != 0.0:
         # the force-step detector (track_force) measured more than a bench's force: a stuck
         # stage or a coil with no force looks like one, and the step would hide it
-        report(ws, k, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
+        if ws[b + PR_AMP_N] != 0.0:
+            code, e, vv = _amplifier_verdict(ws, b, v, i)
+            report(ws, k, code, e, vv, True)
+        else:
+            report(ws, k, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
     vel = ws[b + EST_VELOCITY]
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
@@ -164,7 +174,7 @@ def _check_amplifier(ws, b, k, v, i):
     mis-wired drive). A reading that repeats exactly is the frozen check's to judge, not this
     one's.
     """
-    if ws[b + PR_FROZEN_N] != 0.0:
+    if v == ws[b + PR_LAST_V] and i == ws[b + PR_LAST_I]:      # (the frozen check's test, this tick)
         ws[b + PR_AMP_N] = 0.0
         return
     model = ws[b + EST_AMP_I]
@@ -173,18 +183,28 @@ def _check_amplifier(ws, b, k, v, i):
     n = ws[b + PR_AMP_N] + 1.0 if abs(e) > ws[b + PR_AMP_MISS] + ws[b + PR_AMP_FRAC] * abs(model) else 0.0
     ws[b + PR_AMP_N] = n
     if n >= ws[b + PR_AMP_TICKS]:
-        vv = v - ws[b + EST_V_OFFSET]
-        supply = ws[b + PR_AMP_SUPPLY]
-        # what the coil needs for the modelled current: R i + L i' + alpha x'
-        needed = ws[b + EST_RESISTANCE] * model + ws[b + EST_L] * ws[b + EST_AMP_D] \
-            + ws[b + EST_ALPHA] * ws[b + EST_VELOCITY]
-        if abs(meas) > abs(model) or (meas * model < 0.0 and abs(meas) > ws[b + PR_AMP_MISS]):
-            code = CURRENT_MISMATCH                    # (an open coil reads noise about zero: short)
-        elif supply > 0.0 and abs(vv) < 0.9 * supply and abs(vv) < abs(needed):
-            code = SUPPLY_LOST                         # less voltage than the coil needs, far from the rail
-        else:
-            code = AMP_SATURATED                       # at the rail, or more than enough and still short
+        code, e, vv = _amplifier_verdict(ws, b, v, i)
         report(ws, k, code, e, vv, True)
+
+
+@kernel
+def _amplifier_verdict(ws, b, v, i):
+    """Which amplifier fault a current off its model is (see _check_amplifier): the cause, the
+    current's error [A] and the coil voltage [V] for its detail."""
+    model = ws[b + EST_AMP_I]
+    meas = i - ws[b + EST_I_OFFSET]
+    vv = v - ws[b + EST_V_OFFSET]
+    supply = ws[b + PR_AMP_SUPPLY]
+    # what the coil needs for the modelled current: R i + L i' + alpha x'
+    needed = ws[b + EST_RESISTANCE] * model + ws[b + EST_L] * ws[b + EST_AMP_D] \
+        + ws[b + EST_ALPHA] * ws[b + EST_VELOCITY]
+    if abs(meas) > abs(model) or (meas * model < 0.0 and abs(meas) > ws[b + PR_AMP_MISS]):
+        code = CURRENT_MISMATCH                    # (an open coil reads noise about zero: short)
+    elif supply > 0.0 and abs(vv) < 0.9 * supply and abs(vv) < abs(needed):
+        code = SUPPLY_LOST                         # less voltage than the coil needs, far from the rail
+    else:
+        code = AMP_SATURATED                       # at the rail, or more than enough and still short
+    return code, meas - model, vv
 
 
 @kernel
@@ -283,9 +303,10 @@ def control_tick(ws, ring, slot, t):
             if i2t > ws[b + PR_I2T_LIMIT]:
                 report(ws, k, I2T, i2t, ws[b + PR_I2T_LIMIT], True)
             if ws[b + AX_ENABLED] != 0.0:     # (not if a trip earlier in this tick disabled it)
-                _check_model(ws, b, k, v, i)
                 if ws[b + PR_AMP_TICKS] != 0.0 and ws[b + EST_AMP_ON] != 0.0:
-                    _check_amplifier(ws, b, k, v, i)
+                    _check_amplifier(ws, b, k, v, i)      # first: the model check may ask it
+                if ws[b + AX_ENABLED] != 0.0:
+                    _check_model(ws, b, k, v, i)
             else:
                 ws[b + PR_AMP_N] = 0.0
             ws[b + PR_LAST_V] = v
