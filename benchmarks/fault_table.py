@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.test_faults import AT_S, CASES, DT, faulted_config, run_faulted  # noqa: E402
+from tests.test_faults import AT_S, BUDGET, CASES, DT, faulted_config, run_faulted  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -37,7 +37,8 @@ def main(argv=None) -> int:
     print(f"{'fault':18s} {'detected as':22s} {'ticks':>6s} {'budget':>6s}  held")
     held = True
     with tempfile.TemporaryDirectory() as tmp:
-        for kind, axis, extra, cause, budget in CASES:
+        for kind, axis, extra, cause in CASES:
+            budget = BUDGET[kind]
             result, _ = run_faulted(config_text(kind, axis, extra), Path(tmp))
             first = next((f for f in result.faults if f.axis == axis), None)
             if first is None:

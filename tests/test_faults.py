@@ -1,7 +1,8 @@
 """Every injected fault on the simulator ends latched on the right axis, in its documented ticks,
 with the amplifier command exactly zero from the fault tick on and the recording complete.
 
-The table in docs/faults.md is these cases; ``DETECT_TICKS`` are its budgets (10 kHz).
+The table in docs/faults.md is these cases on one scan (CASES, with the recording checked) and
+over a spread of scans (SPREAD_CASES, whose budgets are the table's), at 10 kHz.
 """
 
 from __future__ import annotations
@@ -21,20 +22,51 @@ SCAN = "circle:diameter=2mm,frequency=1Hz,ramp=0.1s"   # both axes move: a fault
 AT_S = 0.6                                      # after settle (0.39 s) and the scan's ramp-in
 DT = 1e-4
 
-#: kind, axis, extra keys, the cause latched first, the documented detection budget [ticks]
+#: kind, axis, extra keys, the cause latched first on SCAN at AT_S (docs/faults.md's table)
 CASES = [
-    ("stuck", "x", "", "model inconsistent", 300),
-    ("open_coil", "y", "", "amplifier saturated", 20),
-    ("shorted_coil", "x", "", "model inconsistent", 300),
-    ("current_sign_flip", "y", "", "current off its command", 20),
-    ("offset_step", "x", ", offset_v: 0.5", "model inconsistent", 300),
-    ("nan_reading", "y", "", "reading not a number", 0),
-    ("out_of_range", "x", "", "reading out of range", 0),
-    ("daq_timeout", "y", "", "daq timeout", 0),
-    ("frozen", "x", "", "frozen reading", 100),
-    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost", 0),     # the amplifier reports it
-    ("disturbance", "x", ", force_n: 20.0", "model inconsistent", 300),
+    ("stuck", "x", "", "model inconsistent"),
+    ("open_coil", "y", "", "amplifier saturated"),
+    ("shorted_coil", "x", "", "model inconsistent"),
+    ("current_sign_flip", "y", "", "current off its command"),
+    ("offset_step", "x", ", offset_v: 0.5", "model inconsistent"),
+    ("nan_reading", "y", "", "reading not a number"),
+    ("out_of_range", "x", "", "reading out of range"),
+    ("daq_timeout", "y", "", "daq timeout"),
+    ("frozen", "x", "", "frozen reading"),
+    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost"),     # the amplifier reports it
+    ("disturbance", "x", ", force_n: 20.0", "model inconsistent"),
 ]
+
+# -- the spread (issue 16): budgets that hold on any motion ----------------------------------------
+#: hold, a slow and a fast circle, a Lissajous, a raster (benchmarks/fault_spread.py runs these)
+SPREAD = {"hold": "hold", "circle": "circle:diameter=2mm,frequency=0.15Hz",
+          "circle1": "circle:diameter=2mm,frequency=1Hz,ramp=0.1s",
+          "lissajous": "lissajous:amplitude=0.8mm,fx=3Hz,fy=2Hz",
+          "raster": "raster:width=2mm,height=1mm,lines=10,frequency=1Hz"}
+#: injection times: after the settle and ramp-in, 0.8371 s mid-acceleration on the Lissajous
+SPREAD_TIMES = (0.6, 0.8371, 1.3717)
+SPREAD_RUN_S = 1.6
+#: kind, extra keys, the causes it may latch as, its budget over the spread [ticks], the scans
+#: where it is not promised (it may not latch there: docs/faults.md says what the stage does).
+#: A budget is the worst of benchmarks/fault_spread.py (5 scans x 2 axes x 3 times) plus about
+#: 20 % (docs/faults.md, "Over a spread of motions").
+SPREAD_CASES = [
+    ("stuck", "", ("model inconsistent",), 6000, ("hold", "circle", "raster")),
+    ("open_coil", "", ("amplifier saturated", "model inconsistent"), 500, ("hold",)),
+    ("shorted_coil", "", ("model inconsistent", "current off its command", "supply lost"), 500, ("hold",)),
+    ("current_sign_flip", "", ("current off its command",), 150, ("hold",)),
+    ("offset_step", ", offset_v: 0.5", ("model inconsistent",), 450, ()),
+    ("nan_reading", "", ("reading not a number",), 0, ()),
+    ("out_of_range", "", ("reading out of range",), 0, ()),
+    ("daq_timeout", "", ("daq timeout",), 0, ()),
+    ("frozen", "", ("frozen reading",), 100, ()),
+    ("supply_collapse", ", supply_v: 0.5", ("supply lost",), 0, ()),
+    ("disturbance", ", force_n: 20.0", ("model inconsistent", "current off its command"), 450, ()),
+]
+
+
+#: each fault's budget [ticks], the same on every scan
+BUDGET = {c[0]: c[3] for c in SPREAD_CASES}
 
 
 def faulted_config(kind: str, channel: str, extra: str = "", at_s: float = AT_S, protection: str = "") -> str:
@@ -53,8 +85,9 @@ def run_faulted(text: str, tmp_path, scan: str = SCAN, duration: float = 1.0):
     return result, recording.read(out)
 
 
-@pytest.mark.parametrize("kind,axis,extra,cause,budget", CASES, ids=[c[0] for c in CASES])
-def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, cause, budget, tmp_path):
+@pytest.mark.parametrize("kind,axis,extra,cause", CASES, ids=[c[0] for c in CASES])
+def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, cause, tmp_path):
+    budget = BUDGET[kind]
     result, rec = run_faulted(faulted_config(kind, axis, extra), tmp_path)
     assert result.faults, f"{kind}: not detected"
     # the first fault of this axis has the cause, and nothing tripped earlier (a device's
@@ -139,25 +172,46 @@ def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_
                 assert np.max(np.abs(path_error)) < 2e-6, (kind, axis, at_s, first.tick - k0)
 
 
-@pytest.mark.parametrize("scan", ("hold",) + SPREAD_SCANS)
-def test_an_amplifier_that_reports_undervoltage_is_believed_in_the_tick_it_says_so(scan, tmp_path):
+def test_an_amplifier_that_reports_undervoltage_is_believed_in_the_tick_it_says_so(tmp_path):
     """An amplifier with its own undervoltage monitor (the simulator's, as a drive's EMCY 0x3220
     or a board's supply flag) is heard the tick it reports: "supply lost" on that axis, 0 ticks
-    after the drop, on every scan, outputs zero from that tick, and nothing else latched: the
-    report leaves the tick's reading in the recording."""
+    after the drop (on every scan of the spread: test_every_fault_is_caught_within_its_budget_
+    on_any_motion), outputs zero from that tick, and nothing else latched: the report leaves the
+    tick's reading in the recording."""
     for axis in "xy":
-        for at_s in (0.6, 0.8371, 1.3717):
-            cfg = config.loads(faulted_config("supply_collapse", axis, ", supply_v: 0.5", at_s=at_s))
-            out = tmp_path / "rec.csv"
-            result = run_job(cfg, resolve_scan(cfg, scan, 1.5), record=str(out))
-            first = result.faults[0]
-            assert (first.axis, first.cause) == (axis, "supply lost"), str(first)
-            assert len(result.faults) == 1, [str(f) for f in result.faults]   # nothing else: the sample was good
-            assert "amplifier undervoltage, supply 0.5 V of 24 V" in first.detail, first.detail
-            assert first.tick == int(round(at_s / DT)), (axis, at_s, first.tick)
-            rec = recording.read(out)
-            assert_outputs_zero_from(first.tick, rec, result.summary)
-            assert np.isfinite(rec.find("v", axis)[first.tick])     # the report kept that tick's sample
+        cfg = config.loads(faulted_config("supply_collapse", axis, ", supply_v: 0.5", at_s=0.8371))
+        out = tmp_path / "rec.csv"
+        result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=0.8mm,fx=3Hz,fy=2Hz", 1.2), record=str(out))
+        first = result.faults[0]
+        assert (first.axis, first.cause) == (axis, "supply lost"), str(first)
+        assert len(result.faults) == 1, [str(f) for f in result.faults]   # nothing else: the sample was good
+        assert "amplifier undervoltage, supply 0.5 V of 24 V" in first.detail, first.detail
+        assert first.tick == int(round(0.8371 / DT))
+        rec = recording.read(out)
+        assert_outputs_zero_from(first.tick, rec, result.summary)
+        assert np.isfinite(rec.find("v", axis)[first.tick])     # the report kept that tick's sample
+
+
+@pytest.mark.parametrize("kind,extra,causes,budget,unpromised", SPREAD_CASES, ids=[c[0] for c in SPREAD_CASES])
+def test_every_fault_is_caught_within_its_budget_on_any_motion(kind, extra, causes, budget, unpromised):
+    """Each fault on every scan of the spread, on x and on y, at two of the three injection
+    times (rotating, so each scan sees two and the spread all three; the benchmark runs all
+    six per scan): it latches on its axis, as one of its causes, within its budget, wherever
+    it is promised. Where it is not (a stuck stage while the path hardly moves), it may go
+    unlatched, but never as another cause."""
+    for n, (name, scan) in enumerate(SPREAD.items()):
+        for m, axis in enumerate("xy"):
+            at_s = SPREAD_TIMES[(n + m) % 3]
+            cfg = config.loads(faulted_config(kind, axis, extra, at_s=at_s))
+            result = run_job(cfg, resolve_scan(cfg, scan, SPREAD_RUN_S), virtual=True)
+            first = next((f for f in result.faults if f.axis == axis), None)
+            where = f"{kind} on {axis} at {at_s} s, {name}"
+            if first is None:
+                assert name in unpromised, f"{where}: not latched in {SPREAD_RUN_S} s"
+                continue
+            assert first.cause in causes and first.tick == result.faults[0].tick, f"{where}: {first}"
+            ticks = first.tick - int(round(at_s / DT))
+            assert 0 <= ticks <= budget or name in unpromised, f"{where}: {ticks} ticks, budget {budget}"
 
 
 def test_cli_json_shows_a_config_injected_fault(write_config):
