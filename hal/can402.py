@@ -41,6 +41,7 @@ Faults, each raised from ``read()`` with the node and the cause:
 what                               raised as        when
 =================================  ===============  ==================================
 EMCY 0x3220 (undervoltage)         SupplyLost       the cycle it arrives (that node's axis)
+statusword bit 11 (internal limit)  AmplifierLimit   held ``internal_limit_s`` (that node's axis)
 EMCY from a drive                  DriverError      the cycle it arrives
 drive in FAULT / left "enabled"    DriverError      the cycle the statusword says so
 no TPDO for a SYNC                 DaqTimeout       after ``max_missed_tpdo`` + 1 cycles
@@ -73,7 +74,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from vcmd.errors import ConfigError, DaqTimeout, DriverError, FrameError, LinkLost, SupplyLost
+from vcmd.errors import AmplifierLimit, ConfigError, DaqTimeout, DriverError, FrameError, LinkLost, SupplyLost
 from vcmd.schema import bounds
 
 from . import can402_states as sm
@@ -196,6 +197,10 @@ class Can402Driver(Driver):
         tpdo_timeout_s: float = bounds(gt=0, le=1, default=0.0006,
                                        doc="longest wait for a TPDO after SYNC; in real time keep it under the period")
         max_missed_tpdo: int = bounds(ge=0, le=100, default=1, doc="cycles a reading may be held")
+        internal_limit_s: float = bounds(ge=0, le=1, default=0.002,
+                                         doc="statusword bit 11 (internal limit active) this long while "
+                                             "enabled is 'amplifier saturated'; shorter is a transient; 0: "
+                                             "ignore the bit (a drive that sets it for other limits)")
         enable_timeout_s: float = bounds(gt=0, le=10, default=0.05)
         boot_timeout_s: float = bounds(gt=0, le=60, default=2.0)
         voltage_noise_v: float = bounds(ge=0, le=10, default=0.0006, doc="1-sigma, for the estimator")
@@ -256,6 +261,8 @@ class Can402Driver(Driver):
         self._sync_msg = can.Message(arbitration_id=_SYNC_COB, data=b"", is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=0x700 + o.host_node_id, data=b"\x05", is_extended_id=False)
         self._enable_cycles = max(1, int(math.ceil(o.enable_timeout_s / dt)))
+        #: cycles of statusword bit 11 in a row that are a saturated amplifier (0: never)
+        self._limit_cycles = max(1, int(math.ceil(o.internal_limit_s / dt))) if o.internal_limit_s > 0 else -1
         # A real drive samples when our SYNC reaches it, so a late tick is a late sample; the
         # emulated drives advance their plant exactly one period per SYNC, whenever it comes.
         self.samples_when_read = not o.emulate
@@ -363,8 +370,8 @@ class Can402Driver(Driver):
         if self._problems:
             problems, self._problems = self._problems, []
             channels = {channel for _, _, channel in problems}
-            # an undervoltage says nothing against the readings: they go to the loop with it
-            good = all(kind is SupplyLost for kind, _, _ in problems)
+            # an amplifier's own report says nothing against the readings: they go to the loop with it
+            good = all(kind in (SupplyLost, AmplifierLimit) for kind, _, _ in problems)
             raise problems[0][0]("; ".join(text for _, text, _ in problems),
                                  channel=channels.pop() if len(channels) == 1 else None,
                                  sample=out if good else None)
@@ -662,6 +669,8 @@ class _Node:
         self.fault_reported = False
         self.fault_at_open = False
         self.current_limit_a = math.nan
+        self.at_limit = False                      # statusword bit 11 in the last TPDO
+        self.limit_cycles = 0                      # ... in a row, while enabled
 
     # -- frames in -------------------------------------------------------------------------------
     def on_nmt_state(self, state: int, clock: float | None = None) -> None:
@@ -700,6 +709,7 @@ class _Node:
             drv.counters["late_tpdo"] += 1
             return 0
         self.state = sm.state_of(word)
+        self.at_limit = bool(word & sm.SW_INTERNAL_LIMIT)
         self.current_a = i_code * self.scale_i
         self.voltage_v = v_code * self.scale_v
         self.missed = 0
@@ -738,6 +748,15 @@ class _Node:
                 drv._problem(DriverError, f"{label}: EMCY 0x{code:04X} ({what}), error register 0x{register:02X}")
         self.emcy_pending.clear()
         state = self.state
+        if self.at_limit and state == sm.OPERATION_ENABLED:
+            self.limit_cycles += 1
+            if self.limit_cycles == drv._limit_cycles:   # once per episode
+                drv._problem(AmplifierLimit, f"{label}: statusword bit 11 (internal limit active) for "
+                                             f"{self.limit_cycles} cycles: the drive's current loop is at a "
+                                             f"limit (its {self.current_limit_a:g} A, or its supply), not at "
+                                             "the command", channel=self.channel)
+        else:
+            self.limit_cycles = 0
         if state in (sm.FAULT, sm.FAULT_REACTION):
             if not self.fault_reported:
                 if not emcy_now:

@@ -62,6 +62,9 @@ STATUSWORD = {
     FAULT: 0x0208,
 }
 
+#: statusword bit 11, "internal limit active": the drive holds its current at its own limit
+SW_INTERNAL_LIMIT = 1 << 11
+
 # controlword (0x6040) commands
 CW_DISABLE_VOLTAGE = 0x0000
 CW_QUICK_STOP = 0x0002

@@ -64,6 +64,29 @@ def test_can_drive_fault_latches_in_budget_with_outputs_zero(kind, cause, words,
     assert_outputs_zero_from(first["tick"], rec, summary)
 
 
+def test_a_drive_held_at_its_own_limit_is_an_amplifier_saturated_on_its_axis(write_config):
+    """A drive whose supply (2 V) is under what the scan needs (about 4 V of R i): its output
+    sits at the rail, its current cannot follow, and it sets statusword bit 11 ("internal limit
+    active"). Held for internal_limit_s (2 ms, two cycles at 1 kHz) that is "amplifier
+    saturated" on that drive's axis alone, nothing else latched (the readings stay good). The
+    config's axes model no amplifier, so the host's own amplifier check is off: the bit is what
+    names it. With the 24 V supply the same scan is clean."""
+    pytest.importorskip("can")
+    low = CAN_CONFIG.replace("amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}",
+                             "amplifier: {bandwidth_hz: 2000.0, supply_v: 2.0}", 1)
+    assert low != CAN_CONFIG
+    proc = run_cli("run", str(write_config(low)), "--scan", SCAN, "--duration", "1", "--json")
+    assert proc.returncode == 3, proc.stderr
+    faults = json.loads(proc.stdout)["faults"]
+    first = faults[0]
+    assert first["cause"] == "amplifier saturated", first
+    assert "statusword bit 11 (internal limit active) for 2 cycles" in first["detail"], first
+    assert {f["axis"] for f in faults if f["tick"] == first["tick"]} == {first["axis"]}
+    assert len({(f["axis"], f["cause"]) for f in faults}) == len(faults)
+    proc = run_cli("run", str(write_config(CAN_CONFIG)), "--scan", SCAN, "--duration", "1", "--json")
+    assert proc.returncode == 0 and json.loads(proc.stdout)["faults"] == [], proc.stdout[-500:]
+
+
 def test_a_fault_for_a_channel_the_bus_does_not_have_is_a_config_error(write_config):
     text = CAN_CONFIG.replace("      seed: 1\n", "      seed: 1\n      faults: [{kind: emcy, channel: z, at_s: 1}]\n", 1)
     proc = run_cli("check", str(write_config(text)))

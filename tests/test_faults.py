@@ -54,7 +54,8 @@ SPREAD_CASES = [
     ("stuck", "", ("model inconsistent",), 6000, ("hold", "circle", "raster")),
     ("open_coil", "", ("amplifier saturated", "model inconsistent"), 500, ("hold",)),
     ("shorted_coil", "", ("model inconsistent", "current off its command", "supply lost"), 500, ("hold",)),
-    ("current_sign_flip", "", ("current off its command",), 150, ("hold",)),
+    # (flipped at a zero crossing of the current, it reads as a supply short of the demand: 1 in 30)
+    ("current_sign_flip", "", ("current off its command", "supply lost"), 150, ("hold",)),
     ("offset_step", ", offset_v: 0.5", ("model inconsistent",), 450, ()),
     ("nan_reading", "", ("reading not a number",), 0, ()),
     ("out_of_range", "", ("reading out of range",), 0, ()),

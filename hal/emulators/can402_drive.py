@@ -118,6 +118,7 @@ class EmulatedDrive:
         self.tpdo_delay_s = 0.0
         self.delayed: list[tuple[float, int, bytes]] = []
         self.faults: list[str] = []
+        self.at_limit = False        # the current target is past 0x6073: statusword bit 11
         self._misreport: dict[tuple[int, int], int] = {}
         self._rpdo: dict[int, tuple[struct.Struct, list[tuple[int, int]], bool]] = {}
         self._sync_rx: list[tuple[int, bytes]] = []
@@ -154,7 +155,7 @@ class EmulatedDrive:
         if forced is not None:
             return forced
         if index == 0x6041:
-            return sm.STATUSWORD[self.state]
+            return sm.STATUSWORD[self.state] | (sm.SW_INTERNAL_LIMIT if self.at_limit else 0)
         if index == 0x2100:
             return self.current_code
         if index == 0x2101:
@@ -310,6 +311,9 @@ class EmulatedDrive:
             plant = self.plant
             if self.synced:
                 plant.step(self._coil_command(), 0.0)
+                # statusword bit 11: the target past 0x6073, or the output at the supply (the
+                # current loop cannot follow), as a drive's current and voltage limiters say
+                self.at_limit = self.at_limit or abs(plant.v) >= plant.p.supply_v
             self.synced = True
             conv = self.conv
             v = plant.v + conv.voltage_offset_v + conv.voltage_noise_v * self.rng.standard_normal()
@@ -332,9 +336,11 @@ class EmulatedDrive:
 
     def _coil_command(self) -> float:
         if self.state != sm.OPERATION_ENABLED:
+            self.at_limit = False
             return 0.0
         limit = self._stored(0x6073, 0) * self._stored(0x6075, 0) * 1e-6     # permille of mA -> A
         t = self.target_a
+        self.at_limit = abs(t) > limit + 1e-6          # (and the output's rail: _on_sync)
         return limit if t > limit else (-limit if t < -limit else t)
 
     def _controlword(self, word: int) -> None:

@@ -34,7 +34,7 @@ from vcmd.hal.base import Driver
 import numpy as np
 
 from .config import AxisConfig, Config, LimitsConfig
-from .errors import DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip, SupplyLost
+from .errors import AmplifierLimit, DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip, SupplyLost
 from .estimators import make_estimator
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
@@ -49,7 +49,8 @@ from .trajectory import AxisTrajectory, Scan, constant
 from .units import format_milli, format_milli_range
 
 _DRIVER_CAUSE = {DaqTimeout: FaultCause.DAQ_TIMEOUT, LinkLost: FaultCause.LINK_LOST,
-                 FrameError: FaultCause.FRAME_ERROR, SupplyLost: FaultCause.SUPPLY_LOST}
+                 FrameError: FaultCause.FRAME_ERROR, SupplyLost: FaultCause.SUPPLY_LOST,
+                 AmplifierLimit: FaultCause.AMP_SATURATED}
 #: a disabled stage whose voltage spreads more than this many times the converter noise is moving
 REST_SPREAD_FACTOR = 2.0
 #: the fewest identical (v, i) samples in a row that make a frozen reading, at any rate. A quiet

@@ -13,6 +13,7 @@ bugs propagate with their traceback::
      |    +-- LinkLost      the link to the device is gone
      |    +-- FrameError    a frame arrived but was malformed
      |    +-- SupplyLost    the device reports its amplifier's supply under its undervoltage limit
+     |    +-- AmplifierLimit  the device reports its current loop held at its own limit
      +-- SafetyTrip         a protection tripped: carries the axis and the reason
  +-- Refused            a setpoint or scan the limits do not allow (refused before it is driven)
 
@@ -96,6 +97,12 @@ class SupplyLost(DriverError):
     """The device says its amplifier's supply fell under its own undervoltage limit: a drive's
     EMCY 0x3220, a board's supply flag, the simulator's monitor. It is reported once per drop,
     the tick the device sees it, before any position error has grown from it."""
+
+
+class AmplifierLimit(DriverError):
+    """The device says its current loop has been held at its own limit (CiA 402 statusword bit
+    11, "internal limit active", for longer than a transient): the current is not the one
+    commanded, so neither is the force."""
 
 
 class SafetyTrip(VcmdError):
