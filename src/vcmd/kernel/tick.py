@@ -130,22 +130,12 @@ def _check_model(ws, b, k, v, i):
     mc = ws[b + PR_MC]
     mc = mc + ((1.0 if miss else 0.0) - mc) * ws[b + PR_MC_GAIN]
     ws[b + PR_MC] = mc
-    # Either verdict below asks the amplifier check (run before this) first: a current already
-    # off what its commands make is the amplifier's fault, named as such in this same tick
     if mc > ws[b + PR_MC_LIMIT]:
-        if ws[b + PR_AMP_N] != 0.0:
-            code, e, vv = _amplifier_verdict(ws, b, v, i)
-            report(ws, k, code, e, vv, True)
-        else:
-            report(ws, k, MODEL, mc, 0.0, True)
+        _model_fault(ws, b, k, v, i, MODEL, mc, 0.0)
     elif ws[b + EST_STEP_BAD] != 0.0:
         # the force-step detector (track_force) measured more than a bench's force: a stuck
         # stage or a coil with no force looks like one, and the step would hide it
-        if ws[b + PR_AMP_N] != 0.0:
-            code, e, vv = _amplifier_verdict(ws, b, v, i)
-            report(ws, k, code, e, vv, True)
-        else:
-            report(ws, k, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX], True)
+        _model_fault(ws, b, k, v, i, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX])
     vel = ws[b + EST_VELOCITY]
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
@@ -156,6 +146,16 @@ def _check_model(ws, b, k, v, i):
             report(ws, k, FROZEN, ws[b + PR_FROZEN_N], 0.0, True)
     else:
         ws[b + PR_FROZEN_N] = 0.0
+
+
+@kernel
+def _model_fault(ws, b, k, v, i, code, a, c):
+    """Latch a model-level fault, asking the amplifier check (run before the model check) first:
+    a current already off what its commands make is the amplifier's fault, named as such in
+    this same tick (an open coil is "amplifier saturated", not "external force implausible")."""
+    if ws[b + PR_AMP_N] != 0.0:
+        code, a, c = _amplifier_verdict(ws, b, v, i)
+    report(ws, k, code, a, c, True)
 
 
 @kernel
