@@ -199,6 +199,26 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
     assert results["forward"] < 2e-6                           # the issue's bound on the biflex stage
 
 
+@pytest.mark.parametrize("adaptive", ["track_force: true", "track_stiffness: true, track_force: true"])
+def test_an_observer_with_adaptive_states_starts_mid_motion_as_the_linear_one_does(adaptive, tmp_path):
+    """The same cut recording with the force-step detector (and the stiffness) on: the adaptive
+    observer cannot be smoothed, but it starts from the unknown state as the linear one does,
+    its adaptive states at their priors through the start-up, and the amplifier model brought
+    along. From the live loop's guess it was 74 um RMS off after 0.5 s (the guessed start's
+    error read as a force step); now it is the linear observer's causal figure."""
+    text = (CONFIG / "sim-xy.yaml").read_text()
+    linear_cfg = config.loads(text)
+    cfg = config.loads(text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, " + adaptive + "}"))
+    rec = _cut_recording(tmp_path, "sim-xy.yaml", "circle:diameter=1mm,frequency=1Hz", 2.5, 1.5)
+    truth = rec.find("x", "x")
+    t, x_lin, _ = estimate(linear_cfg, rec, "x", smooth=False)
+    t, x, _ = estimate(cfg, rec, "x")                          # (the default asks for smoothing)
+    late = t - t[0] >= 0.5
+    rms = math.sqrt(float(np.mean((x[late] - truth[late]) ** 2)))
+    rms_lin = math.sqrt(float(np.mean((x_lin[late] - truth[late]) ** 2)))
+    assert rms < 2e-6 and rms < 1.5 * rms_lin, (rms, rms_lin)
+
+
 def test_estimate_smooths_by_default_and_causal_is_the_live_loop(tmp_path):
     """On a vcmd run recording: --causal gives back the live xhat; the default is the smoothed
     estimate, closer to the truth on the biflex stage (docs/estimator.md, "Offline")."""

@@ -19,8 +19,10 @@ Two answers (docs/estimator.md, "Offline"):
   each stretch the live loop ran without a restart, so every sample is estimated from
   the whole recording, and the start converges as well as the rest.
 
-``backemf`` is an integrator with no model to smooth or to start from: it runs causal, as
-does an observer with adaptive states (:func:`_linear`).
+``backemf`` is an integrator with no model to smooth or to start from: it runs causal. An
+observer with adaptive states (:func:`_linear`) runs causal too, since the smoother assumes a
+linear one; it starts from an unknown state as the linear one does (the start-up's
+time-varying gain over the adaptive states' priors), then runs its own update.
 """
 
 from __future__ import annotations
@@ -82,7 +84,8 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     est = make_estimator(axis_cfg, dt, spec.voltage_noise_v, spec.current_noise_a)
     if u is None:
         est.models_amplifier = False                   # (no commands: the trapezoid alone)
-    kalman = isinstance(est, KalmanEstimator) and _linear(est)
+    observer = isinstance(est, KalmanEstimator)
+    kalman = observer and _linear(est)                 # the smoother's assumption
     zero_at = -1
     offsets = (0.0, 0.0)
     if enabled is not None and axis_cfg.estimator.zero_offsets:
@@ -97,7 +100,7 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
                 offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
     smooth = smooth and kalman
     starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
-    unknown_first = kalman and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
+    unknown_first = observer and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
     n = len(t)
     out = np.empty(n)
     # stretches the live loop runs without a restart: (the row it resets from, the end, from an
@@ -134,12 +137,16 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
             blocks = [] if smooth else None
             first = reset + 1
             st = None
-            if kalman and (unknown or smooth):
+            if observer and (unknown or smooth):
                 P0 = (smoothing.unknown_start_covariance(est, axis_cfg, offsets_measured=reset > 0) if unknown
                       else np.array(est.d.P_post, dtype=float))
                 st = smoothing.startup(est, P0, stop - reset - 1)
                 if unknown and st.M:
                     x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks, corr)
+                    if not kalman and u_held is not None:
+                        # the adaptive path runs the amplifier model itself from here: bring it
+                        # to the sample the start-up ended at
+                        amplifier_model.run_over(est, u_held[1:st.M + 1])
                     out[first:first + st.M] = x
                     first += st.M
                     advance(st.M)
@@ -162,9 +169,10 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
 
 
 def _linear(est) -> bool:
-    """Whether the observer is linear in the samples, as the start from an unknown state and the
-    smoother assume: adaptive states (a tracked stiffness, the force-step detector) make it
-    nonlinear, and such an observer runs causal, from the live loop's start."""
+    """Whether the observer is linear in the samples, as the smoother assumes: adaptive states
+    (a tracked stiffness, the force-step detector) make it nonlinear, and such an observer runs
+    causal (from an unknown state where the linear one would: its adaptive states hold their
+    priors over the start-up)."""
     return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False))
 
 

@@ -84,6 +84,13 @@ def advance(est, u_prev: float | None) -> None:
         amplifier_step(est._ws, est._b, float(u_prev))
 
 
+def run_over(est, u_held: np.ndarray) -> None:
+    """Advance an estimator's model over samples it was not updated with by its own update
+    (the offline start-up's), with the commands ``u_held`` held before each."""
+    if len(u_held) and est._ws[est._b + L.EST_AMP_ON] != 0.0:
+        amplifier_run(est._ws, est._b, np.ascontiguousarray(u_held, dtype=float), np.empty(len(u_held)))
+
+
 def held_commands(u: np.ndarray) -> np.ndarray:
     """A recording's command column as each sample saw it: the loop writes ``u[n]`` after it
     reads sample n, so sample n follows ``u[n - 1]`` (sample 0: nothing known, 0)."""
