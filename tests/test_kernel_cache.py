@@ -1,8 +1,8 @@
 """The compiled kernel's cache, as a user meets it: compiled once, said once, then invisible.
 
 Each test points ``NUMBA_CACHE_DIR`` at an empty directory, so it sees a first run whatever the
-developer's own cache holds. A first compile takes seconds (tens on a slow machine): these
-tests pay for two.
+developer's own cache holds. A first compile takes seconds (tens on a slow machine): the two
+first runs go side by side, so the suite pays for about one.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import pty
 import select
 import subprocess
 import sys
+import threading
 import time
 
 from vcmd.kernel.compile import COMPILING_MESSAGE
@@ -51,17 +52,37 @@ def _run_on_a_terminal(cache_dir, *args) -> str:
     return out.decode(errors="replace")
 
 
-def test_a_first_run_says_it_compiles_once_and_later_runs_say_nothing(tmp_path):
-    cache = tmp_path / "numba-cache"
+def test_first_runs_of_run_and_serve_compile_once_and_later_runs_say_nothing(tmp_path):
+    """Both first runs at once, each on an empty cache of its own (a first compile is tens of
+    seconds on a slow machine: side by side, the test pays for one). ``vcmd run`` on a terminal
+    says it compiles, once, and a second run on the same cache says nothing; ``vcmd serve`` is
+    ready only once compiled (_serve_is_ready_only_once_the_kernel_is_compiled)."""
+    cache = tmp_path / "numba-cache-run"
     args = (str(CONFIG / "sim-dpf.yaml"), "--duration", "0.05")
-    first = _run_on_a_terminal(cache, *args)
-    assert first.count(COMPILING_MESSAGE) == 1, first
+    first: list = []
+
+    def run_first() -> None:
+        try:
+            first.append(_run_on_a_terminal(cache, *args))
+        except BaseException as err:           # (an assertion in the thread: re-raised below)
+            first.append(err)
+
+    runner = threading.Thread(target=run_first, daemon=True)
+    runner.start()
+    try:
+        _serve_is_ready_only_once_the_kernel_is_compiled(tmp_path)
+    finally:
+        runner.join(COMPILE_TIMEOUT_S)
+    assert first, "vcmd run did not finish"
+    if isinstance(first[0], BaseException):
+        raise first[0]
+    assert first[0].count(COMPILING_MESSAGE) == 1, first[0]
     assert any(cache.rglob("*.nbi")), "nothing was cached"
     again = _run_on_a_terminal(cache, *args)
     assert COMPILING_MESSAGE not in again, again
 
 
-def test_serve_is_ready_only_once_the_kernel_is_compiled(tmp_path):
+def _serve_is_ready_only_once_the_kernel_is_compiled(tmp_path):
     """READY=1 comes after the compile: the journal line that the compile is done is written
     before it, and the loop ticks at once (no first tick waiting seconds for numba)."""
     cache = tmp_path / "numba-cache"
