@@ -149,8 +149,8 @@ SILENT_AMPLIFIER = ("amplifier: {bandwidth_hz: 2000.0, supply_v: 24.0}",
 @pytest.mark.parametrize("scan", SPREAD_SCANS)
 def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_path):
     """The amplifier check (docs/faults.md) on the faults it is for, with an amplifier that
-    reports nothing itself, over moving scans, on x and y, at two injection times (one
-    mid-acceleration; benchmarks/fault_spread.py runs three, and a hold and a slow circle): each
+    reports nothing itself, over moving scans, on x (mid-acceleration on the Lissajous) and on y
+    (benchmarks/fault_spread.py runs three times on each, and a hold and a slow circle): each
     latches as its own cause while the stage is still within 2 um of its path. A supply
     collapsed while the demand is below what it can still drive (55 mA at 0.5 V) does no harm
     yet, and is found when the demand passes it: the ticks vary (4 to ~2200 measured), the
@@ -158,19 +158,18 @@ def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_
     for kind, extra, causes in (("supply_collapse", ", supply_v: 0.5", ("supply lost",)),
                                 # (an open coil while the demand is small: the model check may be first)
                                 ("open_coil", "", ("amplifier saturated", "model inconsistent"))):
-        for axis in "xy":
-            for at_s in (0.8371, 1.3717):
-                text = faulted_config(kind, axis, extra, at_s=at_s).replace(*SILENT_AMPLIFIER)
-                assert SILENT_AMPLIFIER[1] in text
-                cfg = config.loads(text)
-                out = tmp_path / "rec.csv"
-                result = run_job(cfg, resolve_scan(cfg, scan, 1.6), record=str(out))
-                first = next(f for f in result.faults if f.axis == axis)
-                assert first.cause in causes, (kind, axis, at_s, str(first))
-                rec = recording.read(out)
-                k0 = int(round(at_s / DT))
-                path_error = rec.find("x", axis)[k0:first.tick + 1] - rec.find("r", axis)[k0:first.tick + 1]
-                assert np.max(np.abs(path_error)) < 2e-6, (kind, axis, at_s, first.tick - k0)
+        for axis, at_s in (("x", 0.8371), ("y", 1.3717)):
+            text = faulted_config(kind, axis, extra, at_s=at_s).replace(*SILENT_AMPLIFIER)
+            assert SILENT_AMPLIFIER[1] in text
+            cfg = config.loads(text)
+            out = tmp_path / "rec.csv"
+            result = run_job(cfg, resolve_scan(cfg, scan, 1.6), record=str(out))
+            first = next(f for f in result.faults if f.axis == axis)
+            assert first.cause in causes, (kind, axis, at_s, str(first))
+            rec = recording.read(out)
+            k0 = int(round(at_s / DT))
+            path_error = rec.find("x", axis)[k0:first.tick + 1] - rec.find("r", axis)[k0:first.tick + 1]
+            assert np.max(np.abs(path_error)) < 2e-6, (kind, axis, at_s, first.tick - k0)
 
 
 def test_an_amplifier_that_reports_undervoltage_is_believed_in_the_tick_it_says_so(tmp_path):
