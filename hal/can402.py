@@ -90,7 +90,8 @@ _INT = {"int16": ("h", 16, 2 ** 15 - 1), "int32": ("i", 32, 2 ** 31 - 1)}
 _STATE_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
 _NMT_START, _NMT_RESET_COMMUNICATION = 0x01, 0x82
 _SYNC_COB = 0x080
-_EMCY_TEXT = {0x2310: "overcurrent", EMCY_UNDERVOLTAGE: "DC link undervoltage", 0x5000: "device hardware", 0x8100: "communication (SYNC timeout)",
+_EMCY_TEXT = {0x2310: "overcurrent", EMCY_UNDERVOLTAGE: "DC link undervoltage", 0x5000: "device hardware",
+              0x8100: "communication (SYNC timeout)",
               0x8130: "heartbeat consumer (host heartbeat lost)", 0x8210: "PDO length"}
 
 
@@ -261,7 +262,7 @@ class Can402Driver(Driver):
         self._sync_msg = can.Message(arbitration_id=_SYNC_COB, data=b"", is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=0x700 + o.host_node_id, data=b"\x05", is_extended_id=False)
         self._enable_cycles = max(1, int(math.ceil(o.enable_timeout_s / dt)))
-        #: cycles of statusword bit 11 in a row that are a saturated amplifier (0: never)
+        #: cycles of statusword bit 11 in a row that are a saturated amplifier (-1: never)
         self._limit_cycles = max(1, int(math.ceil(o.internal_limit_s / dt))) if o.internal_limit_s > 0 else -1
         # A real drive samples when our SYNC reaches it, so a late tick is a late sample; the
         # emulated drives advance their plant exactly one period per SYNC, whenever it comes.
@@ -424,7 +425,7 @@ class Can402Driver(Driver):
                 self._send_controlword(node, sm.CW_DISABLE_VOLTAGE, quiet=True)
             except Exception as err:                    # noqa: BLE001 - see docstring
                 self.counters["send_failures"] += 1
-                self._problems.append((LinkLost, f"node {node.node_id} ({node.channel}): disable not sent: {err}", None))
+                self._problem(LinkLost, f"node {node.node_id} ({node.channel}): disable not sent: {err}")
 
     def close(self) -> None:
         self.disable()

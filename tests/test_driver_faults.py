@@ -43,7 +43,8 @@ def test_can_drive_fault_latches_in_budget_with_outputs_zero(kind, cause, words,
     pytest.importorskip("can")
     kind, _, code = kind.partition(", ")
     code = f", {code}" if code else ""
-    text = CAN_CONFIG.replace("      seed: 1\n", f"      seed: 1\n      faults: [{{kind: {kind}, channel: y, at_s: {AT_S}{code}}}]\n", 1)
+    fault = f"      faults: [{{kind: {kind}, channel: y, at_s: {AT_S}{code}}}]\n"
+    text = CAN_CONFIG.replace("      seed: 1\n", "      seed: 1\n" + fault, 1)
     assert text != CAN_CONFIG
     rec_path = tmp_path / "rec.csv"
     proc = run_cli("run", str(write_config(text)), "--scan", SCAN, "--duration", "1", "--json",
