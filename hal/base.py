@@ -78,7 +78,12 @@ class Driver(ABC):
         """This tick's ``[v, i, x_validation]`` per bound channel, flat.
 
         Raises :class:`~vcmd.errors.DaqTimeout`, :class:`~vcmd.errors.LinkLost`
-        or :class:`~vcmd.errors.FrameError`.
+        or :class:`~vcmd.errors.FrameError`; for what the amplifier itself reports,
+        :class:`~vcmd.errors.SupplyLost` (undervoltage) or
+        :class:`~vcmd.errors.AmplifierLimit` (held at its limit), once per episode. An error
+        that concerns one channel names it (``channel=``: only that axis latches), and one
+        that leaves the reading good carries it (``sample=``: the loop records and checks it
+        instead of NaN).
         """
 
     @abstractmethod
