@@ -22,21 +22,6 @@ SCAN = "circle:diameter=2mm,frequency=1Hz,ramp=0.1s"   # both axes move: a fault
 AT_S = 0.6                                      # after settle (0.39 s) and the scan's ramp-in
 DT = 1e-4
 
-#: kind, axis, extra keys, the cause latched first on SCAN at AT_S (docs/faults.md's table)
-CASES = [
-    ("stuck", "x", "", "model inconsistent"),
-    ("open_coil", "y", "", "amplifier saturated"),
-    ("shorted_coil", "x", "", "model inconsistent"),
-    ("current_sign_flip", "y", "", "current off its command"),
-    ("offset_step", "x", ", offset_v: 0.5", "model inconsistent"),
-    ("nan_reading", "y", "", "reading not a number"),
-    ("out_of_range", "x", "", "reading out of range"),
-    ("daq_timeout", "y", "", "daq timeout"),
-    ("frozen", "x", "", "frozen reading"),
-    ("supply_collapse", "y", ", supply_v: 0.5", "supply lost"),     # the amplifier reports it
-    ("disturbance", "x", ", force_n: 20.0", "model inconsistent"),
-]
-
 # -- the spread (issue 16): budgets that hold on any motion ----------------------------------------
 #: hold, a slow and a fast circle, a Lissajous, a raster (benchmarks/fault_spread.py runs these)
 SPREAD = {"hold": "hold", "circle": "circle:diameter=2mm,frequency=0.15Hz",
@@ -65,9 +50,18 @@ SPREAD_CASES = [
     ("disturbance", ", force_n: 20.0", ("model inconsistent", "current off its command"), 450, ()),
 ]
 
-
 #: each fault's budget [ticks], the same on every scan
 BUDGET = {c[0]: c[3] for c in SPREAD_CASES}
+
+#: docs/faults.md's table, on SCAN at AT_S: kind, axis, extra keys, the cause latched first
+_TABLE = {"stuck": ("x", "model inconsistent"), "open_coil": ("y", "amplifier saturated"),
+          "shorted_coil": ("x", "model inconsistent"), "current_sign_flip": ("y", "current off its command"),
+          "offset_step": ("x", "model inconsistent"), "nan_reading": ("y", "reading not a number"),
+          "out_of_range": ("x", "reading out of range"), "daq_timeout": ("y", "daq timeout"),
+          "frozen": ("x", "frozen reading"),
+          "supply_collapse": ("y", "supply lost"),          # the amplifier reports it
+          "disturbance": ("x", "model inconsistent")}
+CASES = [(kind, _TABLE[kind][0], extra, _TABLE[kind][1]) for kind, extra, *_ in SPREAD_CASES]
 
 
 def faulted_config(kind: str, channel: str, extra: str = "", at_s: float = AT_S, protection: str = "") -> str:
@@ -137,8 +131,7 @@ def test_a_cable_pull_is_found_and_pushed_back():
     assert worst[True] < 20e-6
 
 
-SPREAD_SCANS = ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplitude=0.8mm,fx=3Hz,fy=2Hz",
-                "raster:width=2mm,height=1mm,lines=10,frequency=1Hz")
+SPREAD_SCANS = tuple(SPREAD[name] for name in ("circle1", "lissajous", "raster"))   # the moving, brisk ones
 
 
 #: the simulated amplifier without its own undervoltage report: vcmd's amplifier check alone
