@@ -118,7 +118,7 @@ def _accumulate_rest(ws, b, v, i):
 
 
 @kernel
-def _check_model(ws, b, k, v, i):
+def _check_model(ws, b, k, v, i, repeated):
     """The enabled axis's model-consistency, over-speed and frozen-reading checks.
 
     Model consistency is an exponential average of "innovation beyond k sigma" (0 or 1),
@@ -140,7 +140,7 @@ def _check_model(ws, b, k, v, i):
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
         report(ws, k, OVERSPEED, abs(vel), v_max, True)
-    if v == ws[b + PR_LAST_V] and i == ws[b + PR_LAST_I]:
+    if repeated:
         ws[b + PR_FROZEN_N] += 1.0
         if ws[b + PR_FROZEN_N] >= ws[b + PR_FROZEN_TICKS]:
             report(ws, k, FROZEN, ws[b + PR_FROZEN_N], 0.0, True)
@@ -159,7 +159,7 @@ def _model_fault(ws, b, k, v, i, code, a, c):
 
 
 @kernel
-def _check_amplifier(ws, b, k, v, i):
+def _check_amplifier(ws, b, k, v, i, repeated):
     """The current against the amplifier model's answer to the commands (docs/faults.md).
 
     A healthy current loop follows its command to the sensor's noise: on the sim within 0.42 mA
@@ -174,7 +174,7 @@ def _check_amplifier(ws, b, k, v, i):
     mis-wired drive). A reading that repeats exactly is the frozen check's to judge, not this
     one's.
     """
-    if v == ws[b + PR_LAST_V] and i == ws[b + PR_LAST_I]:      # (the frozen check's test, this tick)
+    if repeated:
         ws[b + PR_AMP_N] = 0.0
         return
     model = ws[b + EST_AMP_I]
@@ -303,10 +303,12 @@ def control_tick(ws, ring, slot, t):
             if i2t > ws[b + PR_I2T_LIMIT]:
                 report(ws, k, I2T, i2t, ws[b + PR_I2T_LIMIT], True)
             if ws[b + AX_ENABLED] != 0.0:     # (not if a trip earlier in this tick disabled it)
+                # the same (v, i) as last tick: the frozen check counts it, the amplifier check skips it
+                repeated = v == ws[b + PR_LAST_V] and i == ws[b + PR_LAST_I]
                 if ws[b + PR_AMP_TICKS] != 0.0 and ws[b + EST_AMP_ON] != 0.0:
-                    _check_amplifier(ws, b, k, v, i)      # first: the model check may ask it
+                    _check_amplifier(ws, b, k, v, i, repeated)      # first: the model check may ask it
                 if ws[b + AX_ENABLED] != 0.0:
-                    _check_model(ws, b, k, v, i)
+                    _check_model(ws, b, k, v, i, repeated)
             else:
                 ws[b + PR_AMP_N] = 0.0
             ws[b + PR_LAST_V] = v
