@@ -705,9 +705,10 @@ class Controller:
 
     def _driver_fault(self, dev: Driver, err: DriverError) -> None:
         cause = next((c for k, c in _DRIVER_CAUSE.items() if isinstance(err, k)), FaultCause.DRIVER_ERROR)
-        blamed = [a for a in self.axes if (a.sense is dev or a.drive is dev)
-                  and (err.channel is None or err.channel in (a.cfg.sense.channel, a.cfg.drive.channel))]
-        for axis in blamed or [a for a in self.axes if a.sense is dev or a.drive is dev]:
+        served = [a for a in self.axes if a.sense is dev or a.drive is dev]
+        # a report that names its channel is that axis's (a link's failure is all of them)
+        blamed = [a for a in served if err.channel in (a.cfg.sense.channel, a.cfg.drive.channel)]
+        for axis in blamed or served:
             if not self._has_fault(axis.name, cause):
                 self.trip(axis.name, cause, str(err))
 
