@@ -21,7 +21,8 @@ from .test_estimators import BIFLEX, COIL, DT, recorded_run
 
 #: the five-state filterpy filter is the two-stage one exactly for a constant dR counted at
 #: face value every tick (tests/test_estimators.py says why)
-EXACT = EstimatorConfig(resistance_drift_ohm_per_sqrt_s=0.0, resistance_averaging_s=DT, resistance_update_s=DT)
+EXACT = EstimatorConfig(resistance_drift_ohm_per_sqrt_s=0.0, resistance_averaging_s=DT, resistance_update_s=DT,
+                        track_force=False)
 NOISE = (6e-4, 7.6e-5)
 
 
@@ -202,12 +203,12 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
 @pytest.mark.parametrize("adaptive", ["track_force: true", "track_stiffness: true, track_force: true"])
 def test_an_observer_with_adaptive_states_starts_mid_motion_as_the_linear_one_does(adaptive, tmp_path):
     """The same cut recording with the force-step detector (and the stiffness) on: the adaptive
-    observer cannot be smoothed, but it starts from the unknown state as the linear one does,
-    its adaptive states at their priors through the start-up, and the amplifier model brought
-    along. From the live loop's guess it was 74 um RMS off after 0.5 s (the guessed start's
-    error read as a force step); now it is the linear observer's causal figure."""
+    observer starts from the unknown state as the linear one does, its adaptive states at their
+    priors through the start-up, and the amplifier model brought along. From the live loop's
+    guess it was 74 um RMS off after 0.5 s (the guessed start's error read as a force step);
+    now it is the linear observer's causal figure (smoothed, with the force state alone)."""
     text = (CONFIG / "sim-xy.yaml").read_text()
-    linear_cfg = config.loads(text)
+    linear_cfg = config.loads(text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, track_force: false}"))
     cfg = config.loads(text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, " + adaptive + "}"))
     rec = _cut_recording(tmp_path, "sim-xy.yaml", "circle:diameter=1mm,frequency=1Hz", 2.5, 1.5)
     truth = rec.find("x", "x")
@@ -217,6 +218,37 @@ def test_an_observer_with_adaptive_states_starts_mid_motion_as_the_linear_one_do
     rms = math.sqrt(float(np.mean((x[late] - truth[late]) ** 2)))
     rms_lin = math.sqrt(float(np.mean((x_lin[late] - truth[late]) ** 2)))
     assert rms < 2e-6 and rms < 1.5 * rms_lin, (rms, rms_lin)
+
+
+def test_a_cable_pull_the_causal_pass_found_is_a_known_input_to_the_smoother(tmp_path):
+    """A 0.2 N pull on x held 1.5 s on the slow circle: the live loop's force-step detector
+    finds it (about 8 um off at its edges, then within 1 um); offline, a causal pass finds the
+    same steps and the smoother runs the linear observer with them as known inputs: within
+    1 um all through (0.42 um RMS against the causal 0.79, measured). Smoothed without them it is
+    tens of um off for as long as the pull lasts: the force hides from a linear observer."""
+    text = (CONFIG / "sim-xy.yaml").read_text().replace(
+        "    vibration: {force_rms_n: 0.0005, bandwidth_hz: 20.0}\n",
+        "    vibration: {force_rms_n: 0.0005, bandwidth_hz: 20.0}\n    faults:\n"
+        "      - {kind: disturbance, channel: x, at_s: 2.0, duration_s: 1.5, force_n: 0.2}\n")
+    assert "faults:" in text
+    with_force = text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, track_force: true}")
+    (tmp_path / "pull.yaml").write_text(with_force)
+    proc = run_cli("run", str(tmp_path / "pull.yaml"), "--scan", "circle:diameter=2mm,frequency=0.15Hz",
+                   "--duration", "4.5", "--record", str(tmp_path / "pull.csv"))
+    assert proc.returncode == 0, proc.stderr
+    rec = recording.read(tmp_path / "pull.csv")
+    truth = rec.find("x", "x")
+    err = {}
+    for name, text_, kw in (("causal", with_force, dict(smooth=False)), ("smoothed", with_force, {}),
+                            ("linear", text.replace("estimator: {kind: kalman}",
+                                                    "estimator: {kind: kalman, track_force: false}"), {})):
+        _, x, _ = estimate(config.loads(text_), rec, "x", **kw)
+        err[name] = (math.sqrt(float(np.mean((x - truth) ** 2))), float(np.max(np.abs(x - truth))))
+    np.testing.assert_allclose(estimate(config.loads(with_force), rec, "x", smooth=False, start="rest")[1],
+                               rec.find("xhat", "x"), rtol=0, atol=1e-11)    # the causal pass is the live loop's
+    assert err["smoothed"][1] < 2e-6 and err["smoothed"][0] < 0.7 * err["causal"][0], err
+    assert err["causal"][1] > 4e-6, err                        # (the live loop's edges)
+    assert err["linear"][1] > 30e-6, err
 
 
 def test_estimate_smooths_by_default_and_causal_is_the_live_loop(tmp_path):

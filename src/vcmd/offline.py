@@ -20,9 +20,11 @@ Two answers (docs/estimator.md, "Offline"):
   the whole recording, and the start converges as well as the rest.
 
 ``backemf`` is an integrator with no model to smooth or to start from: it runs causal. An
-observer with adaptive states (:func:`_linear`) runs causal too, since the smoother assumes a
-linear one; it starts from an unknown state as the linear one does (the start-up's
-time-varying gain over the adaptive states' priors), then runs its own update.
+observer with adaptive states (:func:`_linear`) is not linear in the samples, as the smoother
+assumes; its causal pass starts from an unknown state as the linear one does (the start-up's
+time-varying gain over the adaptive states' priors), then runs its own update. With the
+force-step detector alone (``track_force``, the default) that pass finds the steps, and the
+linear observer is smoothed with them as known inputs; a tracked stiffness runs causal.
 """
 
 from __future__ import annotations
@@ -98,7 +100,9 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
             if float(np.std(wv)) <= REST_SPREAD_FACTOR * max(spec.voltage_noise_v, 1e-4):
                 zero_at = int(on[0])
                 offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
-    smooth = smooth and kalman
+    # the force-step detector alone is smoothed with the steps it found as known inputs (below);
+    # a tracked stiffness is not linear in the samples at all: that observer runs causal
+    smooth = smooth and (kalman or (observer and est.track_force and not est.track_stiffness))
     starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
     unknown_first = observer and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
     n = len(t)
@@ -108,7 +112,7 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     segments = [(0, zero_at if zero_at > 0 else n, unknown_first)]
     if zero_at > 0:
         segments.append((zero_at - 1, n, False))
-    total = n * (2 if smooth else 1)
+    total = n * ((3 if not kalman else 2) if smooth else 1)
     done = [1]
 
     def advance(k: int) -> None:
@@ -116,16 +120,47 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
         if progress is not None:
             progress(min(done[0], total), total)
 
+    def restart(reset: int) -> None:
+        if reset > 0:
+            # the live loop zeroes offsets and restarts the estimator at the enable tick
+            est.set_offsets(*offsets)
+            est.reset(float(v[reset]), float(i[reset]), x0=0.0)
+        else:
+            est.reset(float(v[0]), float(i[0]))
+            out[0] = est.position
+
+    def causal(reset: int, stop: int, unknown: bool, linear: bool, u_held, corr, blocks, *,
+               steps: list | None = None, force: np.ndarray | None = None):
+        """The forward pass over one stretch, from its restart; returns the start-up it used."""
+        first = reset + 1
+        st = None
+        if observer and (unknown or smooth):
+            P0 = (smoothing.unknown_start_covariance(est, axis_cfg, offsets_measured=reset > 0) if unknown
+                  else np.array(est.d.P_post, dtype=float))
+            st = smoothing.startup(est, P0, stop - reset - 1)
+            if unknown and st.M:
+                x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks, corr, force)
+                if not linear and u_held is not None:
+                    # the adaptive path runs the amplifier model itself from here: bring it
+                    # to the sample the start-up ended at
+                    amplifier_model.run_over(est, u_held[1:st.M + 1])
+                out[first:first + st.M] = x
+                first += st.M
+                advance(st.M)
+        for a in range(first, stop, batch.CHUNK):
+            b = min(stop, a + batch.CHUNK)
+            seg = slice(a - reset, b - reset)
+            out[a:b] = batch.run(est, v[a:b], i[a:b], blocks=blocks, offset=a - reset,
+                                 u_held=None if u_held is None else u_held[seg],
+                                 corr=None if corr is None else corr[seg], steps=steps,
+                                 force=None if force is None else force[seg])
+            advance(b - a)
+        return st
+
     # overflow is looked for once, in the result, below: numpy's warnings would only add lines
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for reset, stop, unknown in segments:
-            if reset > 0:
-                # the live loop zeroes offsets and restarts the estimator at the enable tick
-                est.set_offsets(*offsets)
-                est.reset(float(v[reset]), float(i[reset]), x0=0.0)
-            else:
-                est.reset(float(v[0]), float(i[0]))
-                out[0] = est.position
+            restart(reset)
             if stop - reset < 2:
                 continue
             # the commands each sample followed, and what the amplifier model makes of them
@@ -133,32 +168,21 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
             if est.models_amplifier:
                 u_held = amplifier_model.held_commands(u[reset:stop])
                 corr = np.concatenate(([0.0], amplifier_model.corrections(est, u_held[1:])))   # (not the reset's)
-            s0 = np.array(est.s, dtype=float) if kalman else None
+            force = None
+            if smooth and not kalman:
+                # the force-step detector is not linear in the samples, but the force it finds
+                # is a known input once found: a causal pass finds and measures the steps, and
+                # the linear observer is smoothed with them (docs/estimator.md, "Offline")
+                steps: list = []
+                causal(reset, stop, unknown, False, u_held, corr, None, steps=steps)
+                force = known_force(stop - reset, steps)
+                restart(reset)
+            s0 = np.array(est.s, dtype=float) if kalman or force is not None else None
             blocks = [] if smooth else None
-            first = reset + 1
-            st = None
-            if observer and (unknown or smooth):
-                P0 = (smoothing.unknown_start_covariance(est, axis_cfg, offsets_measured=reset > 0) if unknown
-                      else np.array(est.d.P_post, dtype=float))
-                st = smoothing.startup(est, P0, stop - reset - 1)
-                if unknown and st.M:
-                    x = smoothing.forward_start(est, v[reset:stop], i[reset:stop], st, blocks, corr)
-                    if not kalman and u_held is not None:
-                        # the adaptive path runs the amplifier model itself from here: bring it
-                        # to the sample the start-up ended at
-                        amplifier_model.run_over(est, u_held[1:st.M + 1])
-                    out[first:first + st.M] = x
-                    first += st.M
-                    advance(st.M)
-            for a in range(first, stop, batch.CHUNK):
-                b = min(stop, a + batch.CHUNK)
-                seg = slice(a - reset, b - reset)
-                out[a:b] = batch.run(est, v[a:b], i[a:b], blocks=blocks, offset=a - reset,
-                                     u_held=None if u_held is None else u_held[seg],
-                                     corr=None if corr is None else corr[seg])
-                advance(b - a)
+            st = causal(reset, stop, unknown, kalman or force is not None, u_held, corr, blocks, force=force)
             if smooth:
-                xs = smoothing.smooth(est, v[reset:stop], i[reset:stop], s0, st, blocks, progress=advance, corr=corr)
+                xs = smoothing.smooth(est, v[reset:stop], i[reset:stop], s0, st, blocks, progress=advance,
+                                      corr=corr, force=force)
                 out[reset + 1:stop] = xs[1:]
                 if reset == 0:
                     out[0] = xs[0]
@@ -168,11 +192,20 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     return t, out, est
 
 
+def known_force(n: int, steps: list) -> np.ndarray:
+    """The external force over each of ``n`` samples' steps [N], from force steps ``(onset, dF)``
+    (:func:`vcmd.estimators.batch.run`): each holds from its onset on."""
+    force = np.zeros(n)
+    for onset, df in steps:
+        force[max(0, onset):] += df
+    return force
+
+
 def _linear(est) -> bool:
     """Whether the observer is linear in the samples, as the smoother assumes: adaptive states
-    (a tracked stiffness, the force-step detector) make it nonlinear, and such an observer runs
-    causal (from an unknown state where the linear one would: its adaptive states hold their
-    priors over the start-up)."""
+    (a tracked stiffness, the force-step detector) make it nonlinear. Their causal pass starts
+    from an unknown state where the linear one would (its adaptive states hold their priors over
+    the start-up); the force-step detector's steps then make it linear again (:func:`estimate`)."""
     return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False))
 
 

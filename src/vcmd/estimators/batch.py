@@ -32,7 +32,8 @@ CHUNK = 1 << 20
 
 
 def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: int = 0,
-        u_held: np.ndarray | None = None, corr: np.ndarray | None = None) -> np.ndarray:
+        u_held: np.ndarray | None = None, corr: np.ndarray | None = None, *,
+        steps: list | None = None, force: np.ndarray | None = None) -> np.ndarray:
     """Positions for samples ``v, i`` (offsets not yet removed), continuing from ``est``'s state.
 
     ``blocks``, if given, gets one ``(sample, dR, P_dR, M)`` per update of the resistance filter
@@ -43,6 +44,11 @@ def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: i
     sample (:func:`.amplifier.held_commands`) and ``corr`` their corrections
     (:func:`.amplifier.corrections`, from the state the estimator was reset to): the linear
     paths take ``corr``, the adaptive one runs the model itself on ``u_held``.
+
+    An observer with the force-step detector (``track_force``) runs it, and appends each step
+    it folds in to ``steps`` as ``(sample, dF)``, the step's onset counted as ``blocks`` counts.
+    Given ``force`` (the external force over each sample's step [N], from those steps) it runs
+    the linear path instead, with that force as a known input: what the smoother runs over.
     """
     if not est.started:
         raise ValueError("reset() the estimator with the sample before the first one")
@@ -53,14 +59,18 @@ def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: i
         corr = u_held = np.zeros(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
-        if isinstance(est, KalmanEstimator) and (est.track_stiffness or est.track_force):
+        if isinstance(est, KalmanEstimator) and force is None and (est.track_stiffness or est.track_force):
             # the adaptive states are not linear in the samples: the live update, compiled, in a loop
-            kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),
-                       np.ascontiguousarray(i[sl], dtype=float), np.ascontiguousarray(u_held[sl], dtype=float),
-                       out[sl])
+            n = len(out[sl])
+            log = np.zeros((n // max(1, est.step_ticks) + 2, 2))    # a fold takes step_ticks at least
+            folded = kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),
+                                np.ascontiguousarray(i[sl], dtype=float),
+                                np.ascontiguousarray(u_held[sl], dtype=float), out[sl], offset + start, log)
+            if steps is not None:
+                steps.extend((int(a), float(df)) for a, df in log[:folded])
         elif isinstance(est, KalmanEstimator):
             out[sl] = _kalman_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, blocks, offset + start,
-                                    corr[sl])
+                                    corr[sl], None if force is None else force[sl])
         elif isinstance(est, BackEmfEstimator):
             out[sl] = _backemf_chunk(est, v[sl] - est.v_offset, i[sl] - est.i_offset, corr[sl])
         else:
@@ -102,26 +112,29 @@ def _lti(lam: np.ndarray, W: np.ndarray, Winv: np.ndarray, s0: np.ndarray, d: np
 
 
 def measurements(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, v_prev: float | None = None,
-                 i_prev: float | None = None, corr: np.ndarray | None = None
+                 i_prev: float | None = None, corr: np.ndarray | None = None, force: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(c, z, w)`` of samples ``v, i`` (offsets removed): dR's coefficient, the measurement
     and the control vector ``[u(n-1), u(n)]`` of each. The sample before them is ``v_prev,
     i_prev``, by default the one ``est`` last took; ``corr``, each sample's amplifier
-    correction [V s] (none: zeros)."""
+    correction [V s] (none: zeros); ``force``, a known external force held over each sample's
+    step [N] (none: zeros), which moves the stage as ``u`` does held over it: ``B [f, f] = G0 f``."""
     dt, alpha, L, r0 = est.dt, est.alpha, est.inductance, est.r0
     vp = np.concatenate(([est.v_prev if v_prev is None else v_prev], v[:-1]))
     ip = np.concatenate(([est.i_prev if i_prev is None else i_prev], i[:-1]))
     c = 0.5 * dt * (i + ip) / alpha
     z = (0.5 * dt * (v + vp) - L * (i - ip) - (0.0 if corr is None else corr)) / alpha - r0 * c
     w = np.column_stack((alpha * ip, alpha * i))       # control vector [u(n-1), u(n)]
+    if force is not None:
+        w += force[:, None]
     return c, z, w
 
 
 def _kalman_chunk(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, blocks: list | None = None,
-                  offset: int = 0, corr: np.ndarray | None = None) -> np.ndarray:
+                  offset: int = 0, corr: np.ndarray | None = None, force: np.ndarray | None = None) -> np.ndarray:
     d = est.d
     A, lam, W, Winv = _modal(est)
-    c, z, w = measurements(est, v, i, corr=corr)
+    c, z, w = measurements(est, v, i, corr=corr, force=force)
     IKH = np.eye(len(d.F)) - d.K @ d.H
     drive = np.einsum("nu,ku->nk", w, IKH @ d.B) + z[:, None] * d.K[:, 0]
     s_prev0 = np.array(est.s)

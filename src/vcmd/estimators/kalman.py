@@ -188,6 +188,7 @@ class KalmanEstimator(KernelState):
     _acc_rk = scalar(L.EST_ACC_RK)
     _acc_kr = scalar(L.EST_ACC_KR)
     _block = counter(L.EST_BLOCK)
+    step_ticks = counter(L.EST_STEP_TICKS, "how long a detected force step is measured [ticks]")
 
     def __init__(self, coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float,
                  voltage_noise_v: float, current_noise_a: float, amplifier: AmplifierConfig | None = None,

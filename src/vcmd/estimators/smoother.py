@@ -145,11 +145,13 @@ def startup(est: KalmanEstimator, P0: np.ndarray, samples: int) -> Startup:
 
 
 def forward_start(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, st: Startup,
-                  blocks: list | None = None, corr: np.ndarray | None = None) -> np.ndarray:
+                  blocks: list | None = None, corr: np.ndarray | None = None,
+                  force: np.ndarray | None = None) -> np.ndarray:
     """Positions of samples ``1..M`` of ``v, i`` (offsets not removed; sample 0 is the one
     ``est`` was reset from), with the start-up's time-varying gains; ``est`` is left at sample
     ``M``, as the live filter would be, for :func:`batch.run` to continue from. ``corr[k]``
-    is sample k's amplifier correction (none: no model)."""
+    is sample k's amplifier correction (none: no model), ``force[k]`` the known external force
+    over its step (none: zero)."""
     M = st.M
     if M == 0:
         return np.empty(0)
@@ -158,7 +160,8 @@ def forward_start(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, st: Startu
     F, B = np.ascontiguousarray(d.F, float), np.ascontiguousarray(d.B, float)
     h = np.ascontiguousarray(d.H[0], float)
     c, z, w = batch.measurements(est, v[1:M + 1] - est.v_offset, i[1:M + 1] - est.i_offset,
-                                 corr=None if corr is None else corr[1:M + 1])
+                                 corr=None if corr is None else corr[1:M + 1],
+                                 force=None if force is None else force[1:M + 1])
     s0 = np.array(est.s, dtype=float)
     Kt = st.K[1:]
     s = np.empty((M, n))
@@ -188,7 +191,7 @@ def forward_start(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, st: Startu
 
 def smooth(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, s0: np.ndarray, st: Startup,
            blocks: list, *, progress: Callable[[int], None] | None = None,
-           corr: np.ndarray | None = None) -> np.ndarray:
+           corr: np.ndarray | None = None, force: np.ndarray | None = None) -> np.ndarray:
     """Smoothed positions of all samples ``0..N-1`` of ``v, i`` (offsets not yet removed).
 
     ``s0`` is the state the forward filter started from at sample 0, with the start ``st``
@@ -196,7 +199,9 @@ def smooth(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, s0: np.ndarray, s
     forward dR filter's updates (:func:`batch.run`), sample indices counted from sample 0.
     ``est`` supplies the design and the offsets only; its state is not used or changed.
     ``progress(k)`` is told of every ``k`` samples done; ``corr[k]`` is sample k's amplifier
-    correction (none: no model).
+    correction (none: no model); ``force[k]`` the external force over its step, known from
+    the force steps a causal pass found and measured (none: zero): given them the observer is
+    linear again, and this is its smoother (docs/estimator.md, "Offline").
     """
     d = est.d
     n = d.F.shape[0]
@@ -211,7 +216,8 @@ def smooth(est: KalmanEstimator, v: np.ndarray, i: np.ndarray, s0: np.ndarray, s
     def corrected(a: int, b: int):
         """z - c dR_s and the controls of samples a..b-1 (a >= 1)."""
         c, z, w = batch.measurements(est, vc[a:b], ic[a:b], vc[a - 1], ic[a - 1],
-                                     corr=None if corr is None else corr[a:b])
+                                     corr=None if corr is None else corr[a:b],
+                                     force=None if force is None else force[a:b])
         if dr_at is not None:
             z = z - c * dr_at(np.arange(a, b))
         return z, np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1])

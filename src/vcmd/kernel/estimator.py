@@ -16,8 +16,8 @@ from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW,
                      EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1, EST_K2,
                      EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0, EST_Q_K,
                      EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
-                     EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N, EST_STEP_SHARE,
-                     EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
+                     EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
+                     EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0, EST_V1, EST_V2, EST_V3, EST_V4,
                      EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1, EST_W2, EST_W3, EST_W4, EST_X,
                      EST_XD, EST_XP, STEP_HISTORY)
 
@@ -360,13 +360,29 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
         extra = joint - rs * rs / rr
     if extra < 0.0 or best * ws[b + EST_INV_SIGMA] * ws[b + EST_INV_SIGMA] < ws[b + EST_CUSUM_LIMIT]:
         return False                           # (a step too small to be told from the noise)
+    if best_d + 4 >= depth and depth == STEP_HISTORY:
+        # no onset inside the kept innovations: a bias older than they are is no step (an R
+        # still converging from its commissioning tolerance leaves one; tests/test_estimators.py)
+        return False
     ws[b + EST_SF_SS] = best_ss
     ws[b + EST_SF_SR] = best_sr
+    ws[b + EST_STEP_AGE] = best_d
     for j in range(5):
         ws[b + EST_VF + j] = 0.0
     for j in range(best_d + 1):
         _step_sensitivity(ws, b + EST_VF, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3)
     return True
+
+
+@kernel
+def _judge_step(ws, b, df):
+    """A step beyond EST_DF_MAX, or one that brings the external force found so far beyond it,
+    is no bench's force but a fault (the model check reports it): a stuck stage looks like a
+    force that grows as the loop pushes, and on a slow scan it can be found as a series of
+    steps each under the limit."""
+    worst = max(abs(df), abs(ws[b + EST_F] + df))
+    if worst > ws[b + EST_DF_MAX]:
+        ws[b + EST_STEP_BAD] = worst
 
 
 @kernel
@@ -393,8 +409,7 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SS] += wk * sf * sf
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
-        if abs(df) > ws[b + EST_DF_MAX]:
-            ws[b + EST_STEP_BAD] = abs(df)
+        _judge_step(ws, b, df)
         # (the model check still judges the innovation with the step's share in it: a stuck stage
         # or a shorted coil leaves innovations a step could partly explain, and must not hide)
         ws[b + EST_STEP_SHARE] = sf * df
@@ -431,8 +446,7 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         if _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
             ws[b + EST_STEP_N] = ws[b + EST_STEP_TICKS]
             df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + ws[b + EST_DF_PRIOR])
-            if abs(df) > ws[b + EST_DF_MAX]:
-                ws[b + EST_STEP_BAD] = abs(df)
+            _judge_step(ws, b, df)
             applied = df * ws[b + EST_STEP_BLEND]
             ws[b + EST_DF_APPLIED] = applied
             dx = ws[b + EST_VF] * applied
@@ -443,13 +457,30 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
 
 
 @kernel
-def kalman_run(ws, b, v, i, u_held, out):
+def kalman_run(ws, b, v, i, u_held, out, first, steps):
     """:func:`kalman_update` over arrays of samples (offsets not yet removed): a recording;
     ``u_held[n]`` is the command held over the tick that ended at sample n (for the amplifier
-    model; unused without one)."""
+    model; unused without one).
+
+    Each force step folded in is logged as a row ``[onset, dF]`` of ``steps`` (while rows are
+    left), the onset counted in samples from ``first`` (the sample ``v[0]`` is): the offline
+    smoother takes them as known inputs (vcmd.estimators.smoother). Returns how many were
+    folded. A step still being measured at the end is not logged (its size is not settled)."""
+    folded = 0
     for n in range(len(v)):
+        measuring = ws[b + EST_STEP_N] > 0.0
+        f = ws[b + EST_F]
         amplifier_step(ws, b, u_held[n])
         out[n] = kalman_update(ws, b, v[n], i[n])
+        if ws[b + EST_STEP_N] > 0.0:
+            if not measuring:                  # found at this sample, dated EST_STEP_AGE back
+                ws[b + EST_STEP_ONSET] = first + n - ws[b + EST_STEP_AGE]
+        elif measuring:                        # folded in at this sample
+            if folded < steps.shape[0]:
+                steps[folded, 0] = ws[b + EST_STEP_ONSET]
+                steps[folded, 1] = ws[b + EST_F] - f
+            folded += 1
+    return folded
 
 
 @kernel

@@ -101,6 +101,8 @@ EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]
 EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
+EST_STEP_AGE = _a()       # how many ticks before it was found the step being measured began
+EST_STEP_ONSET = _a()     # offline (kalman_run): the sample that step began at
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
