@@ -56,8 +56,8 @@ DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 #: ``"adaptive": {"track_stiffness": True}``; a key this checkout does not have is refused
 #: with a message, before anything runs.
 VARIANTS: dict[str, dict] = {
-    "today": {},
-    "force": {"track_force": True},
+    "today": {},                                   # the shipped estimator (track_force on)
+    "no-force": {"track_force": False},            # without the force-step detector, as up to stop 21
     "adaptive": {"track_stiffness": True, "track_force": True},
 }
 

@@ -10,7 +10,7 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
 
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
-    python benchmarks/fault_spread.py --track-force        # with estimator.track_force on
+    python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ def main() -> int:
     cases = {c[0]: c for c in SPREAD_CASES}
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("faults", nargs="*", default=list(cases), help=f"fault kinds (default: all: {', '.join(cases)})")
-    p.add_argument("--track-force", action="store_true",
-                   help="with the estimator's force state on (estimator.track_force: true)")
+    p.add_argument("--no-track-force", action="store_true",
+                   help="with the estimator's force state off (estimator.track_force: false): the "
+                        "model check alone")
     args = p.parse_args()
     unknown = [k for k in args.faults if k not in cases]
     if unknown:
@@ -50,8 +51,8 @@ def main() -> int:
             rows = []
             for (name, scan), axis, at_s in itertools.product(SPREAD.items(), "xy", SPREAD_TIMES):
                 text = faulted_config(kind, axis, extra, at_s=at_s)
-                if args.track_force:
-                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: true")
+                if args.no_track_force:
+                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
                 cfg = config.loads(text)
                 result = run_job(cfg, resolve_scan(cfg, scan, SPREAD_RUN_S), virtual=True, record=str(out))
                 rec = recording.read(out)

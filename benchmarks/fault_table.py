@@ -6,8 +6,9 @@ Virtual time makes the figures exact and repeatable: the same on any machine.
 
     python benchmarks/fault_table.py [--estimator KEY=VALUE ...]
 
-``--estimator track_force=true`` runs the same table with that estimator option on every axis
-(options the shipped config leaves off must not blunt the model check either).
+``--estimator track_force=false`` runs the same table with that estimator option on every axis:
+there, the model check alone (its ticks against the shipped estimator's budgets, which it misses
+for the faults the force-step detector finds first; docs/faults.md).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from tests.test_faults import AT_S, BUDGET, CASES, DT, faulted_config, run_fault
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", action="append", default=[], metavar="KEY=VALUE",
-                   help="an estimator option for every axis, e.g. track_force=true")
+                   help="an estimator option for every axis, e.g. track_force=false")
     args = p.parse_args(argv)
     extra_keys = "".join(f", {kv.split('=', 1)[0]}: {kv.split('=', 1)[1]}" for kv in args.estimator)
 

@@ -43,7 +43,8 @@ def test_kalman_equals_filterpy_reference(track):
     filter does; the shipped defaults average longer and update every 10 ms.
     """
     est_cfg = EstimatorConfig(track_resistance=track, resistance_drift_ohm_per_sqrt_s=0.0,
-                              resistance_averaging_s=DT, resistance_update_s=DT)
+                              resistance_averaging_s=DT, resistance_update_s=DT,
+                              track_force=False)          # (the force-step detector is not filterpy's)
     data = recorded_run(6000, resistance_scale=1.02)
     fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
     kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
@@ -85,7 +86,7 @@ def test_stiffness_sensitivity_carries_a_known_stiffness_error():
 
 
 def test_kalman_with_random_walk_stays_close_to_reference():
-    est_cfg = EstimatorConfig(resistance_averaging_s=DT, resistance_update_s=DT)
+    est_cfg = EstimatorConfig(resistance_averaging_s=DT, resistance_update_s=DT, track_force=False)
     data = recorded_run(6000, resistance_scale=1.02)
     fast = KalmanEstimator(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
     kf, step = reference_filter(COIL, BIFLEX, est_cfg, DT, 6e-4, 7.6e-5)
@@ -100,6 +101,10 @@ def test_kalman_with_random_walk_stays_close_to_reference():
 
 
 def test_kalman_beats_backemf_with_resistance_error():
+    """R 2 % off, open loop, with the shipped estimator (the force-step detector on): while dR
+    converges it leaves innovations of one sign that a force step fits as well as R does. The
+    detector took them for steps of -0.12 N (42 um RMS, for good) until it refused a step whose
+    onset is the oldest innovation it keeps (docs/estimator.md, "track_force")."""
     data = recorded_run(30000, resistance_scale=1.02)
     kal = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), DT, 6e-4, 7.6e-5)
     bem = BackEmfEstimator(COIL, DT)

@@ -36,31 +36,32 @@ SPREAD_RUN_S = 1.6
 #: A budget is the worst of benchmarks/fault_spread.py (5 scans x 2 axes x 3 times) plus about
 #: 20 % (docs/faults.md, "Over a spread of motions").
 SPREAD_CASES = [
-    ("stuck", "", ("model inconsistent",), 6000, ("hold", "circle", "raster")),
-    ("open_coil", "", ("amplifier saturated", "model inconsistent"), 500, ("hold",)),
-    ("shorted_coil", "", ("model inconsistent", "current off its command", "supply lost"), 500, ("hold",)),
+    ("stuck", "", ("external force implausible", "model inconsistent"), 4300, ("hold", "circle")),
+    ("open_coil", "", ("amplifier saturated", "external force implausible"), 30, ("hold",)),
+    ("shorted_coil", "", ("external force implausible",), 120, ("hold",)),
     # (flipped at a zero crossing of the current, it reads as a supply short of the demand: 1 in 30)
     ("current_sign_flip", "", ("current off its command", "supply lost"), 150, ("hold",)),
-    ("offset_step", ", offset_v: 0.5", ("model inconsistent",), 450, ()),
+    ("offset_step", ", offset_v: 0.5", ("external force implausible",), 20, ()),
     ("nan_reading", "", ("reading not a number",), 0, ()),
     ("out_of_range", "", ("reading out of range",), 0, ()),
     ("daq_timeout", "", ("daq timeout",), 0, ()),
-    ("frozen", "", ("frozen reading",), 100, ()),
+    # (a frozen converter also leaves innovations of one sign: the force-step detector, 5 in 24)
+    ("frozen", "", ("frozen reading", "external force implausible"), 100, ()),
     ("supply_collapse", ", supply_v: 0.5", ("supply lost",), 0, ()),
-    ("disturbance", ", force_n: 20.0", ("model inconsistent", "current off its command"), 450, ()),
+    ("disturbance", ", force_n: 20.0", ("external force implausible",), 30, ()),
 ]
 
 #: each fault's budget [ticks], the same on every scan
 BUDGET = {c[0]: c[3] for c in SPREAD_CASES}
 
 #: docs/faults.md's table, on SCAN at AT_S: kind, axis, extra keys, the cause latched first
-_TABLE = {"stuck": ("x", "model inconsistent"), "open_coil": ("y", "amplifier saturated"),
-          "shorted_coil": ("x", "model inconsistent"), "current_sign_flip": ("y", "current off its command"),
-          "offset_step": ("x", "model inconsistent"), "nan_reading": ("y", "reading not a number"),
+_TABLE = {"stuck": ("x", "external force implausible"), "open_coil": ("y", "amplifier saturated"),
+          "shorted_coil": ("x", "external force implausible"), "current_sign_flip": ("y", "current off its command"),
+          "offset_step": ("x", "external force implausible"), "nan_reading": ("y", "reading not a number"),
           "out_of_range": ("x", "reading out of range"), "daq_timeout": ("y", "daq timeout"),
           "frozen": ("x", "frozen reading"),
           "supply_collapse": ("y", "supply lost"),          # the amplifier reports it
-          "disturbance": ("x", "model inconsistent")}
+          "disturbance": ("x", "external force implausible")}
 CASES = [(kind, _TABLE[kind][0], extra, _TABLE[kind][1]) for kind, extra, *_ in SPREAD_CASES]
 
 
@@ -95,7 +96,7 @@ def test_injected_fault_latches_in_budget_with_outputs_zero(kind, axis, extra, c
     assert_outputs_zero_from(first.tick, rec, result.summary)
 
 
-FORCE_ON = "estimator: {kind: kalman, track_force: true"
+FORCE_OFF = "estimator: {kind: kalman, track_force: false"
 
 
 @pytest.mark.parametrize("kind,axis,extra", [("stuck", "x", ""), ("shorted_coil", "x", ""),
@@ -105,7 +106,8 @@ def test_the_force_step_detector_does_not_hide_a_fault(kind, axis, extra, tmp_pa
     force looks like a large one. They still latch within the budget, as "model inconsistent" or
     as the step measured beyond estimator.force_step_max_n, "external force implausible"
     (measured: in 0-5 ticks)."""
-    text = faulted_config(kind, axis, extra).replace("estimator: {kind: kalman", FORCE_ON)
+    text = faulted_config(kind, axis, extra)
+    assert "track_force" not in text                      # (the shipped default: on)
     result, rec = run_faulted(text, tmp_path)
     first = next(f for f in result.faults if f.axis == axis)
     assert first.cause in ("model inconsistent", "external force implausible"), str(first)
@@ -121,14 +123,33 @@ def test_a_cable_pull_is_found_and_pushed_back():
     worst = {}
     for on in (False, True):
         text = SMALL_XY.replace("    seed: 1", "    seed: 1\n" + pull, 1)
-        if on:
-            text = text.replace("estimator: {kind: kalman", FORCE_ON)
+        if not on:
+            text = text.replace("estimator: {kind: kalman", FORCE_OFF)
         cfg = config.loads(text)
         result = run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 3.0))
         assert result.faults == []
         worst[on] = result.summary["axes"]["x"]["tracking_error_max_m"]
     assert worst[False] > 60e-6
     assert worst[True] < 20e-6
+
+
+def test_forces_that_add_up_past_a_bench_s_are_a_fault():
+    """Steps of 0.45 N on x, 0.3 s apart, held: each is found, measured and folded in, and the
+    loop holds the stage within 14 um (measured) while the force found adds up to 1.8 N; the
+    fifth brings it to 2.25 N, past estimator.force_step_max_n (2 N), and that is "external
+    force implausible" within 30 ms: a stuck stage on a slow scan can look like such a series."""
+    for count, faulted in ((4, False), (5, True)):
+        steps = "".join(f"\n      - {{kind: step, channel: x, at_s: {0.6 + 0.3 * k:.1f}, force_n: 0.45}}"
+                        for k in range(count))
+        cfg = config.loads(SMALL_XY.replace("    seed: 1", "    seed: 1\n    disturbances:" + steps, 1))
+        result = run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 2.4))
+        if not faulted:
+            assert result.faults == [], str(result.faults[0])
+            assert result.summary["axes"]["x"]["tracking_error_max_m"] < 20e-6
+            continue
+        first = result.faults[0]
+        assert (first.axis, first.cause) == ("x", "external force implausible"), str(first)
+        assert 0 <= first.tick - int(round(1.8 / DT)) <= 300, str(first)
 
 
 SPREAD_SCANS = tuple(SPREAD[name] for name in ("circle1", "lissajous", "raster"))   # the moving, brisk ones
@@ -382,9 +403,9 @@ def test_at_low_rates_hard_starts_do_not_trip_and_model_faults_still_do(rate_hz)
     cfg = config.loads(text)
     for scan in ("circle:diameter=2mm,frequency=1Hz,ramp=0.1s", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz,ramp=50ms"):
         assert run_job(cfg, resolve_scan(cfg, scan, 1.0)).faults == [], scan
-    for kind, cause in (("stuck", "model inconsistent"), ("open_coil", "amplifier saturated"),
-                        ("current_sign_flip", "current off its command")):
+    for kind, causes in (("stuck", ("external force implausible", "model inconsistent")),
+                         ("open_coil", ("amplifier saturated",)), ("current_sign_flip", ("current off its command",))):
         faulted = config.loads(text.replace("    seed: 1", f"    seed: 1\n    faults: [{{kind: {kind}, channel: x, at_s: 0.6}}]", 1))
         first = run_job(faulted, resolve_scan(faulted, SCAN, 1.0)).faults[0]
-        assert (first.axis, first.cause) == ("x", cause), kind
+        assert first.axis == "x" and first.cause in causes, (kind, str(first))
         assert 0 <= first.tick - int(0.6 * rate_hz) <= 0.03 * rate_hz, kind     # within 30 ms, as at 10 kHz

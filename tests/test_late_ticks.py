@@ -145,7 +145,7 @@ def test_interval_steps_match_the_design_discretisation(write_config):
     assert (p00, p01, p10, p11) == tuple(phi.ravel())
     assert (b00, b10) == tuple((g0 - g1)[:, 0]) and (b01, b11) == tuple(g1[:, 0])
     assert h == 130e-6 and half == 65e-6
-    assert (gf0, gf1) == tuple(g0[:, 0]) and lam == 0.0     # no force state unless track_force
+    assert (gf0, gf1) == tuple(g0[:, 0]) and lam == 1.0     # the force state (track_force) holds f
 
 
 def test_simulator_and_paced_devices_keep_the_nominal_dt(write_config):

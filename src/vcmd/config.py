@@ -110,11 +110,12 @@ class EstimatorConfig:
                                         doc="the R estimate is updated once per this interval")
     offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
                                               doc="random-walk rate of the voltage-equivalent offset")
-    track_force: bool = False
+    track_force: bool = True
     force_step_n: float = bounds(gt=0, le=1e4, default=1.0,
                                  doc="track_force: 1-sigma prior size of an external force step")
     force_step_max_n: float = bounds(gt=0, le=1e4, default=2.0,
-                                     doc="track_force: a step measured beyond this is a fault, not a force")
+                                     doc="track_force: a step measured beyond this, or a total "
+                                         "external force it brings beyond it, is a fault, not a force")
     force_step_s: float = bounds(gt=0, le=100, default=0.1,
                                  doc="track_force: how long a detected step is measured before it is folded in")
     force_step_sigma: float = bounds(gt=0, le=1e6, default=20.0,
