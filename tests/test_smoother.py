@@ -208,7 +208,8 @@ def test_an_observer_with_adaptive_states_starts_mid_motion_as_the_linear_one_do
     guess it was 74 um RMS off after 0.5 s (the guessed start's error read as a force step);
     now it is the linear observer's causal figure (smoothed, with the force state alone)."""
     text = (CONFIG / "sim-xy.yaml").read_text()
-    linear_cfg = config.loads(text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, track_force: false}"))
+    linear_cfg = config.loads(text.replace("estimator: {kind: kalman}",
+                                           "estimator: {kind: kalman, track_force: false}"))
     cfg = config.loads(text.replace("estimator: {kind: kalman}", "estimator: {kind: kalman, " + adaptive + "}"))
     rec = _cut_recording(tmp_path, "sim-xy.yaml", "circle:diameter=1mm,frequency=1Hz", 2.5, 1.5)
     truth = rec.find("x", "x")

@@ -53,7 +53,9 @@ ESTIMATE_DESCRIPTION = "\n\n".join(textwrap.fill(p, 88, break_on_hyphens=False) 
     "position anywhere in the stroke, any velocity the stage can reach) with a time-varying gain, "
     "then backwards over the whole recording (a Rauch-Tung-Striebel smoother), so every row uses the "
     "rows after it too. That is the better answer offline, and a recording that starts with the "
-    "stage moving is right within a fraction of a second.",
+    "stage moving is right within a fraction of a second. External force steps (a cable pull) are "
+    "found by a causal pass first and smoothed over as known forces; an observer that tracks the "
+    "stiffness (estimator.track_stiffness) runs causal.",
     "--causal gives what a live loop would have seen instead: each row from the rows before it "
     "only. On a vcmd run recording that is the loop's own xhat."))
 
