@@ -11,6 +11,8 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
     python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
+    python benchmarks/fault_spread.py --no-track-force --silent-amplifier supply_collapse open_coil
+                                                           # the amplifier check alone
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.test_faults import DT, SPREAD, SPREAD_CASES, SPREAD_RUN_S, SPREAD_TIMES, faulted_config  # noqa: E402
+from tests.test_faults import (DT, SILENT_AMPLIFIER, SPREAD, SPREAD_CASES, SPREAD_RUN_S, SPREAD_TIMES,  # noqa: E402
+                               faulted_config)
 from vcmd import config, recording  # noqa: E402
 from vcmd.job import resolve_scan, run_job  # noqa: E402
 
@@ -39,6 +42,9 @@ def main() -> int:
     p.add_argument("--no-track-force", action="store_true",
                    help="with the estimator's force state off (estimator.track_force: false): the "
                         "model check alone")
+    p.add_argument("--silent-amplifier", action="store_true",
+                   help="the simulated amplifier reports no undervoltage of its own "
+                        "(amplifier.undervoltage_fraction: 0): vcmd's amplifier check alone")
     args = p.parse_args()
     unknown = [k for k in args.faults if k not in cases]
     if unknown:
@@ -51,6 +57,8 @@ def main() -> int:
             rows = []
             for (name, scan), axis, at_s in itertools.product(SPREAD.items(), "xy", SPREAD_TIMES):
                 text = faulted_config(kind, axis, extra, at_s=at_s)
+                if args.silent_amplifier:
+                    text = text.replace(*SILENT_AMPLIFIER)
                 if args.no_track_force:
                     text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
                 cfg = config.loads(text)

@@ -170,8 +170,10 @@ def test_a_collapsed_supply_is_named_before_the_stage_leaves_its_path(scan, tmp_
     yet, and is found when the demand passes it: the ticks vary (4 to ~2200 measured), the
     excursion does not (0.5 um at most)."""
     for kind, extra, causes in (("supply_collapse", ", supply_v: 0.5", ("supply lost",)),
-                                # (an open coil while the demand is small: the model check may be first)
-                                ("open_coil", "", ("amplifier saturated", "model inconsistent"))):
+                                # (an open coil while the demand is small, or at a zero crossing of the
+                                # current: the model check or the force-step detector may be first)
+                                ("open_coil", "", ("amplifier saturated", "model inconsistent",
+                                                   "external force implausible"))):
         for axis, at_s in (("x", 0.8371), ("y", 1.3717)):
             text = faulted_config(kind, axis, extra, at_s=at_s).replace(*SILENT_AMPLIFIER)
             assert SILENT_AMPLIFIER[1] in text

@@ -183,6 +183,45 @@ def test_live_identify_from_vcmd_run(tmp_path):
     assert "excitation" in doc["details"]
 
 
+#: sim-xy with the x channel's true plant 1.5-2.6 % off the config in R, L, alpha and k, with
+#: eddy currents and a 450 Hz coil mode: a bench before its first commissioning
+ROUGH_BENCH = (CONFIG / "sim-xy.yaml").read_text().replace(
+    "    vibration: {force_rms_n: 0.0005, bandwidth_hz: 20.0}\n",
+    "    vibration: {force_rms_n: 0.0005, bandwidth_hz: 20.0}\n    channels:\n      x:\n"
+    "        coil: {resistance_ohm: 9.23, inductance_h: 0.00431, force_constant_n_per_a: 8.69}\n"
+    "        stage: {stiffness_n_per_m: 3742.0, damping_n_s_per_m: 4.4, mass_kg: 6.335}\n"
+    "        eddy: {inductance_h: 0.002, resistance_ohm: 40.0}\n"
+    "        parasitic: {mass_kg: 0.3, frequency_hz: 450.0, damping_ratio: 0.03}\n")
+
+
+def test_commissioning_a_bench_that_is_not_its_config_runs_through(tmp_path):
+    """The first commissioning of a bench (ROUGH_BENCH): the config is what it is before anything
+    was measured. Open loop the model check and the force-step detector are held, since the
+    model's errors driven hard look like faults: the square wave's edges measured as a 5.7 N
+    step and tripped "external force implausible" before the detector was held. R comes out of
+    the true plant, not of the config (0.76 % high: the coil model has no eddy branch; L reads
+    the two inductances together, 6.07 mH)."""
+    assert "inductance_h: 0.00431" in ROUGH_BENCH
+    (tmp_path / "bench.yaml").write_text(ROUGH_BENCH)
+    out = tmp_path / "elec.yaml"
+    proc = run_cli("run", str(tmp_path / "bench.yaml"), "--identify", "electrical", "--axis", "x", "-o", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = yaml.safe_load(out.read_text())
+    assert doc["coil"]["resistance_ohm"] == pytest.approx(9.23, rel=0.01)
+
+
+def test_a_sweep_on_a_coil_with_eddy_currents_does_not_trip_the_amplifier_check():
+    """The sweep's chirp on ROUGH_BENCH: the current loop into a coil with an eddy branch is not
+    the second-order response the config (or the electrical fit) describes, and near the
+    current's zero crossings it was 2-3 mA off the model at 0.59 s, over the check's 2 mA floor
+    plus 5 % of the current's value there: "current off its command". The share is now of the
+    current's recent peak (vcmd.kernel.tick._check_amplifier)."""
+    cfg = config.loads(ROUGH_BENCH)
+    plan = identify.plan_excitation("sweep", cfg.axes["x"], cfg.loop.rate_hz)
+    result = run_job(cfg, resolve_scan(cfg, "hold", 1.5), excitations={"x": plan.current})
+    assert result.faults == [], str(result.faults[0])
+
+
 def test_live_identify_writes_no_recording_unless_asked(tmp_path, monkeypatch):
     """Without --record the fit's recording is a temporary file, removed: only the result is left."""
     work, tmp = tmp_path / "work", tmp_path / "tmp"

@@ -206,7 +206,7 @@ class ProtectionConfig:
                                           doc="the amplifier check: the measured current off the amplifier "
                                               "model's by more than this many sigmas of the current sensor ...")
     amplifier_check_fraction: float = bounds(ge=0.005, le=0.5, default=0.05,
-                                             doc="... plus this fraction of the modelled current ...")
+                                             doc="... plus this fraction of the modelled current's recent peak ...")
     amplifier_check_s: float = bounds(gt=0, le=0.05, default=0.001,
                                       doc="... on every tick for this long latches 'amplifier saturated', "
                                           "'supply lost' or 'current off its command' (docs/faults.md; needs "

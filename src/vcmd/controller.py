@@ -58,6 +58,9 @@ REST_SPREAD_FACTOR = 2.0
 #: converters), 6 in a row at most in 120 000 ticks; 20 in a row by chance is about 0.09**20.
 #: With only the 10 ms window, 200 Hz was 2 samples and tripped a healthy stage in under 1 s.
 FROZEN_MIN_TICKS = 20
+#: the amplifier check allows a share of the modelled current's peak over about this long [s]:
+#: a period of anything from 50 Hz up, where a model slightly off in phase is off by most
+AMPLIFIER_PEAK_S = 0.02
 
 
 def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
@@ -256,6 +259,8 @@ class Axis:
         self._ws[self._b + K.PR_AMP_TICKS] = ticks if modelled and not pr.unsafe_disable_amplifier_check else 0
         self._ws[self._b + K.PR_AMP_N] = 0
         self._ws[self._b + K.PR_AMP_SUPPLY] = cfg.amplifier.supply_v or 0.0
+        self._ws[self._b + K.PR_AMP_PEAK] = 0.0
+        self._ws[self._b + K.PR_AMP_DECAY] = math.exp(-dt / AMPLIFIER_PEAK_S)
 
     def at_rest(self) -> bool | None:
         """Whether the latest disabled window looks like a stage at rest (None: no window yet).
@@ -488,6 +493,9 @@ class Controller:
         # checks stay armed (docs/faults.md)
         axis.mc_limit = math.inf if excitation is not None else axis.mc_armed
         axis.mc = 0.0
+        hold = getattr(axis.est, "hold_force_steps", None)     # (the force-step detector likewise)
+        if hold is not None:
+            hold(excitation is not None)
         if excitation is None and axis.enabled:
             self._hold_at(axis, axis.xhat)
             axis.pid.reset(axis.xhat)

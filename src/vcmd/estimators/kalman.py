@@ -263,6 +263,19 @@ class KalmanEstimator(KernelState):
         """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
         self.v_offset, self.i_offset = voltage_v, current_a
 
+    def hold_force_steps(self, held: bool) -> None:
+        """Stop (``held``) or restart the force-step detector, forgetting any step it was
+        measuring. Open loop, while commissioning drives the axis with its excitation, the model
+        is the rough one being measured, and its errors look like forces: on a bench 2-3 % off
+        the config in R, L, alpha and k, the electrical test's first square-wave edges measured
+        as a 5.7 N step and tripped "external force implausible" (tests/test_identify.py). The
+        model check is off there for the same reason (Controller.set_excitation)."""
+        ws, b = self._ws, self._b
+        ws[b + L.EST_CUSUM_LIMIT] = 0.0 if held or not self.track_force else self.config.force_step_sigma
+        for at in (L.EST_STEP_N, L.EST_DF_APPLIED, L.EST_STEP_SHARE, L.EST_STEP_BAD, L.EST_CUSUM_HI,
+                   L.EST_CUSUM_LO, L.EST_HIST_N):
+            ws[b + at] = 0.0
+
     def set_interval(self, h: float) -> None:
         """Make the next updates step the model over ``h`` seconds instead of the nominal dt.
 

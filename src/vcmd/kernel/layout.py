@@ -172,6 +172,8 @@ PR_AMP_FRAC = _a()
 PR_AMP_TICKS = _a()       # ... on this many ticks in a row latches (0: no check)
 PR_AMP_N = _a()           # ticks in a row so far
 PR_AMP_SUPPLY = _a()      # the amplifier's supply [V] (0: not known)
+PR_AMP_PEAK = _a()        # the modelled current's recent peak |model| [A], decaying by PR_AMP_DECAY a tick
+PR_AMP_DECAY = _a()
 # -- the disabled readings' windows (offsets, and whether the stage is at rest) --------------
 RW_N = _a()
 RW_V = _a()

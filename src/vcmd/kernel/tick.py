@@ -24,9 +24,10 @@ from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_F
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
                      AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
                      EST_L, EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET,
-                     EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N,
-                     PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT,
-                     PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_V_MAX, RW_I,
+                     EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS,
+                     PR_AMP_N, PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T,
+                     PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS,
+                     PR_MC_SLEW, PR_V_MAX, RW_I,
                      RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N,
                      WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
 from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
@@ -180,7 +181,13 @@ def _check_amplifier(ws, b, k, v, i, repeated):
     model = ws[b + EST_AMP_I]
     meas = i - ws[b + EST_I_OFFSET]
     e = meas - model
-    n = ws[b + PR_AMP_N] + 1.0 if abs(e) > ws[b + PR_AMP_MISS] + ws[b + PR_AMP_FRAC] * abs(model) else 0.0
+    # the share allowed for the model's own error is of the current's recent peak, not of its
+    # value now: a model a little off in phase (a coil with eddy currents, which the loop's
+    # second-order response does not describe) is off by most near a zero crossing, where the
+    # value is small (a commissioning sweep on such a coil: 2-3 mA off at 0.59 s)
+    peak = max(abs(model), ws[b + PR_AMP_PEAK] * ws[b + PR_AMP_DECAY])
+    ws[b + PR_AMP_PEAK] = peak
+    n = ws[b + PR_AMP_N] + 1.0 if abs(e) > ws[b + PR_AMP_MISS] + ws[b + PR_AMP_FRAC] * peak else 0.0
     ws[b + PR_AMP_N] = n
     if n >= ws[b + PR_AMP_TICKS]:
         code, e, vv = _amplifier_verdict(ws, b, v, i)
