@@ -272,8 +272,7 @@ class KalmanEstimator(KernelState):
         model check is off there for the same reason (Controller.set_excitation)."""
         ws, b = self._ws, self._b
         ws[b + L.EST_CUSUM_LIMIT] = 0.0 if held or not self.track_force else self.config.force_step_sigma
-        for at in (L.EST_STEP_N, L.EST_DF_APPLIED, L.EST_STEP_SHARE, L.EST_STEP_BAD, L.EST_CUSUM_HI,
-                   L.EST_CUSUM_LO, L.EST_HIST_N):
+        for at in L.EST_FORCE_STEP_STATE:
             ws[b + at] = 0.0
 
     def set_interval(self, h: float) -> None:

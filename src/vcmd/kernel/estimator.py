@@ -12,14 +12,14 @@ from . import kernel
 from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
-                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_HIST, EST_HIST_N, EST_HIST_R,
-                     EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1, EST_K2,
-                     EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0, EST_Q_K,
-                     EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
+                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
+                     EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
+                     EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
+                     EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
                      EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
-                     EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0,
-                     EST_W1, EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
+                     EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1,
+                     EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
@@ -36,13 +36,8 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_XP] = x
     ws[b + EST_E] = 0.0
     ws[b + EST_F] = 0.0
-    ws[b + EST_STEP_N] = 0.0
-    ws[b + EST_DF_APPLIED] = 0.0
-    ws[b + EST_STEP_SHARE] = 0.0
-    ws[b + EST_STEP_BAD] = 0.0
-    ws[b + EST_CUSUM_HI] = 0.0
-    ws[b + EST_CUSUM_LO] = 0.0
-    ws[b + EST_HIST_N] = 0.0
+    for at in EST_FORCE_STEP_STATE:
+        ws[b + at] = 0.0
     for j in range(5):                         # V = W = 0
         ws[b + EST_V0 + j] = 0.0
         ws[b + EST_W0 + j] = 0.0

@@ -103,6 +103,10 @@ EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [
 EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
 EST_STEP_AGE = _a()       # how many ticks before it was found the step being measured began
 EST_STEP_ONSET = _a()     # offline (kalman_run): the sample that step began at
+#: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
+#: held or restarted (KalmanEstimator.hold_force_steps)
+EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
+                        EST_HIST_N)
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
