@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import stat
-import threading
 
 import pytest
 
@@ -53,18 +52,21 @@ def test_overwrite_truncates_an_own_regular_file_only(tmp_path):
 
 
 def test_a_fifo_with_a_reader_is_refused_and_not_written(tmp_path):
-    """A FIFO someone reads would open fine for writing: it is refused before the open."""
+    """A FIFO someone reads would open fine for writing: it is refused before the open.
+
+    The reader's end is opened here, non-blocking, so it is there before the first attempt (a
+    reader thread blocked in open() was, on a loaded machine, sometimes not there yet, and the
+    test's own write-open to release it then failed with ENXIO)."""
     fifo = tmp_path / "pipe.csv"
     os.mkfifo(fifo)
-    got = []
-    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()), daemon=True)
-    reader.start()
-    for overwrite in (False, True):
-        with pytest.raises(RecordingError, match="not a regular file"):
-            open_in_dir(str(tmp_path), "pipe.csv", overwrite)
-    os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))    # let the reader finish: it read nothing
-    reader.join(5)
-    assert got == [b""]
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        for overwrite in (False, True):
+            with pytest.raises(RecordingError, match="not a regular file"):
+                open_in_dir(str(tmp_path), "pipe.csv", overwrite)
+        assert os.read(reader, 4096) == b""                  # nothing was written to it
+    finally:
+        os.close(reader)
 
 
 def test_no_symlink_is_followed_anywhere_under_the_dir(tmp_path):
