@@ -336,7 +336,8 @@ class Controller:
         self._off_nominal = False              # the estimators were last set to an interval != dt
         self._python_axes: list[Axis] = []     # axes whose enabled ticks need Python (see tick)
         self._lost_row = np.zeros((1, telemetry.width))   # where a row the ring cannot take goes
-        self._ring, self._reserve, self._commit = telemetry._view, telemetry.reserve, telemetry.commit
+        self._ring, self._reserve, self._advance = telemetry._view, telemetry.reserve, telemetry.advance
+        self._slot = -1                        # the ring slot reserved for the next tick's row (-1: ask)
         self._one_device = (self._device_list[0], self._reads[0][1], self._reads[0][2], self._writes[0][1]) \
             if len(self._device_list) == 1 else None
         # the tick's one compiled call, its argument types fixed here: the workspace and the ring
@@ -602,7 +603,8 @@ class Controller:
         """
         if sampled_at is not None and self._interval_setters:
             self._sample_interval(sampled_at)
-        t = self.n * self.dt
+        n = self.n
+        t = n * self.dt
         ws = self.ws
         one = self._one_device
         if one is not None:                    # the common case, without the loops
@@ -623,7 +625,9 @@ class Controller:
             for axis in self._python_axes:
                 if axis.enabled:
                     self._python_reference(axis, t)
-        slot = self._reserve()
+        slot = self._slot
+        if slot < 0:                           # none reserved at the last tick's end: ask now
+            slot = self._reserve()
         if slot >= 0:
             found = self._control_tick(ws, self._ring, slot, t)
         else:                                  # (the dispatcher: the lost row may be another array type)
@@ -635,9 +639,9 @@ class Controller:
         else:
             for dev, commands in self._writes:
                 dev.write(commands)
-        if slot >= 0:
-            self._commit()
-        self.n += 1
+        # publish the row and take the next tick's slot in one call
+        self._slot = self._advance() if slot >= 0 else -1
+        self.n = n + 1
 
     def _python_reference(self, axis: Axis, t: float) -> None:
         """What the kernel cannot evaluate: an excitation's current, or a run-time shape."""
@@ -680,6 +684,7 @@ class Controller:
             ran, why = run_block(sim.workspace, sim._noise, ws, telemetry._view, telemetry.head, room,
                                  self.n, count - done, self.dt, sense_at, cmd_at)
             telemetry.commit(ran)
+            self._slot = -1                    # the block moved the head: the next tick asks again
             self.n += ran
             done += ran
             if why == BLOCK_FAULT:

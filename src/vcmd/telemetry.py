@@ -174,6 +174,16 @@ class Telemetry:
         """Publish ``rows`` rows written into the ring (the kernel writes them in place)."""
         self.head += rows
 
+    def advance(self) -> int:
+        """Publish the row just written and return the next tick's slot, or -1 when the ring is
+        full now (that tick then asks :meth:`reserve`, which waits or counts the loss): the
+        loop's one call to the ring per tick, where reserve and commit would be two."""
+        head = self.head + 1
+        self.head = head
+        if head - self.tail >= self.capacity:
+            return -1
+        return head % self.capacity
+
     def push(self) -> None:
         """Copy ``self.row`` into the ring. Never blocks in real time."""
         slot = self.reserve()

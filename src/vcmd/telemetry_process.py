@@ -331,6 +331,15 @@ class ProcessTelemetry(Telemetry):
             self._fsync_requests += 1
             _put_word(self._ctl, 16, self._fsync_requests)
 
+    def advance(self) -> int:
+        """Publish this tick's row (as :meth:`commit`) and return the next tick's slot, or -1 when
+        the ring looks full (that tick asks :meth:`reserve`)."""
+        self.commit()
+        head = self.head
+        if head - self._tail_seen >= self.capacity:
+            return -1
+        return head % self.capacity
+
     def _wait_for_room(self, head: int) -> bool:
         if not self.lossless:
             return False
