@@ -25,10 +25,24 @@ from numba import njit
 
 
 def kernel(fn):
-    """Compile ``fn`` for the tick: no interpreter lock, cached on disk, no exceptions.
+    """Compile ``fn`` for the tick: no interpreter lock, cached on disk, no exceptions, no
+    allocation.
 
     ``error_model="numpy"``: a float division by zero gives inf or NaN, as the tick's own
     checks expect (a NaN command is caught and zeroed), instead of a Python exception in the
     middle of a tick.
+
+    Without numba's reference-counted runtime (``_nrt=False``): a tick allocates nothing, so it
+    needs none, and without it each array argument is taken from Python as a plain view instead
+    of a new reference-counted wrapper (malloc and free per array per call: 0.17 us of a two-array
+    call, measured in docs/architecture.md's bench). A function that allocates does not compile
+    this way, so none can slip into the tick; the offline tools that do allocate use
+    :func:`allocating_kernel`.
     """
+    return njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
+
+
+def allocating_kernel(fn):
+    """:func:`kernel` for offline work that makes its own scratch arrays (the smoother): with
+    numba's runtime, never called from the tick."""
     return njit(cache=True, nogil=True, error_model="numpy")(fn)

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernel
+from . import allocating_kernel, kernel
 
 
-@kernel
+@allocating_kernel
 def riccati_gains(F, h, Q, R, P0, p_steady, k_steady, k_floor, tol, max_n, K_out, S_out, P_out):
     """The Kalman gains from ``P0`` until the filter has converged to the steady state.
 
@@ -94,7 +94,7 @@ def riccati_gains(F, h, Q, R, P0, p_steady, k_steady, k_floor, tol, max_n, K_out
                 P[a, b] = acc
 
 
-@kernel
+@allocating_kernel
 def filter_states(F, B, h, Kt, m_tv, K, s, z, w0, w1, out, r_out):
     """The bias-free filter over a run of samples: ``out[j]`` the state after ``z[j]``,
     ``r_out[j]`` its innovation.
@@ -125,7 +125,7 @@ def filter_states(F, B, h, Kt, m_tv, K, s, z, w0, w1, out, r_out):
             out[j, a] = x[a]
 
 
-@kernel
+@allocating_kernel
 def sensitivity_states(F, h, Kt, c, V, S_out, V_out):
     """Friedland's sensitivity of the bias-free filter to dR, with time-varying gains.
 
@@ -150,7 +150,7 @@ def sensitivity_states(F, h, Kt, c, V, S_out, V_out):
         S_out[j] = S
 
 
-@kernel
+@allocating_kernel
 def smoothed_states(F, h, Kt, St, Pt, m_tv, K, S, P, xf, r, lam, out):
     """The backward pass of the Rauch-Tung-Striebel smoother, in Bierman's modified
     Bryson-Frazier form, over a run of samples from its last one down.
