@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from vcmd import recording
-from vcmd.telemetry_process import ProcessTelemetry
+from vcmd.telemetry import Telemetry
+from vcmd.telemetry_process import ProcessTelemetry, drain_published
 
 
 def push_rows(telemetry: ProcessTelemetry, n: int, t0: int = 0) -> None:
@@ -24,6 +25,23 @@ def run_writer(tmp_path, name: str, fault: bool) -> tuple[ProcessTelemetry, reco
     push_rows(telemetry, 500, t0=500)
     telemetry.stop()
     return telemetry, recording.read(path)
+
+
+class BusyLoop(Telemetry):
+    """A ring whose loop publishes a row during every drain (a tick no longer than a drain, as at
+    10 kHz), for 1000 drains."""
+
+    def _consume(self, block):
+        super()._consume(block)
+        if self.head < 1300:
+            self.head += 1
+
+
+def test_the_writer_drains_what_was_published_and_then_sleeps_while_the_loop_goes_on():
+    ring = BusyLoop(["x"], 2048, lossless=False)
+    ring.head = 300
+    assert drain_published(ring) == 300          # (draining until empty: 1300, a drain per row)
+    assert ring.tail == 300 and ring.head > 300  # the rows published meanwhile wait for the next poll
 
 
 def test_every_pushed_row_is_written_and_a_healthy_run_never_fsyncs(tmp_path):

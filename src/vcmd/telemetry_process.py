@@ -625,6 +625,18 @@ def _handle(ring: _SharedRing, line: bytes) -> dict:
         return {"error": f"the recorder could not do it: {type(err).__name__}: {' '.join(str(err).split())[:200]}"}
 
 
+def drain_published(ring: Telemetry) -> int:
+    """Drain the rows the loop has published by now, not the ones it publishes meanwhile; return
+    how many. A drain's own cost (about 0.1 ms for the statistics of any number of rows) is a tick
+    at 10 kHz: draining until the ring is empty took a row or two at a time and never slept, a
+    whole CPU beside the loop (93 %, measured; about 6 % now, with the 5 ms sleep between)."""
+    start = ring.tail
+    end = ring.head
+    while ring.tail < end and ring.drain(end - ring.tail):
+        pass
+    return ring.tail - start
+
+
 def _writer_main(ring_fd: int, size: int, capacity: int, axes: list[str], parent_pid: int,
                  cpus: list[int] | None = None) -> int:
     """The writer process: drain the shared ring; obey JSON requests on stdin; reply on stdout."""
@@ -641,8 +653,7 @@ def _writer_main(ring_fd: int, size: int, capacity: int, axes: list[str], parent
             data = data[os.write(fd_out, data):]
 
     def drain_all() -> None:
-        while ring.drain():
-            pass
+        drain_published(ring)
 
     inbuf = b""
     try:
