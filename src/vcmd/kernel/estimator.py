@@ -305,25 +305,51 @@ def _step_sensitivity(ws, v, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
 
 
 @kernel
+def _onset_fit(ws, b, n, d):
+    """The sums of the GLR for a step that began ``d`` ticks ago (``d + 1`` kept innovations):
+    ``sum w S_f^2`` and ``sum w S_f r``, ``S_f(j)`` against ``r(now - d + j)``."""
+    ss = 0.0
+    sr = 0.0
+    for j in range(d + 1):
+        at = (n - 1 - d + j) % STEP_HISTORY
+        sj = ws[b + EST_SIG + j]
+        w = ws[b + EST_HIST_W + at]
+        ss += w * sj * sj
+        sr += w * sj * ws[b + EST_HIST + at]
+    return ss, sr
+
+
+@kernel
 def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
     """Where a just-detected step began: of the onsets over the kept innovations (every fourth
     tick), the one whose signature fits them best (the generalised likelihood ratio,
-    (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up to now."""
+    (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up to now.
+
+    Coarse to fine: every sixteenth onset first, then every fourth within 12 ticks of the best of
+    those. The ratio changes slowly with the onset (the signature's own time scale is ms), and
+    each onset costs as many terms as it is old: all 128 cost 33 000 terms, 72 us in one tick
+    here, and a coil still warming (R converging) raises an alarm every few ms for a second. The
+    two passes cost a third of that (benchmarks/README.md, "The force-step detector's cost").
+    """
     n = int(ws[b + EST_HIST_N])
     depth = min(n, STEP_HISTORY)
     best = -1.0
     best_d = 0
     best_ss = 0.0
     best_sr = 0.0
-    for d in range(3, depth, 4):
-        ss = 0.0
-        sr = 0.0
-        for j in range(d + 1):                   # onset d ticks ago: S_f(j) against r(now - d + j)
-            at = (n - 1 - d + j) % STEP_HISTORY
-            sj = ws[b + EST_SIG + j]
-            w = ws[b + EST_HIST_W + at]
-            ss += w * sj * sj
-            sr += w * sj * ws[b + EST_HIST + at]
+    for d in range(15, depth, 16):
+        ss, sr = _onset_fit(ws, b, n, d)
+        stat = sr * sr / ss
+        if stat > best:
+            best = stat
+            best_d = d
+            best_ss = ss
+            best_sr = sr
+    coarse = best_d if best >= 0.0 else 15
+    for d in range(max(3, coarse - 12), min(depth, coarse + 13), 4):
+        if d == coarse and best >= 0.0:
+            continue                           # (its sums are the coarse pass's)
+        ss, sr = _onset_fit(ws, b, n, d)
         stat = sr * sr / ss
         if stat > best:
             best = stat
