@@ -11,7 +11,8 @@ What is here and what is not (docs/architecture.md, "The tick"):
   zeroes the outputs in the same tick; Python latches it, names it and reports it.
 
 Every function is ``@kernel``: numba's ``njit`` with ``nogil`` (the telemetry writer thread
-runs while the tick does) and ``cache`` (compiled once per machine and kept, see
+runs while a block of ticks does; the two called once per tick are ``@tick_kernel`` and keep the
+lock) and ``cache`` (compiled once per machine and kept, see
 :mod:`.compile`). ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python, for a
 debugger and for coverage; the tests hold the two together.
 
@@ -40,6 +41,16 @@ def kernel(fn):
     :func:`allocating_kernel`.
     """
     return njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
+
+
+def tick_kernel(fn):
+    """:func:`kernel` for what Python calls once per tick (the tick itself, the simulator's read),
+    which keeps the interpreter lock through its microsecond or two. Releasing it and taking it
+    back costs 0.12 us a call, and a thread that was waiting for it (the daemon's server, a
+    writer thread) would take it at the release and keep the loop waiting for it, up to a
+    switch interval, in the middle of a tick. The long calls (a block of virtual-time ticks,
+    the smoother) release it."""
+    return njit(cache=True, nogil=False, error_model="numpy", _nrt=False)(fn)
 
 
 def allocating_kernel(fn):

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernel
+from . import kernel, tick_kernel
 from .layout import (DIST_NOISE, DIST_RAMP, DIST_STEP, DIST_WORDS, NOISE_BLOCK, PL_CLIP, PL_COEF, PL_DISC_R,
                      PL_DIST, PL_DIST_N, PL_HEATS, PL_I, PL_KI, PL_KP, PL_NONLIN, PL_R_COLD, PL_REDISC,
                      PL_REDISC_TOL, PL_STEPS, PL_SUPPLY, PL_V, PL_W, PL_X, PL_XD, PL_Z, PLANT_BLOCK, SIM_AT,
@@ -240,7 +240,7 @@ NO_NOISE, READ, READ_LOW = 0, 1, 2
 NOISE_AHEAD = 3 * NOISE_BLOCK
 
 
-@kernel
+@tick_kernel
 def sim_read_into(sw, noise, ws, at):
     """:func:`sim_read`, and the sample copied into the controller's workspace at ``at``."""
     if not noise_room(sw, noise):

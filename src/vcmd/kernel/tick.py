@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-from . import kernel
+from . import kernel, tick_kernel
 from .estimator import estimator_update
 from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
@@ -220,7 +220,7 @@ def _driver_failed(ws, b):
             + ws[b + LATCH + DRIVER_ERROR]) != 0.0
 
 
-@kernel
+@tick_kernel
 def control_tick(ws, ring, slot, t):
     """One control period of every axis at time ``t``; the row goes to ``ring[slot]``.
 
