@@ -11,6 +11,8 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
     python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
+    python benchmarks/fault_spread.py stuck --scans circle --times 2.5,4,6 --seconds 10
+                                                           # later injections, longer runs
     python benchmarks/fault_spread.py --no-track-force --silent-amplifier supply_collapse open_coil
                                                            # the amplifier check alone
 """
@@ -45,24 +47,39 @@ def main() -> int:
     p.add_argument("--silent-amplifier", action="store_true",
                    help="the simulated amplifier reports no undervoltage of its own "
                         "(amplifier.undervoltage_fraction: 0): vcmd's amplifier check alone")
+    p.add_argument("--scans", default=",".join(SPREAD),
+                   help=f"scans of the spread, comma-separated (default: all: {', '.join(SPREAD)})")
+    p.add_argument("--times", default=",".join(f"{t:g}" for t in SPREAD_TIMES),
+                   help="injection times [s], comma-separated (default: the spread's)")
+    p.add_argument("--seconds", type=float, default=SPREAD_RUN_S,
+                   help=f"length of each run [s] (default {SPREAD_RUN_S:g}, the spread's)")
     args = p.parse_args()
     unknown = [k for k in args.faults if k not in cases]
     if unknown:
         p.error(f"no fault {unknown[0]!r} in the spread; faults: {', '.join(cases)}")
+    scans = {name.strip(): SPREAD.get(name.strip()) for name in args.scans.split(",") if name.strip()}
+    if None in scans.values():
+        p.error(f"no scan {next(n for n, v in scans.items() if v is None)!r} in the spread; scans: {', '.join(SPREAD)}")
+    try:
+        times = [float(t) for t in args.times.split(",") if t.strip()]
+    except ValueError:
+        p.error(f"--times: numbers in seconds, comma-separated, not {args.times!r}")
+    if not times or any(not 0.0 < t < args.seconds for t in times):
+        p.error(f"--times: each within the run, 0 < t < --seconds ({args.seconds:g} s)")
     summary = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rec.csv"
         for kind in args.faults:
             _, extra, _, budget, _ = cases[kind]
             rows = []
-            for (name, scan), axis, at_s in itertools.product(SPREAD.items(), "xy", SPREAD_TIMES):
+            for (name, scan), axis, at_s in itertools.product(scans.items(), "xy", times):
                 text = faulted_config(kind, axis, extra, at_s=at_s)
                 if args.silent_amplifier:
                     text = text.replace(*SILENT_AMPLIFIER)
                 if args.no_track_force:
                     text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
                 cfg = config.loads(text)
-                result = run_job(cfg, resolve_scan(cfg, scan, SPREAD_RUN_S), virtual=True, record=str(out))
+                result = run_job(cfg, resolve_scan(cfg, scan, args.seconds), virtual=True, record=str(out))
                 rec = recording.read(out)
                 first = next((f for f in result.faults if f.axis == axis), None)
                 k0 = int(round(at_s / DT))
@@ -88,11 +105,16 @@ def main() -> int:
         if missed:
             ticks += f"; not latched in {len(missed)} of {len(moving)} ({', '.join(sorted(set(missed)))})"
         hold_caught = [t for _, _, t, _ in hold if t is not None]
-        hold_text = (f"latched, {min(hold_caught)}-{max(hold_caught)} ticks" if len(hold_caught) == len(hold) else
-                     f"not latched in {len(hold) - len(hold_caught)} of {len(hold)}")
-        hold_text += f", within {max(e for *_, e in hold) * 1e6:.1f} um"
-        print(f"| `{kind}` | {', '.join(causes) or '-'} | {ticks} | {budget} | "
-              f"{max(e for *_, e in moving) * 1e6:.1f} um | {hold_text} |")
+        if not hold:
+            hold_text = "(not run)"
+        elif len(hold_caught) == len(hold):
+            hold_text = f"latched, {min(hold_caught)}-{max(hold_caught)} ticks"
+        else:
+            hold_text = f"not latched in {len(hold) - len(hold_caught)} of {len(hold)}"
+        if hold:
+            hold_text += f", within {max(e for *_, e in hold) * 1e6:.1f} um"
+        excursion = f"{max(e for *_, e in moving) * 1e6:.1f} um" if moving else "(not run)"
+        print(f"| `{kind}` | {', '.join(causes) or '-'} | {ticks} | {budget} | {excursion} | {hold_text} |")
     return 0
 
 
