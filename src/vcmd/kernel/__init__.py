@@ -36,7 +36,7 @@ def kernel(fn):
     Without numba's reference-counted runtime (``_nrt=False``): a tick allocates nothing, so it
     needs none, and without it each array argument is taken from Python as a plain view instead
     of a new reference-counted wrapper (malloc and free per array per call: 0.17 us of a two-array
-    call, measured in docs/architecture.md's bench). A function that allocates does not compile
+    call; benchmarks/README.md, stop 23). A function that allocates does not compile
     this way, so none can slip into the tick; the offline tools that do allocate use
     :func:`allocating_kernel`.
     """

@@ -322,7 +322,7 @@ def _onset_fit(ws, b, n, d):
 @kernel
 def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
     """Where a just-detected step began: of the onsets over the kept innovations (every fourth
-    tick), the one whose signature fits them best (the generalised likelihood ratio,
+    tick, searched coarse to fine), the one whose signature fits them best (the generalised likelihood ratio,
     (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up to now.
 
     Coarse to fine: every sixteenth onset first, then every fourth within 12 ticks of the best of
