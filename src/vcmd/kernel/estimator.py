@@ -320,10 +320,26 @@ def _onset_fit(ws, b, n, d):
 
 
 @kernel
+def _best_onset(ws, b, n, first, stop, stride, best, best_d, best_ss, best_sr):
+    """The onsets ``first, first + stride, ... < stop`` tried against the best so far: the best
+    ``(stat, d, ss, sr)`` after them."""
+    for d in range(first, stop, stride):
+        ss, sr = _onset_fit(ws, b, n, d)
+        stat = sr * sr / ss
+        if stat > best:
+            best = stat
+            best_d = d
+            best_ss = ss
+            best_sr = sr
+    return best, best_d, best_ss, best_sr
+
+
+@kernel
 def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
     """Where a just-detected step began: of the onsets over the kept innovations (every fourth
-    tick, searched coarse to fine), the one whose signature fits them best (the generalised likelihood ratio,
-    (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up to now.
+    tick, searched coarse to fine), the one whose signature fits them best (the generalised
+    likelihood ratio, (sum S r)^2 / sum S^2); its sums start the measurement, and V_f is run up
+    to now.
 
     Coarse to fine: every sixteenth onset first, then every fourth within 12 ticks of the best of
     those. The ratio changes slowly with the onset (the signature's own time scale is ms), and
@@ -333,29 +349,10 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
     """
     n = int(ws[b + EST_HIST_N])
     depth = min(n, STEP_HISTORY)
-    best = -1.0
-    best_d = 0
-    best_ss = 0.0
-    best_sr = 0.0
-    for d in range(15, depth, 16):
-        ss, sr = _onset_fit(ws, b, n, d)
-        stat = sr * sr / ss
-        if stat > best:
-            best = stat
-            best_d = d
-            best_ss = ss
-            best_sr = sr
-    coarse = best_d if best >= 0.0 else 15
-    for d in range(max(3, coarse - 12), min(depth, coarse + 13), 4):
-        if d == coarse and best >= 0.0:
-            continue                           # (its sums are the coarse pass's)
-        ss, sr = _onset_fit(ws, b, n, d)
-        stat = sr * sr / ss
-        if stat > best:
-            best = stat
-            best_d = d
-            best_ss = ss
-            best_sr = sr
+    best, best_d, best_ss, best_sr = _best_onset(ws, b, n, 15, depth, 16, -1.0, 0, 0.0, 0.0)
+    coarse = best_d if best >= 0.0 else 15      # (none under 16 innovations: the fine pass is all)
+    best, best_d, best_ss, best_sr = _best_onset(ws, b, n, max(3, coarse - 12), min(depth, coarse + 13), 4,
+                                                 best, best_d, best_ss, best_sr)
     # a coil warmer than R0 (dR still catching up) leaves innovations of one sign too, in
     # phase with the current: the step is taken only if it fits them better than a change of R
     # over the same ticks, adds to what R explains, and stands out of the noise by the CUSUM's
