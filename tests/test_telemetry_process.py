@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from vcmd import recording
 from vcmd.telemetry import Telemetry
-from vcmd.telemetry_process import ProcessTelemetry, drain_published
+from vcmd.telemetry_process import ProcessTelemetry, drain_published, next_sleep_s
 
 
 def push_rows(telemetry: ProcessTelemetry, n: int, t0: int = 0) -> None:
@@ -42,6 +42,22 @@ def test_the_writer_drains_what_was_published_and_then_sleeps_while_the_loop_goe
     ring.head = 300
     assert drain_published(ring) == 300          # (draining until empty: 1300, a drain per row)
     assert ring.tail == 300 and ring.head > 300  # the rows published meanwhile wait for the next poll
+
+
+def test_the_writer_sleeps_as_long_as_an_eighth_of_the_ring_takes_to_fill():
+    capacity = 20_000                                # 2 s of rows at 10 kHz
+    # real time at 10 kHz: 50 rows came in 5 ms; an eighth of the ring is 250 ms away: the longest sleep
+    assert next_sleep_s(50, 0.005, capacity) == 0.05
+    # 5 kHz rows into a 4096-row ring: 512 rows take 0.1024 s, still over the longest sleep
+    assert next_sleep_s(500, 0.1, 4096) == 0.05
+    # 100 kHz into a 20 000-row ring: 2500 rows in 25 ms
+    assert abs(next_sleep_s(1000, 0.01, capacity) - 0.025) < 1e-12
+    # virtual time, a million rows a second: the shortest sleep, as before
+    assert next_sleep_s(20_000, 0.02, capacity) == 0.005
+    # nothing seen yet (the loop has not started): the shortest, so that a fast start is not held up
+    assert next_sleep_s(0, 0.05, capacity) == 0.005
+    # no rows since the last drain (a loop paused): the sleep stays as it was
+    assert next_sleep_s(0, 0.05, capacity, previous_s=0.05) == 0.05
 
 
 def test_every_pushed_row_is_written_and_a_healthy_run_never_fsyncs(tmp_path):

@@ -62,7 +62,11 @@ _CTL = struct.Struct("qqqq")
 _TAIL_WORD = 8
 _ROWS_WORD = 24
 _put_word = struct.Struct("q").pack_into       # one control word, format compiled once
-_POLL_S = 0.005
+#: the writer sleeps between drains for as long as the ring takes to fill an eighth
+#: (:func:`next_sleep_s`), within these bounds: in real time at 10 kHz, 50 ms (500 rows of a
+#: 20 000-row ring); in virtual time, where the loop fills it in milliseconds, 5 ms
+_POLL_MIN_S = 0.005
+_POLL_MAX_S = 0.05
 #: how long a synchronous request (vcmd run, the start-up handshake, the final stop) waits for
 #: the writer; its first answer comes after it has imported numpy, seconds on a loaded machine
 SYNC_TIMEOUT_S = 60.0
@@ -629,12 +633,26 @@ def drain_published(ring: Telemetry) -> int:
     """Drain the rows the loop has published by now, not the ones it publishes meanwhile; return
     how many. A drain's own cost (about 0.1 ms for the statistics of any number of rows) is a tick
     at 10 kHz: draining until the ring is empty took a row or two at a time and never slept, a
-    whole CPU beside the loop (93 %, measured; about 6 % now, with the 5 ms sleep between)."""
+    whole CPU beside the loop (93 %, measured; about 6 % with a 5 ms sleep between)."""
     start = ring.tail
     end = ring.head
     while ring.tail < end and ring.drain(end - ring.tail):
         pass
     return ring.tail - start
+
+
+def next_sleep_s(rows: int, elapsed_s: float, capacity: int, previous_s: float = _POLL_MIN_S) -> float:
+    """How long the writer may sleep after a drain that took ``rows`` published over ``elapsed_s``.
+
+    Every wake-up of the writer is a second CPU woken beside the loop's, and on a virtual machine
+    that costs the loop late ticks (benchmarks/README.md, "Stop 24"); so it wakes no more often
+    than the ring needs: at the rate the rows came in, an eighth of the ring fills in this time.
+    With no rows to go by, the sleep stays as it was (``previous_s``); the first is the shortest,
+    since a loop in virtual time may fill the ring within a few milliseconds of its start.
+    """
+    if rows <= 0 or elapsed_s <= 0.0:
+        return previous_s
+    return min(_POLL_MAX_S, max(_POLL_MIN_S, capacity / 8 * elapsed_s / rows))
 
 
 def _writer_main(ring_fd: int, size: int, capacity: int, axes: list[str], parent_pid: int,
@@ -656,10 +674,15 @@ def _writer_main(ring_fd: int, size: int, capacity: int, axes: list[str], parent
         drain_published(ring)
 
     inbuf = b""
+    last = time.monotonic()
+    sleep_s = _POLL_MIN_S
     try:
         while True:
-            drain_all()
-            ready, _, _ = select.select([fd_in], [], [], _POLL_S)
+            rows = drain_published(ring)
+            now = time.monotonic()
+            sleep_s = next_sleep_s(rows, now - last, capacity, sleep_s)
+            last = now
+            ready, _, _ = select.select([fd_in], [], [], sleep_s)
             if not ready:
                 if os.getppid() != parent_pid:        # the controller died: keep what it pushed
                     break
