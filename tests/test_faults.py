@@ -36,7 +36,7 @@ SPREAD_RUN_S = 1.6
 #: A budget is the worst of benchmarks/fault_spread.py (5 scans x 2 axes x 3 times) plus about
 #: 20 % (docs/faults.md, "Over a spread of motions").
 SPREAD_CASES = [
-    ("stuck", "", ("external force implausible", "model inconsistent"), 4300, ("hold", "circle")),
+    ("stuck", "", ("external force implausible", "model inconsistent", "stage not moving"), 4300, ("hold",)),
     ("open_coil", "", ("amplifier saturated", "external force implausible"), 30, ("hold",)),
     ("shorted_coil", "", ("external force implausible",), 120, ("hold",)),
     # (flipped at a zero crossing of the current, it reads as a supply short of the demand: 1 in 30)
@@ -263,6 +263,45 @@ def test_over_speed_trips(tmp_path):
     first = result.faults[0]
     assert (first.axis, first.cause) == ("x", "over-speed")
     assert_outputs_zero_from(first.tick, rec, result.summary)
+
+
+SLOW_CIRCLE = SPREAD["circle"]
+
+
+@pytest.mark.parametrize("axis,at_s", [("x", 4.0), ("y", 2.5)])
+def test_a_stage_stuck_on_the_slow_circle_is_found_by_the_motion_check(axis, at_s, tmp_path):
+    """On the 2 mm, 0.15 Hz circle a stuck stage leaves under 9 mV of missing back-EMF, and a
+    change of R fits it as well as a step over the force-step detector's 51 ms: x at 4 s and y
+    at 2.5 s went unlatched for good before the motion check (docs/faults.md). Over its 0.5 s
+    window R cannot take it up where the current changes sign: "stage not moving" in 12,905 and
+    10,905 ticks (measured); and with the check switched off, nothing latches in the same time."""
+    for on in (True, False):
+        text = faulted_config("stuck", axis, at_s=at_s,
+                              protection="" if on else "{unsafe_disable_motion_check: true}")
+        result, rec = run_faulted(text, tmp_path, scan=SLOW_CIRCLE, duration=at_s + 1.8)
+        first = next((f for f in result.faults if f.axis == axis), None)
+        if not on:
+            assert first is None, str(first)
+            continue
+        assert first is not None and first.cause == "stage not moving", str(result.faults)
+        assert "of the motion the model predicts" in first.detail
+        assert 0 < first.tick - int(round(at_s / DT)) <= 15_000
+        assert_outputs_zero_from(first.tick, rec, result.summary)
+
+
+def test_a_cable_pull_is_not_taken_for_a_stage_that_stopped():
+    """A 0.5 N pull on the slow circle moves the stage 136 um in ms, a motion the model lacks
+    until the force-step detector has measured it: the motion check compares the back-EMF with
+    the estimate's motion, the step as measured in it, and does not trip (it did, at 50 ms into
+    the pull, against the model's motion alone). Nor does a hold, where the estimate's only
+    motion is its answer to the current sensor's noise."""
+    pull = "    faults: [{kind: disturbance, channel: x, at_s: 1.5, duration_s: 1.0, force_n: 0.5}]"
+    cfg = config.loads(SMALL_XY.replace("    seed: 1", "    seed: 1\n" + pull, 1))
+    result = run_job(cfg, resolve_scan(cfg, SLOW_CIRCLE, 3.5))
+    assert result.faults == [], str(result.faults[0])
+    cfg = config.loads(SMALL_XY)
+    result = run_job(cfg, resolve_scan(cfg, "hold", 3.0))
+    assert result.faults == [], str(result.faults[0])
 
 
 def test_unsafe_key_switches_the_model_check_off(tmp_path):

@@ -211,7 +211,19 @@ class ProtectionConfig:
                                       doc="... on every tick for this long latches 'amplifier saturated', "
                                           "'supply lost' or 'current off its command' (docs/faults.md; needs "
                                           "axes.<name>.amplifier)")
+    motion_check_sigma: float = bounds(ge=3, le=1000, default=10.0,
+                                       doc="the motion check: the back-EMF showing less than "
+                                           "motion_check_fraction of the motion the model predicts, by this "
+                                           "many standard errors, latches 'stage not moving' ...")
+    motion_check_fraction: float = bounds(ge=0.1, le=0.9, default=0.5,
+                                          doc="... (a healthy stage shows 1, a stuck one 0) ...")
+    motion_check_s: float = bounds(ge=0.05, le=10.0, default=0.5,
+                                   doc="... over a window of this length, exponentially forgotten (kalman only), ...")
+    motion_check_velocity_m_per_s: float = bounds(ge=1e-6, le=0.1, default=5e-5,
+                                                  doc="... while the estimate moves faster than this (RMS over "
+                                                      "the window); slower, there is no motion to miss")
     unsafe_disable_model_check: bool = False
+    unsafe_disable_motion_check: bool = False
     unsafe_disable_amplifier_check: bool = False
     unsafe_disable_i2t: bool = False
     unsafe_disable_overspeed: bool = False

@@ -61,6 +61,8 @@ FROZEN_MIN_TICKS = 20
 #: the amplifier check allows a share of the modelled current's peak over about this long [s]:
 #: a period of anything from 50 Hz up, where a model slightly off in phase is off by most
 AMPLIFIER_PEAK_S = 0.02
+#: the motion check takes its verdict this often [s] (a 2x2 solve; its window is 0.5 s)
+MOTION_VERDICT_S = 0.01
 
 
 def rest_window_ticks(cfg: AxisConfig, settle_s: float, dt: float) -> int:
@@ -97,6 +99,8 @@ class Axis:
     mc_limit = scalar(K.PR_MC_LIMIT)
     mc_armed = scalar(K.PR_MC_ARMED)
     mc = scalar(K.PR_MC)
+    mv_limit = scalar(K.PR_MV_LIMIT)
+    mv_armed = scalar(K.PR_MV_ARMED)
     i2t_gain = scalar(K.PR_I2T_GAIN)
     i2t_limit = scalar(K.PR_I2T_LIMIT)
     i2t = scalar(K.PR_I2T)
@@ -210,6 +214,11 @@ class Axis:
             ws[b + K.RW_WIN_N:b + K.RW_WIN_V2 + 1] = value
             ws[b + K.RW_OK] = 1.0
 
+    def restart_motion_check(self) -> None:
+        """Forget what the motion check has summed: an excitation's motion is not the loop's."""
+        for at in K.EST_MOTION_STATE:
+            self._ws[self._b + at] = 0.0
+
     def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0, current_noise_a: float = 0.0) -> None:
         """Per-axis protection state, as plain floats (docs/faults.md).
 
@@ -233,6 +242,16 @@ class Axis:
         self.mc_limit = inf if pr.unsafe_disable_model_check or not var else pr.model_check_fraction
         self.mc_armed = self.mc_limit          # what mc_limit goes back to after an excitation
         self.mc = 0.0
+        # the motion check (kalman): is the back-EMF showing the motion the model predicts? Its
+        # sums live in the estimator's part of the block, which kalman_update folds them into
+        ws, b = self._ws, self._b
+        kalman = var is not None
+        ws[b + K.EST_MV_LAMBDA] = math.exp(-dt / pr.motion_check_s) if kalman else 0.0
+        ws[b + K.EST_MV_EVERY] = max(1, int(round(MOTION_VERDICT_S / dt)))
+        ws[b + K.EST_MV_FRACTION] = pr.motion_check_fraction
+        ws[b + K.EST_MV_M2_MIN] = (pr.motion_check_velocity_m_per_s * dt) ** 2
+        self.mv_limit = inf if pr.unsafe_disable_motion_check or not kalman else pr.motion_check_sigma
+        self.mv_armed = self.mv_limit
         # I2t: a first-order thermal model, i^2 averaged over the coil's time constant
         rated = pr.rated_current_a or cfg.limits.current_a
         self.i2t_gain = min(1.0, dt / pr.thermal_time_constant_s)
@@ -494,6 +513,8 @@ class Controller:
         # checks stay armed (docs/faults.md)
         axis.mc_limit = math.inf if excitation is not None else axis.mc_armed
         axis.mc = 0.0
+        axis.mv_limit = math.inf if excitation is not None else axis.mv_armed
+        axis.restart_motion_check()
         hold = getattr(axis.est, "hold_force_steps", None)     # (the force-step detector likewise)
         if hold is not None:
             hold(excitation is not None)
@@ -551,6 +572,8 @@ class Controller:
             axis.excitation = None
             axis.mc_limit = axis.mc_armed
             axis.mc = 0.0
+            axis.mv_limit = axis.mv_armed
+            axis.restart_motion_check()
 
     def _select(self, names: Sequence[str] | None) -> list[Axis]:
         if names is None:
@@ -748,6 +771,9 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
     if cause is FaultCause.MODEL:
         return (f"innovation beyond {axis.cfg.protection.model_check_sigma:g} sigma in {a * 100:.0f} % "
                 "of recent ticks: stuck, disconnected or mis-wired")
+    if cause is FaultCause.NOT_MOVING:
+        return (f"the back-EMF shows {a:.2f} of the motion the model predicts (a moving stage shows 1; "
+                f"protection.motion_check_fraction {b:g}): stuck or blocked")
     if cause is FaultCause.CURRENT_MISMATCH:
         return (f"the current is {a * 1e3:+.1f} mA off what its commands make (the coil at {b:.2f} V): "
                 "a reversed or failing current sensor, or a mis-wired drive")

@@ -48,6 +48,7 @@ class FaultCause(str, enum.Enum):
     AMP_SATURATED = "amplifier saturated"
     SUPPLY_LOST = "supply lost"
     CURRENT_MISMATCH = "current off its command"
+    NOT_MOVING = "stage not moving"
 
     def __str__(self) -> str:
         return self.value

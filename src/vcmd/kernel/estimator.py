@@ -12,9 +12,11 @@ from . import kernel
 from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
-                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
+                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
                      EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
-                     EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
+                     EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_MOTION_STATE, EST_MV_A, EST_MV_CC, EST_MV_COUNT,
+                     EST_MV_EVERY, EST_MV_FRACTION, EST_MV_LAMBDA, EST_MV_M2_MIN, EST_MV_MC, EST_MV_MM, EST_MV_N, EST_MV_YC,
+                     EST_MV_YM, EST_MV_YY, EST_MV_Z, EST_MV_Z1, EST_MV_Z2, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
                      EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
                      EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
@@ -37,6 +39,8 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_E] = 0.0
     ws[b + EST_F] = 0.0
     for at in EST_FORCE_STEP_STATE:
+        ws[b + at] = 0.0
+    for at in EST_MOTION_STATE:
         ws[b + at] = 0.0
     for j in range(5):                         # V = W = 0
         ws[b + EST_V0 + j] = 0.0
@@ -188,6 +192,7 @@ def kalman_update(ws, b, v, i):
     z = (half_dt * (v + v_prev) - ws[b + EST_L] * (i - i_prev) - ws[b + EST_AMP_CORR]) / alpha \
         - ws[b + EST_R0] * c
     r = z - (xm - xpm + e * dt)                        # innovation  y = z - H s-
+    y_motion = z - ws[b + EST_DR] * c - e * dt         # the motion the back-EMF shows, R as tracked
     # update: s = s- + K y
     k0 = ws[b + EST_K0]
     k1 = ws[b + EST_K1]
@@ -282,10 +287,82 @@ def kalman_update(ws, b, v, i):
         dx, dv = _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, slew_w, s_r)
         position += dx
         ws[b + EST_VELOCITY] += dv
+    if ws[b + EST_MV_LAMBDA] != 0.0 and dt == ws[b + EST_DT]:
+        # the motion check, against the estimate's own motion over the tick: the model's, the
+        # filter's correction and a force step as measured so far (which the model alone lacks
+        # until it is folded in: a cable pull's transient would pass for a motion not seen). A
+        # late tick is left out: its interval is the wall clock's, and one long interval would
+        # weigh as hundreds of ticks in the fit (the simulator, which steps one period per read
+        # whatever the clock, tripped a daemon test under load with a = -20.6)
+        _motion_check(ws, b, y_motion, position - ws[b + EST_POSITION], c)
     ws[b + EST_POSITION] = position
     ws[b + EST_V_PREV] = v
     ws[b + EST_I_PREV] = i
     return position
+
+
+@kernel
+def _motion_check(ws, b, y, m, c):
+    """Fold one tick into the motion check; every ``EST_MV_EVERY`` ticks, take its verdict.
+
+    y = a m + rho c + noise, by least squares with exponential forgetting: y is the motion the
+    back-EMF shows over the tick (eq. 3, with the R tracked so far), m the estimate's motion
+    over it, c the regressor of a change of R (what is left of one the tracking has not taken
+    up yet). A healthy stage shows a = 1 (0.98 with a stiffness 2 % off); a stuck one a = 0,
+    while the estimate, which trusts its model below resonance, follows the reference. Fitting
+    rho beside a is what keeps a change of R from passing for a stage that stopped: on a slow
+    scan the two are nearly alike over tens of ms (the force-step detector cannot tell them
+    apart), not over the forgetting time, where the current changes sign and the velocity
+    does not. EST_MV_Z = (fraction - a) / the standard error of a, from the residual: large
+    only when a is far below the fraction and well measured (the stage moving, the fit well
+    conditioned); while the estimate moves slower than ``protection.motion_check_velocity_m_per_s``
+    (RMS over the window) there is no motion to miss, and no verdict."""
+    lam = ws[b + EST_MV_LAMBDA]
+    ws[b + EST_MV_MM] = lam * ws[b + EST_MV_MM] + m * m
+    ws[b + EST_MV_MC] = lam * ws[b + EST_MV_MC] + m * c
+    ws[b + EST_MV_CC] = lam * ws[b + EST_MV_CC] + c * c
+    ws[b + EST_MV_YM] = lam * ws[b + EST_MV_YM] + y * m
+    ws[b + EST_MV_YC] = lam * ws[b + EST_MV_YC] + y * c
+    ws[b + EST_MV_YY] = lam * ws[b + EST_MV_YY] + y * y
+    n = lam * ws[b + EST_MV_N] + 1.0
+    ws[b + EST_MV_N] = n
+    count = ws[b + EST_MV_COUNT] + 1.0
+    if count < ws[b + EST_MV_EVERY]:
+        ws[b + EST_MV_COUNT] = count
+        return
+    ws[b + EST_MV_COUNT] = 0.0
+    smm = ws[b + EST_MV_MM]
+    if smm < n * ws[b + EST_MV_M2_MIN]:
+        # the estimate hardly moves: what motion it has is the model's answer to the current
+        # sensor's noise (0.13 um/s RMS on a hold, against 0.8 mm/s on the slow circle), which
+        # the stage does not make either, so a is well measured and near 0 on a healthy hold.
+        # No verdict, and the window starts again: the fit of a motion that begins must not
+        # carry the hold's (a daemon's scan after a hold tripped 0.2 s into its blend-in)
+        for at in EST_MOTION_STATE:
+            ws[b + at] = 0.0
+        return
+    if n * (1.0 - lam) < 0.5:                      # under half a forgetting time of ticks yet
+        ws[b + EST_MV_Z] = 0.0
+        return
+    smc = ws[b + EST_MV_MC]
+    scc = ws[b + EST_MV_CC]
+    sym = ws[b + EST_MV_YM]
+    syc = ws[b + EST_MV_YC]
+    det = smm * scc - smc * smc                    # (S'S) of the regressors [m, c]
+    if not det > 1e-12 * smm * scc:                # (collinear, or nothing moved: no verdict)
+        ws[b + EST_MV_Z] = 0.0
+        return
+    a = (sym * scc - syc * smc) / det              # theta = (S'S)^-1 S'y
+    rho = (syc * smm - sym * smc) / det
+    res = ws[b + EST_MV_YY] - a * sym - rho * syc  # y'y - theta' S'y
+    var_a = max(res, 0.0) / max(n - 2.0, 1.0) * scc / det
+    ws[b + EST_MV_A] = a
+    z = (ws[b + EST_MV_FRACTION] - a) / var_a ** 0.5 if var_a > 0.0 else 0.0
+    # the verdict the model check reads is the least of the last three (30 ms): a motion that
+    # has just begun, or one tick's odd sample, does not trip on one verdict
+    ws[b + EST_MV_Z] = min(z, ws[b + EST_MV_Z1], ws[b + EST_MV_Z2])
+    ws[b + EST_MV_Z2] = ws[b + EST_MV_Z1]
+    ws[b + EST_MV_Z1] = z
 
 
 @kernel

@@ -123,8 +123,32 @@ EST_AMP_D = _a()          # and its di/dt there [A/s]
 EST_AMP_CORR = _a()       # L (trapezoid of di/dt - the change of i) over the last tick [V s]
 EST_AMP_DI = _a()         # the model's change of current over the last tick [A]
 EST_AMP_COEF = _a(6)      # [i, i'](n) = [[c0, c1], [c2, c3]] [i, i'](n-1) + [c4, c5] u(n-1)
+# -- the motion check: does the back-EMF show the motion the model predicts? The measured motion
+# per tick y (eq. 3 with the tracked R) regressed on the model's motion m and on R's regressor c,
+# with exponential forgetting; a, the share of m that y shows, is 1 on a healthy stage and 0 on
+# a stuck one (docs/faults.md, "A stuck stage") -------------------------------------------------
+EST_MV_LAMBDA = _a()      # the forgetting factor per tick, exp(-dt / protection.motion_check_s); 0: off
+EST_MV_EVERY = _a()       # the verdict is taken every this many ticks
+EST_MV_FRACTION = _a()    # a stage showing less than this share of m is not moving as modelled
+EST_MV_M2_MIN = _a()      # no verdict while the mean m^2 is under this: (slowest velocity x dt)^2
+EST_MV_MM = _a()          # sum m m, m c, c c, y m, y c, y y and the ticks' weight, forgetting
+EST_MV_MC = _a()
+EST_MV_CC = _a()
+EST_MV_YM = _a()
+EST_MV_YC = _a()
+EST_MV_YY = _a()
+EST_MV_N = _a()
+EST_MV_COUNT = _a()       # ticks since the last verdict
+EST_MV_A = _a()           # the last verdict: the share a, and (fraction - a) / its standard error
+EST_MV_Z = _a()           # (the least of the last three verdicts' z, which the model check reads)
+EST_MV_Z1 = _a()          # the last two verdicts' z
+EST_MV_Z2 = _a()
+#: what the motion check keeps between ticks: cleared at a reset, after an excitation, and while
+#: the estimate hardly moves
+EST_MOTION_STATE = (EST_MV_MM, EST_MV_MC, EST_MV_CC, EST_MV_YM, EST_MV_YC, EST_MV_YY, EST_MV_N, EST_MV_COUNT,
+                    EST_MV_A, EST_MV_Z, EST_MV_Z1, EST_MV_Z2)
 #: the estimator's part of an axis block
-EST_FIELDS = range(EST_KIND, EST_AMP_COEF + 6)
+EST_FIELDS = range(EST_KIND, EST_MV_Z2 + 1)
 # -- PID -------------------------------------------------------------------------------------
 PID_P = _a()
 PID_I = _a()
@@ -171,6 +195,8 @@ PR_FROZEN_TICKS = _a()
 PR_FROZEN_N = _a()
 PR_LAST_V = _a()
 PR_LAST_I = _a()
+PR_MV_LIMIT = _a()        # the motion check trips past this z (inf: off, as during an excitation)
+PR_MV_ARMED = _a()        # what PR_MV_LIMIT goes back to after an excitation
 PR_AMP_MISS = _a()        # the amplifier check: |i - model| beyond MISS + FRAC |model| ...
 PR_AMP_FRAC = _a()
 PR_AMP_TICKS = _a()       # ... on this many ticks in a row latches (0: no check)

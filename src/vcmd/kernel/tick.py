@@ -23,13 +23,13 @@ from .estimator import estimator_update
 from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
                      AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
-                     EST_L, EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET,
-                     EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS,
-                     PR_AMP_N, PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T,
-                     PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS,
-                     PR_MC_SLEW, PR_V_MAX, RW_I,
-                     RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N,
-                     WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
+                     EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z, EST_POSITION, EST_RESISTANCE, EST_STARTED,
+                     EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
+                     PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N, PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS,
+                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC,
+                     PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_MV_LIMIT, PR_V_MAX, RW_I, RW_N, RW_OK,
+                     RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0,
+                     WS_EVENTS, WS_HEADER, WS_NAXES)
 from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
 from ..row import I as I_
 from ..row import R as R_
@@ -54,6 +54,7 @@ FORCE_IMPLAUSIBLE = 15
 AMP_SATURATED = 16
 SUPPLY_LOST = 17
 CURRENT_MISMATCH = 18
+NOT_MOVING = 19
 
 
 @kernel
@@ -123,7 +124,8 @@ def _check_model(ws, b, k, v, i, repeated):
     """The enabled axis's model-consistency, over-speed and frozen-reading checks.
 
     Model consistency is an exponential average of "innovation beyond k sigma" (0 or 1),
-    the threshold widened while the current slews (docs/faults.md).
+    the threshold widened while the current slews (docs/faults.md); beside it the force-step
+    detector's and the motion check's verdicts (vcmd.kernel.estimator).
     """
     inn = ws[b + EST_INNOVATION]
     di = i - ws[b + PR_LAST_I]
@@ -137,6 +139,9 @@ def _check_model(ws, b, k, v, i, repeated):
         # the force-step detector (track_force) measured more than a bench's force: a stuck
         # stage or a coil with no force looks like one, and the step would hide it
         _model_fault(ws, b, k, v, i, FORCE_IMPLAUSIBLE, ws[b + EST_STEP_BAD], ws[b + EST_DF_MAX])
+    elif ws[b + EST_MV_Z] > ws[b + PR_MV_LIMIT]:
+        # the motion check: the back-EMF shows a small share of the motion the model predicts
+        _model_fault(ws, b, k, v, i, NOT_MOVING, ws[b + EST_MV_A], ws[b + EST_MV_FRACTION])
     vel = ws[b + EST_VELOCITY]
     v_max = ws[b + PR_V_MAX]
     if not -v_max <= vel <= v_max:
