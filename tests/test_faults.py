@@ -268,6 +268,22 @@ def test_over_speed_trips(tmp_path):
 SLOW_CIRCLE = SPREAD["circle"]
 
 
+@pytest.mark.parametrize("kind,extra,causes,budget,unpromised", SPREAD_CASES, ids=[c[0] for c in SPREAD_CASES])
+def test_on_a_hold_off_rest_every_fault_is_caught_within_its_budget(kind, extra, causes, budget, unpromised):
+    """The spread's hold is at rest: no current and no motion, so a stuck stage, an open or a
+    shorted coil and a reversed sensor change nothing there, and are not latched (harmless, found
+    at the first move). Held 1 mm off rest, where the flexure needs 0.42 A, each is caught like
+    every other fault, within the budget it has on the moving scans (measured: stuck 539 ticks,
+    the others 0-12)."""
+    at_s = 1.2
+    cfg = config.loads(faulted_config(kind, "x", extra, at_s=at_s))
+    result = run_job(cfg, resolve_scan(cfg, "hold:position=1mm", 2.0), virtual=True)
+    first = next((f for f in result.faults if f.axis == "x"), None)
+    assert first is not None, f"{kind}: not latched while holding 1 mm off rest"
+    assert first.cause in causes and first.tick == result.faults[0].tick, str(first)
+    assert 0 <= first.tick - int(round(at_s / DT)) <= budget, str(first)
+
+
 @pytest.mark.parametrize("axis,at_s", [("x", 4.0), ("y", 2.5)])
 def test_a_stage_stuck_on_the_slow_circle_is_found_by_the_motion_check(axis, at_s, tmp_path):
     """On the 2 mm, 0.15 Hz circle a stuck stage leaves under 9 mV of missing back-EMF, and a
