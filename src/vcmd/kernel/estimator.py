@@ -291,9 +291,8 @@ def kalman_update(ws, b, v, i):
         # the motion check, against the estimate's own motion over the tick: the model's, the
         # filter's correction and a force step as measured so far (which the model alone lacks
         # until it is folded in: a cable pull's transient would pass for a motion not seen). A
-        # late tick is left out: its interval is the wall clock's, and one long interval would
-        # weigh as hundreds of ticks in the fit (the simulator, which steps one period per read
-        # whatever the clock, tripped a daemon test under load with a = -20.6)
+        # late tick of a host-sampled driver (set_interval) is left out: one long interval, its
+        # motion many periods', would weigh in the fit as that many ticks at once
         _motion_check(ws, b, y_motion, position - ws[b + EST_POSITION], c)
     ws[b + EST_POSITION] = position
     ws[b + EST_V_PREV] = v

@@ -123,10 +123,10 @@ EST_AMP_D = _a()          # and its di/dt there [A/s]
 EST_AMP_CORR = _a()       # L (trapezoid of di/dt - the change of i) over the last tick [V s]
 EST_AMP_DI = _a()         # the model's change of current over the last tick [A]
 EST_AMP_COEF = _a(6)      # [i, i'](n) = [[c0, c1], [c2, c3]] [i, i'](n-1) + [c4, c5] u(n-1)
-# -- the motion check: does the back-EMF show the motion the model predicts? The measured motion
-# per tick y (eq. 3 with the tracked R) regressed on the model's motion m and on R's regressor c,
-# with exponential forgetting; a, the share of m that y shows, is 1 on a healthy stage and 0 on
-# a stuck one (docs/faults.md, "A stuck stage") -------------------------------------------------
+# -- the motion check: does the back-EMF show the motion the estimate makes? The measured motion
+# per tick y (eq. 3 with the tracked R) regressed on the estimate's motion m and on R's regressor
+# c, with exponential forgetting; a, the share of m that y shows, is 1 on a healthy stage and 0 on
+# a stuck one (docs/faults.md, "The motion check") ----------------------------------------------
 EST_MV_LAMBDA = _a()      # the forgetting factor per tick, exp(-dt / protection.motion_check_s); 0: off
 EST_MV_EVERY = _a()       # the verdict is taken every this many ticks
 EST_MV_FRACTION = _a()    # a stage showing less than this share of m is not moving as modelled
