@@ -52,6 +52,12 @@ class Driver(ABC):
     #: how many ticks in a row read() may return the same sample again, exactly, when the device
     #: missed one (can402 holds a missed TPDO): the frozen-reading check allows that many
     max_held_samples: int = 0
+    #: 1 when a command written after the sample of tick n starts to act only after the sample of
+    #: tick n + 1 (a CiA 402 drive in a cyclic synchronous mode latches the target at the next SYNC,
+    #: after that SYNC's sample): the current between two samples then answers the command before
+    #: the last, and the estimator's amplifier model is fed that one. 0: the command acts until the
+    #: next sample (the simulator, a serial board)
+    command_delay_ticks: int = 0
 
     @dataclass(frozen=True)
     class Options:

@@ -173,6 +173,7 @@ FIRST_TPDO_TIMEOUT_S = 0.05
 class Can402Driver(Driver):
     name = "can402"
     simulated = False
+    command_delay_ticks = 1            # a synchronous RPDO is latched at the next SYNC, after its sample
 
     @dataclass(frozen=True)
     class Options:

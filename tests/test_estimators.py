@@ -181,3 +181,38 @@ def test_batch_form_equals_the_per_sample_form(kind):
         batch.CHUNK = old
     np.testing.assert_allclose(x_vec, x_seq, rtol=0, atol=1e-12)
     assert vec.update(*data[-1, :2]) == pytest.approx(seq.update(*data[-1, :2]), abs=1e-12)
+
+
+@pytest.mark.parametrize("rate_hz,amplifier,on", [(10000, False, True), (10000, True, True),
+                                                  (5000, False, False), (2000, True, True), (1000, False, False)])
+def test_the_force_step_detector_is_on_by_default_where_it_holds(rate_hz, amplifier, on):
+    """estimator.track_force unset: on with the amplifier's response modelled or at 10 kHz and up
+    (docs/estimator.md); an explicit true or false is taken as said."""
+    from vcmd.config import AmplifierConfig
+
+    amp = AmplifierConfig(bandwidth_hz=2000.0) if amplifier else None
+    dt = 1.0 / rate_hz
+    assert KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), dt, 6e-4, 7.6e-5, amp).track_force is on
+    for said in (True, False):
+        assert KalmanEstimator(COIL, BIFLEX, EstimatorConfig(track_force=said), dt, 6e-4, 7.6e-5,
+                               amp).track_force is said
+
+
+def test_without_the_amplifier_modelled_a_brisk_scan_at_2_khz_holds():
+    """sim-xy at 2 kHz without axes.<name>.amplifier, a 3/2 Hz Lissajous: with the force-step
+    detector on it took the sampled model's L di error for steps, the estimate up to 315 um off
+    and "external force implausible" at 5.7 s; off by default there, within a few um."""
+    from vcmd import config
+    from vcmd.job import resolve_scan, run_job
+
+    from .conftest import SMALL_XY
+
+    text = SMALL_XY.replace("rate_hz: 10000 ", "rate_hz: 2000 ", 1)
+    text = "\n".join(line for line in text.splitlines()          # (the axes' models, not the sim's amplifier)
+                     if not line.startswith("    amplifier: {bandwidth_hz: 2000.0, damping_ratio"))
+    cfg = config.loads(text)
+    assert all(a.amplifier.bandwidth_hz is None for a in cfg.axes.values())
+    result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=0.8mm,fx=3Hz,fy=2Hz", 6.0), virtual=True)
+    assert result.faults == [], str(result.faults[0])
+    for axis in ("x", "y"):
+        assert result.summary["axes"][axis]["estimate_error_max_m"] < 10e-6, axis     # measured 3.6 / 2.7 um

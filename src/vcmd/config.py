@@ -110,7 +110,12 @@ class EstimatorConfig:
                                         doc="the R estimate is updated once per this interval")
     offset_drift_v_per_sqrt_s: float = bounds(ge=0, le=10, default=1e-5,
                                               doc="random-walk rate of the voltage-equivalent offset")
-    track_force: bool = True
+    track_force: bool | None = bounds(
+        default=None,
+        doc="the force-step detector; default (null): on where it was measured to hold, with the "
+            "amplifier's response modelled (axes.<name>.amplifier.bandwidth_hz) or at 10 kHz and up; "
+            "below that without the model it takes the sampled model's L di error on brisk scans for "
+            "steps (60-570 um off, unseen, at 1-5 kHz)")
     force_step_n: float = bounds(gt=0, le=1e4, default=1.0,
                                  doc="track_force: 1-sigma prior size of an external force step")
     force_step_max_n: float = bounds(gt=0, le=1e4, default=2.0,

@@ -342,6 +342,7 @@ class Controller:
             b = axis.base
             ws[b + K.AX_SENSE_AT] = sample_at[axis.sense_index] + axis.sense_at
             ws[b + K.AX_DRIVE_AT] = command_at[self._device_list.index(axis.drive)] + axis.drive_slot
+            ws[b + K.AX_DELAYED] = 1.0 if getattr(axis.drive, "command_delay_ticks", 0) >= 1 else 0.0
             axis.window_ticks = rest_window_ticks(axis.cfg, config.loop.settle_s, self.dt)
             axis.on_python_change = self._find_python_axes
         #: ticks to hold disabled before every axis has a first complete window

@@ -42,7 +42,7 @@ errors in x. See docs/estimator.md.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -152,6 +152,18 @@ def design(coil: CoilConfig, stage: StageConfig, est: EstimatorConfig, dt: float
 
 #: the time constant through which x takes a found force step as it is measured [s]
 STEP_BLEND_S = 0.01
+#: the slowest loop at which the force-step detector holds without the amplifier modelled: at 5 kHz
+#: and below the sampled model misses enough of L di on a brisk scan that the detector takes it
+#: for steps and folds them in (sim-xy without axes.<name>.amplifier, a 3/2 Hz Lissajous or a
+#: raster: 60-570 um off, no fault or a late one; at 10 kHz 0.8-1.7 um, as with the model)
+FORCE_STEPS_UNMODELLED_MIN_RATE_HZ = 9999.0
+
+
+def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool:
+    """What ``estimator.track_force`` left unset (null) means: on with the amplifier's response
+    modelled (``axes.<name>.amplifier.bandwidth_hz``), or at 10 kHz and up."""
+    modelled = amplifier is not None and amplifier.bandwidth_hz is not None
+    return modelled or 1.0 / dt >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
 class KalmanEstimator(KernelState):
@@ -194,6 +206,8 @@ class KalmanEstimator(KernelState):
                  voltage_noise_v: float, current_noise_a: float, amplifier: AmplifierConfig | None = None,
                  sampled_l_error: float = 0.25):
         super().__init__()
+        if est.track_force is None:
+            est = replace(est, track_force=track_force_by_default(amplifier, dt))
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
         self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for

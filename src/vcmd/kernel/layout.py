@@ -180,6 +180,8 @@ AX_V_RANGE = _a()
 AX_I_RANGE = _a()
 AX_SENSE_AT = _a()        # where in ws this axis's v, i, x are
 AX_DRIVE_AT = _a()        # where in ws its current command goes
+AX_U_OLD = _a()           # the command written the tick before the last (what a delayed drive holds)
+AX_DELAYED = _a()         # 1: the drive acts on a command a tick late (Driver.command_delay_ticks)
 # -- protections (docs/faults.md) ------------------------------------------------------------
 PR_MC_GAIN = _a()
 PR_MC_MISS = _a()

@@ -20,8 +20,8 @@ import math
 
 from . import kernel, tick_kernel
 from .estimator import estimator_update
-from .layout import (AXIS_BLOCK, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
-                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
+from .layout import (AXIS_BLOCK, AX_DELAYED, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
+                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_U_OLD, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
                      AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
                      EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z, EST_POSITION, EST_RESISTANCE, EST_STARTED,
                      EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
@@ -245,7 +245,10 @@ def control_tick(ws, ring, slot, t):
         v_range = ws[b + AX_V_RANGE]
         i_range = ws[b + AX_I_RANGE]
         if -v_range < v < v_range and -i_range < i < i_range:
-            xhat = estimator_update(ws, b, v, i, ws[int(ws[b + AX_DRIVE_AT])])   # (the command held till now)
+            # the command held since the last sample: the last one written, or for a drive that
+            # acts a tick late the one before it
+            held = ws[b + AX_U_OLD] if ws[b + AX_DELAYED] != 0.0 else ws[int(ws[b + AX_DRIVE_AT])]
+            xhat = estimator_update(ws, b, v, i, held)
             valid = True
         else:
             xhat = ws[b + EST_POSITION] if ws[b + EST_STARTED] != 0.0 else 0.0   # never feed a bad sample
@@ -327,7 +330,9 @@ def control_tick(ws, ring, slot, t):
             ws[b + PR_LAST_I] = i
         if not ws[b + AX_X_LOW] <= xhat <= ws[b + AX_X_HIGH]:
             report(ws, k, POSITION_LIMIT, xhat, 0.0, True)
-        ws[int(ws[b + AX_DRIVE_AT])] = u
+        drive_at = int(ws[b + AX_DRIVE_AT])
+        ws[b + AX_U_OLD] = ws[drive_at]
+        ws[drive_at] = u
         base += AXIS_WIDTH
     n = int(ws[WS_EVENTS])
     if n:
