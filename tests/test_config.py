@@ -48,6 +48,8 @@ MALFORMED = [
     ("seed: 1 ", "seed: true ", "devices.plant.seed", "whole number"),
     ("drive: {device: plant, channel: y}", "drive: {device: plant, channel: x}", "axes.y.drive.channel",
      "already driven"),
+    ("{kind: kalman}          #", "{kind: kalman, track_force: maybe}          #", "axes.x.estimator.track_force",
+     "must be true, false or null"),
 ]
 
 

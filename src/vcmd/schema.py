@@ -208,6 +208,8 @@ def _convert(tp: Any, data: Any, lines: LineMap, path: tuple, meta: Mapping | No
         if data is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
+        if inner[0] is bool and type(None) in args and not isinstance(data, bool):
+            raise lines.error(path, f"must be true, false or null (the default), got {_describe(data)}")
         return _convert(inner[0], data, lines, path, meta)
     if dataclasses.is_dataclass(tp):
         return _build_dataclass(tp, data, lines, path)
