@@ -57,12 +57,17 @@ devices:
 # (tests/test_can402_margins.py) and tracks the 2 mm circle to about 1 um RMS.
 # The estimator tracks the coil resistance as at 10 kHz (its model-error term keeps it steady at
 # 1 kHz too: 0.29 / 0.27 um RMS on the 10 s circle).
+# The amplifier's response is modelled (the emulated drives' current loop: 2 kHz, critically
+# damped, what `vcmd identify electrical` fits). A drive acts on a target a SYNC late, which
+# the model allows for (can402's command_delay_ticks); with the model the force-step detector
+# holds at 1 kHz and is on (docs/estimator.md, "Where the force-step detector is on").
 axes:
   x:
     coil:  {resistance_ohm: 9.1, inductance_h: 0.0042, force_constant_n_per_a: 8.81}
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: amps, channel: x}
     drive: {device: amps, channel: x}
+    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0, supply_v: 24.0}
     estimator: {kind: kalman}
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}
@@ -71,6 +76,7 @@ axes:
     stage: {stiffness_n_per_m: 3688.0, damping_n_s_per_m: 3.91, mass_kg: 6.335}
     sense: {device: amps, channel: y}
     drive: {device: amps, channel: y}
+    amplifier: {bandwidth_hz: 2000.0, damping_ratio: 1.0, supply_v: 24.0}
     estimator: {kind: kalman}
     pid: {kp: 10900.0, ki: 270000.0, kd: 126.0, derivative_filter_hz: 500.0}
     limits: {current_a: 2.0, position_m: [-0.006, 0.006], following_error_m: 0.0005}

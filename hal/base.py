@@ -94,7 +94,12 @@ class Driver(ABC):
 
     @abstractmethod
     def write(self, amps: Sequence[float]) -> None:
-        """Command current [A] per bound channel, in bound order."""
+        """Command current [A] per bound channel, in bound order.
+
+        A driver that sends a channel something else than asked (can402: 0 to a drive not yet
+        OPERATION ENABLED) writes what it sent back into ``amps`` where it can: the controller's
+        ``amps`` is its command slots, and the estimator's amplifier model is fed from them
+        (otherwise the amplifier check would take the enable sequence for a lost supply)."""
 
     def read_into(self, workspace, at: int) -> None:
         """``read()`` into ``workspace[at:at + 3 * len(bound)]`` (the controller's, a float64

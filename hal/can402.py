@@ -385,6 +385,11 @@ class Can402Driver(Driver):
         amp = self._amp
         for k, node in enumerate(self._nodes):
             a = amps[k] if node.want_enabled and node.state == sm.OPERATION_ENABLED else 0.0
+            if a != amps[k]:
+                try:
+                    amps[k] = 0.0    # what the coil gets, for the amplifier model (Driver.write)
+                except TypeError:    # (a caller's tuple)
+                    pass
             node.set_target(round(amp.volts_for(a)))
             self._send(node.target_msg, f"RPDO (target) to node {node.node_id}")
             cw = sm.host_command(node.state, node.want_enabled, node.controlword, node.reset)
