@@ -65,6 +65,7 @@ def trip_all(ws):
         b = WS_HEADER + k * AXIS_BLOCK
         ws[b + AX_ENABLED] = 0.0
         ws[b + AX_U] = 0.0
+        ws[b + AX_U_OLD] = 0.0                 # (a delayed drive is disabled at once too)
         ws[b + RW_N] = 0.0
         ws[b + RW_V] = 0.0
         ws[b + RW_I] = 0.0
