@@ -39,6 +39,7 @@ from .estimators import make_estimator
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
 from .kernel.compile import direct, warm_up
+from .kernel.estimator import clear_motion_check
 from .kernel.tick import control_tick, trip_all
 from .kernel.views import counter, flag, scalar
 from .motion import blend_to, stop_duration, stop_shape
@@ -216,8 +217,7 @@ class Axis:
 
     def restart_motion_check(self) -> None:
         """Forget what the motion check has summed: an excitation's motion is not the loop's."""
-        for at in K.EST_MOTION_STATE:
-            self._ws[self._b + at] = 0.0
+        clear_motion_check(self._ws, self._b)
 
     def _arm_protections(self, cfg: AxisConfig, dt: float, held: int = 0, current_noise_a: float = 0.0) -> None:
         """Per-axis protection state, as plain floats (docs/faults.md).

@@ -156,14 +156,14 @@ STEP_BLEND_S = 0.01
 #: and below the sampled model misses enough of L di on a brisk scan that the detector takes it
 #: for steps and folds them in (sim-xy without axes.<name>.amplifier, a 3/2 Hz Lissajous or a
 #: raster: 60-570 um off, no fault or a late one; at 10 kHz 0.8-1.7 um, as with the model)
-FORCE_STEPS_UNMODELLED_MIN_RATE_HZ = 9999.0
+FORCE_STEPS_UNMODELLED_MIN_RATE_HZ = 10_000
 
 
 def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool:
     """What ``estimator.track_force`` left unset (null) means: on with the amplifier's response
     modelled (``axes.<name>.amplifier.bandwidth_hz``), or at 10 kHz and up."""
     modelled = amplifier is not None and amplifier.bandwidth_hz is not None
-    return modelled or 1.0 / dt >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
+    return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
 class KalmanEstimator(KernelState):

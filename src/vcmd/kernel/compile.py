@@ -73,6 +73,7 @@ def _entry_points() -> list[tuple[Callable, tuple]]:
         (estimator.kalman_update, (ws.copy(), b, 0.0, 0.0)),
         (estimator.kalman_reset, (ws.copy(), b, 0.0, 0.0, 0.0, False)),
         (estimator.kalman_update_resistance, (ws.copy(), b)),
+        (estimator.clear_motion_check, (ws.copy(), b)),          # (an excitation's end, from Python)
         (estimator.kalman_run, (ws.copy(), b, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), 0, np.zeros((1, 2)))),
         (estimator.amplifier_run, (ws.copy(), b, np.zeros(2), np.zeros(2))),
         (estimator.amplifier_reset, (ws.copy(), b, 0.0)),

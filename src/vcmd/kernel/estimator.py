@@ -40,8 +40,7 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_F] = 0.0
     for at in EST_FORCE_STEP_STATE:
         ws[b + at] = 0.0
-    for at in EST_MOTION_STATE:
-        ws[b + at] = 0.0
+    clear_motion_check(ws, b)
     for j in range(5):                         # V = W = 0
         ws[b + EST_V0 + j] = 0.0
         ws[b + EST_W0 + j] = 0.0
@@ -301,6 +300,13 @@ def kalman_update(ws, b, v, i):
 
 
 @kernel
+def clear_motion_check(ws, b):
+    """Forget what the motion check has summed (a reset, an excitation's end, a hold)."""
+    for at in EST_MOTION_STATE:
+        ws[b + at] = 0.0
+
+
+@kernel
 def _motion_check(ws, b, y, m, c):
     """Fold one tick into the motion check; every ``EST_MV_EVERY`` ticks, take its verdict.
 
@@ -337,8 +343,7 @@ def _motion_check(ws, b, y, m, c):
         # the stage does not make either, so a is well measured and near 0 on a healthy hold.
         # No verdict, and the window starts again: the fit of a motion that begins must not
         # carry the hold's (a daemon's scan after a hold tripped 0.2 s into its blend-in)
-        for at in EST_MOTION_STATE:
-            ws[b + at] = 0.0
+        clear_motion_check(ws, b)
         return
     if n * (1.0 - lam) < 0.5:                      # under half a forgetting time of ticks yet
         ws[b + EST_MV_Z] = 0.0
