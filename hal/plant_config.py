@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
-from vcmd.config import CoilConfig, StageConfig
+from vcmd.config import MAX_COEFFICIENTS, CoilConfig, NonlinearConfig, StageConfig
 from vcmd.errors import ConfigError
 from vcmd.schema import bounds
 
@@ -117,33 +117,12 @@ class StageOverride:
 
 #: at most this many coefficients per polynomial (x^1 .. x^4), payload changes and
 #: disturbances per channel (the plant block's room: vcmd.kernel.layout PL_*)
-MAX_COEFFICIENTS = 4
 MAX_PAYLOAD = 4
 MAX_DISTURBANCES = 8
 
 
-@dataclass(frozen=True)
-class NonlinearOptions:
-    """alpha(x) and k(x), as a loudspeaker's Bl(x) and Kms(x): dimensionless polynomials in
-    x / reference_excursion_m, so each coefficient is the relative change at that excursion."""
-
-    reference_excursion_m: float = bounds(gt=0, le=1, default=0.001, doc="x_ref of the polynomials")
-    force_constant_coefficients: tuple[float, ...] = bounds(
-        ge=-10, le=10, default=(),
-        doc="[c1, c2, ...]: alpha(x) = alpha0 (1 + c1 (x/x_ref) + c2 (x/x_ref)^2 + ...); at most 4; [] = constant")
-    stiffness_coefficients: tuple[float, ...] = bounds(
-        ge=-10, le=10, default=(),
-        doc="[c1, c2, ...]: spring force k(x) x, k(x) = k0 (1 + c1 (x/x_ref) + ...); at most 4; [] = linear")
-
-    def validate(self) -> None:
-        for name in ("force_constant_coefficients", "stiffness_coefficients"):
-            coef = getattr(self, name)
-            if len(coef) > MAX_COEFFICIENTS:
-                raise ConfigError(f"at most {MAX_COEFFICIENTS} coefficients (x^1 .. x^4), got {len(coef)}", path=name)
-            for s in (-1.0, 1.0):
-                if 1.0 + sum(c * s ** (n + 1) for n, c in enumerate(coef)) <= 0.0:
-                    raise ConfigError(f"the polynomial is <= 0 at x = {s:+g} x_ref: the plant would be unphysical",
-                                      path=name)
+#: the same polynomials as the axes' model (vcmd.config.NonlinearConfig), here for the true plant
+NonlinearOptions = NonlinearConfig
 
 
 @dataclass(frozen=True)

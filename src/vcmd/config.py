@@ -49,6 +49,44 @@ class StageConfig:
         return self.damping_n_s_per_m / (2.0 * math.sqrt(self.stiffness_n_per_m * self.mass_kg))
 
 
+#: at most this many coefficients per polynomial (x^1 .. x^4): the kernel's room for them
+MAX_COEFFICIENTS = 4
+
+
+@dataclass(frozen=True)
+class NonlinearConfig:
+    """alpha(x) and k(x), as a loudspeaker's Bl(x) and Kms(x): dimensionless polynomials in
+    x / reference_excursion_m, so each coefficient is the relative change at that excursion.
+
+    The same type describes the simulator's true plant (``devices.<sim>.channels.<ch>.nonlinear``)
+    and an axis's model (``axes.<name>.nonlinear``, what ``vcmd identify --test nonlinear``
+    measures), so a commissioning result pastes into either. ``k(x)`` is the secant stiffness:
+    the spring force is ``k(x) x``, its slope ``k0 (1 + 2 c1 s + 3 c2 s^2 + ...)``."""
+
+    reference_excursion_m: float = bounds(gt=0, le=1, default=0.001, doc="x_ref of the polynomials")
+    force_constant_coefficients: tuple[float, ...] = bounds(
+        ge=-10, le=10, default=(),
+        doc="[c1, c2, ...]: alpha(x) = alpha0 (1 + c1 (x/x_ref) + c2 (x/x_ref)^2 + ...); at most 4; [] = constant")
+    stiffness_coefficients: tuple[float, ...] = bounds(
+        ge=-10, le=10, default=(),
+        doc="[c1, c2, ...]: spring force k(x) x, k(x) = k0 (1 + c1 (x/x_ref) + ...); at most 4; [] = linear")
+
+    def validate(self) -> None:
+        for name in ("force_constant_coefficients", "stiffness_coefficients"):
+            coef = getattr(self, name)
+            if len(coef) > MAX_COEFFICIENTS:
+                raise ConfigError(f"at most {MAX_COEFFICIENTS} coefficients (x^1 .. x^4), got {len(coef)}", path=name)
+            for s in (-1.0, 1.0):
+                if 1.0 + sum(c * s ** (n + 1) for n, c in enumerate(coef)) <= 0.0:
+                    raise ConfigError(f"the polynomial is <= 0 at x = {s:+g} x_ref: the stage would be unphysical",
+                                      path=name)
+
+
+    @property
+    def is_linear(self) -> bool:
+        return not any(self.force_constant_coefficients) and not any(self.stiffness_coefficients)
+
+
 @dataclass(frozen=True)
 class AmplifierConfig:
     """How the current amplifier answers a command, for the estimator's sampled model.
@@ -252,6 +290,7 @@ class AxisConfig:
     pid: PidConfig = field(default_factory=PidConfig)
     protection: ProtectionConfig = field(default_factory=ProtectionConfig)
     amplifier: AmplifierConfig = field(default_factory=AmplifierConfig)
+    nonlinear: NonlinearConfig = field(default_factory=NonlinearConfig)
 
     def validate(self) -> None:
         rated = self.protection.rated_current_a

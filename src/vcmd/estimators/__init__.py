@@ -8,6 +8,7 @@ amplifier disabled through ``set_offsets()``.
 from __future__ import annotations
 
 from ..config import AxisConfig
+from . import nonlinear
 from .backemf import BackEmfEstimator
 from .kalman import KalmanEstimator
 
@@ -20,9 +21,13 @@ def make_estimator(axis: AxisConfig, dt: float, voltage_noise_v: float, current_
     if est.current_noise_a is not None:
         current_noise_a = est.current_noise_a
     if est.kind == "backemf":
-        return BackEmfEstimator(axis.coil, dt, axis.amplifier)
-    return KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier,
-                           axis.protection.inductance_error(1.0 / dt))
+        built = BackEmfEstimator(axis.coil, dt, axis.amplifier)
+    else:
+        built = KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier,
+                                axis.protection.inductance_error(1.0 / dt))
+    nonlinear.install(built._ws, built._b, axis.nonlinear, axis.coil.force_constant_n_per_a,
+                      axis.stage.stiffness_n_per_m, axis.limits.position_m)
+    return built
 
 
 __all__ = ["BackEmfEstimator", "KalmanEstimator", "make_estimator"]

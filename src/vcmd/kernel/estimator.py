@@ -9,7 +9,9 @@ compiled and the plain-Python runs agree to the bit.
 from __future__ import annotations
 
 from . import kernel
-from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
+from .poly import poly_scale
+from .layout import (EST_ALPHA_X, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
+                     EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
@@ -25,6 +27,27 @@ from .layout import (EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW,
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
+
+
+@kernel
+def nonlinear_at(ws, b, x):
+    """alpha(x) and the spring force the linear model lacks, -k0 (k(x)/k0 - 1) x, at ``x``.
+
+    The model's polynomials (axes.<name>.nonlinear) are read at the latest estimate: the force
+    constant sets the force ``alpha(x) i`` and the back-EMF ``alpha(x) x'``, and the spring's
+    part beyond ``k0 x`` enters the model step as a known force, held over the tick as ``f`` is.
+    Outside the position limits a fitted polynomial means nothing, so ``s`` is clamped there;
+    without a polynomial this is ``alpha0, 0``."""
+    alpha = ws[b + EST_ALPHA]
+    if ws[b + EST_NL_ON] == 0.0:
+        ws[b + EST_ALPHA_X] = alpha
+        return alpha, 0.0
+    s_max = ws[b + EST_NL_S_MAX]
+    s = x * ws[b + EST_NL_XREF_INV]
+    s = s_max if s > s_max else (-s_max if s < -s_max else s)
+    alpha *= poly_scale(ws, b + EST_NL_A, s)
+    ws[b + EST_ALPHA_X] = alpha
+    return alpha, -ws[b + EST_STIFFNESS] * (poly_scale(ws, b + EST_NL_K, s) - 1.0) * x
 
 
 @kernel
@@ -159,7 +182,7 @@ def kalman_update(ws, b, v, i):
     i -= ws[b + EST_I_OFFSET]
     v_prev = ws[b + EST_V_PREV]
     i_prev = ws[b + EST_I_PREV]
-    alpha = ws[b + EST_ALPHA]
+    alpha, f_spring = nonlinear_at(ws, b, ws[b + EST_POSITION])
     st = b + EST_STEP
     p00 = ws[st]
     p01 = ws[st + 1]
@@ -180,9 +203,10 @@ def kalman_update(ws, b, v, i):
     f = ws[b + EST_F]
     u_prev = alpha * i_prev
     u = alpha * i
-    # predict: s- = F s + B [u(n-1), u(n)]; the force f acts as u does, held over the step
-    xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u + gf0 * f
-    xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u + gf1 * f
+    # predict: s- = F s + B [u(n-1), u(n)]; the force f acts as u does, held over the step, and
+    # beside it the spring's force beyond k0 x (0 on a linear model)
+    xm = p00 * x + p01 * xd + b00 * u_prev + b01 * u + gf0 * (f + f_spring)
+    xdm = p10 * x + p11 * xd + b10 * u_prev + b11 * u + gf1 * (f + f_spring)
     xpm = x
     fm = lam * f
     # measure: eq. 3 over one sample with the configured R, trapezoid rule, L term exact, less
@@ -604,7 +628,8 @@ def backemf_update(ws, b, v, i):
     i_prev = ws[b + EST_I_PREV]
     dpsi = 0.5 * dt * (v + v_prev - ws[b + EST_RESISTANCE] * (i + i_prev)) - ws[b + EST_L] * (i - i_prev) \
         - ws[b + EST_AMP_CORR]
-    step = dpsi / ws[b + EST_ALPHA]
+    alpha, _ = nonlinear_at(ws, b, ws[b + EST_POSITION])
+    step = dpsi / alpha
     ws[b + EST_VELOCITY] = step / dt
     position = ws[b + EST_POSITION] + step
     ws[b + EST_POSITION] = position

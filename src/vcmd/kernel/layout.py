@@ -71,6 +71,14 @@ EST_ALPHA = _a()
 EST_R0 = _a()
 EST_L = _a()
 EST_STIFFNESS = _a()
+# -- alpha(x) and k(x) (axes.<name>.nonlinear): the model's polynomials in s = x / x_ref, read at
+# the latest estimate each tick (vcmd.estimators.nonlinear) --------------------------------------
+EST_NL_ON = _a()          # 1: the axis's model has alpha(x) or k(x)
+EST_NL_XREF_INV = _a()    # 1 / reference_excursion_m
+EST_NL_S_MAX = _a()       # |s| is clamped here (the position limits): a polynomial is no model far out
+EST_NL_A = _a(4)          # alpha(x) = alpha0 (1 + a1 s + a2 s^2 + a3 s^3 + a4 s^4)
+EST_NL_K = _a(4)          # the spring force k0 (1 + k1 s + ...) x
+EST_ALPHA_X = _a()        # alpha at the latest estimate (alpha0 without a polynomial)
 EST_K0 = _a()             # the steady-state gain K
 EST_K1 = _a()
 EST_K2 = _a()

@@ -18,6 +18,7 @@ from .layout import (PL_A_POLY, PL_ALPHA0, PL_C, PL_C2, PL_DT, PL_I, PL_I2, PL_K
                      PL_NSUB, PL_PAYLOAD, PL_PAYLOAD_N, PL_R2, PL_R2_L2, PL_R_COLD, PL_R_TH, PL_RES,
                      PL_STEPS, PL_SUPPLY, PL_TAU_TH, PL_TEMP, PL_TEMPCO, PL_HEATS, PL_V, PL_W, PL_WC, PL_X,
                      PL_X2, PL_XD, PL_XD2, PL_XREF_INV, PL_Z)
+from .poly import poly_scale
 
 
 @kernel
@@ -31,12 +32,6 @@ def coil_heating(pw, p, i_sq):
     res = r_cold * (1.0 + pw[p + PL_TEMPCO] * temp)
     pw[p + PL_RES] = res
     return res
-
-
-@kernel
-def poly_scale(pw, at, s):
-    """``1 + c1 s + c2 s^2 + c3 s^3 + c4 s^4`` (Horner) from the four coefficients at ``pw[at:]``."""
-    return 1.0 + s * (pw[at] + s * (pw[at + 1] + s * (pw[at + 2] + s * pw[at + 3])))
 
 
 @kernel

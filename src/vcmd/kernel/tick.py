@@ -22,7 +22,7 @@ from . import kernel, tick_kernel
 from .estimator import estimator_update
 from .layout import (AXIS_BLOCK, AX_DELAYED, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
                      AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_U_OLD, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
-                     AX_X_LOW, EST_ALPHA, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
+                     AX_X_LOW, EST_ALPHA_X, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
                      EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z, EST_POSITION, EST_RESISTANCE, EST_STARTED,
                      EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
                      PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N, PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS,
@@ -34,6 +34,7 @@ from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V
 from ..row import I as I_
 from ..row import R as R_
 from .pid import pid_update
+from .poly import poly_scale
 from .trajectory import reference_at
 
 # FaultCause.code of the causes the kernel finds (vcmd.supervisor; a test holds them equal)
@@ -201,6 +202,21 @@ def _check_amplifier(ws, b, k, v, i, repeated):
 
 
 @kernel
+def feedforward(ws, b, r, rd, rdd):
+    """The current the model needs to follow r: (m r'' + c r' + k(r) r) / alpha(r) [A].
+
+    ``AX_FF_*`` are m, c, k0 over alpha0; with the axis's alpha(x) and k(x) (the estimator's
+    polynomials, clamped as it clamps them) the spring and the force constant are read at r."""
+    ff = ws[b + AX_FF_M] * rdd + ws[b + AX_FF_C] * rd
+    if ws[b + EST_NL_ON] == 0.0:
+        return ff + ws[b + AX_FF_K] * r
+    s_max = ws[b + EST_NL_S_MAX]
+    s = r * ws[b + EST_NL_XREF_INV]
+    s = s_max if s > s_max else (-s_max if s < -s_max else s)
+    return (ff + ws[b + AX_FF_K] * poly_scale(ws, b + EST_NL_K, s) * r) / poly_scale(ws, b + EST_NL_A, s)
+
+
+@kernel
 def _amplifier_verdict(ws, b, v, i):
     """Which amplifier fault a current off its model is (see _check_amplifier): the cause, the
     current's error [A] and the coil voltage [V] for its detail."""
@@ -210,7 +226,7 @@ def _amplifier_verdict(ws, b, v, i):
     supply = ws[b + PR_AMP_SUPPLY]
     # what the coil needs for the modelled current: R i + L i' + alpha x'
     needed = ws[b + EST_RESISTANCE] * model + ws[b + EST_L] * ws[b + EST_AMP_D] \
-        + ws[b + EST_ALPHA] * ws[b + EST_VELOCITY]
+        + ws[b + EST_ALPHA_X] * ws[b + EST_VELOCITY]
     if abs(meas) > abs(model) or (meas * model < 0.0 and abs(meas) > ws[b + PR_AMP_MISS]):
         code = CURRENT_MISMATCH                    # (an open coil reads noise about zero: short)
     elif supply > 0.0 and abs(vv) < 0.9 * supply and abs(vv) < abs(needed):
@@ -270,8 +286,7 @@ def control_tick(ws, ring, slot, t):
                 d_term = 0.0
             else:
                 r, rd, rdd = reference_at(ws, b, t)
-                ff = (ws[b + AX_FF_M] * rdd + ws[b + AX_FF_C] * rd + ws[b + AX_FF_K] * r) \
-                    if ws[b + AX_FF_ON] != 0.0 else 0.0
+                ff = feedforward(ws, b, r, rd, rdd) if ws[b + AX_FF_ON] != 0.0 else 0.0
                 u = ff + pid_update(ws, b, r, xhat, -i_max - ff, i_max - ff, rd)
                 p_term = ws[b + PID_P]
                 i_term = ws[b + PID_I]
