@@ -16,7 +16,7 @@ from datetime import datetime, timezone
 from ..errors import VcmdError
 from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
 
-TESTS = ("electrical", "step", "sweep")
+TESTS = ("electrical", "step", "sweep", "nonlinear")
 
 
 def add_parser(subparsers) -> None:
@@ -27,13 +27,16 @@ def add_parser(subparsers) -> None:
                     "and the amplifier's current response (the amplifier: section, as sweep gives too). "
                     "step: a current step with a validation encoder column x [m] -> k, c, m (alpha from "
                     "the config). sweep: a current chirp, only v and i, the weighed mass given -> R, L, "
-                    "alpha, k, c. The same tests run live with: vcmd run CONFIG --identify TEST --axis NAME. "
-                    "See docs/commissioning.md.")
+                    "alpha, k, c. nonlinear: short chirps at several DC deflections, v and i only -> "
+                    "alpha(x) and k(x) as polynomials (the nonlinear: section). The same tests run live "
+                    "with: vcmd run CONFIG --identify TEST --axis NAME. See docs/commissioning.md.")
     p.add_argument("config", help="YAML config (its axis gives alpha for step and the starting values)")
     p.add_argument("recording", help="CSV with t and the axis's v, i (and x for step; u if recorded by vcmd)")
     p.add_argument("--axis", help="which axis (needed when the config or recording has several)")
     p.add_argument("--test", required=True, choices=TESTS)
     p.add_argument("--mass-kg", type=float, metavar="M", help="weighed moving mass [kg], needed by sweep")
+    p.add_argument("--degree", type=int, default=2, metavar="N",
+                   help="nonlinear: the polynomials' degree, 1 to 4 (default 2: a tilt and a fall-off)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.yaml")
     p.set_defaults(func=cmd_identify)
 
@@ -58,17 +61,35 @@ def _check_mass(test: str, mass_kg: float | None) -> None:
         raise VcmdError(f"--mass-kg must be a positive number of kilograms, got {mass_kg}")
 
 
+def _check_degree(degree: int) -> None:
+    if not 1 <= degree <= 4:
+        raise VcmdError(f"--degree must be 1 to 4 (the polynomials' room in the estimator), got {degree}")
+
+
+def _fit(rec, axis, test, axis_cfg, args):
+    """The test's fit on a recording, with a bar where it takes a while (nonlinear: a fit per level)."""
+    from .. import identify
+    from .progress import Progress
+
+    bar = Progress("vcmd identify", unit="levels")
+    try:
+        return identify.from_recording(rec, axis, test, axis_cfg, mass_kg=args.mass_kg, degree=args.degree,
+                                       progress=bar)
+    finally:
+        bar.close()
+
+
 def cmd_identify(args) -> int:
     from .. import config as cfgmod
-    from .. import identify, recording
+    from .. import recording
 
     cfg = cfgmod.load(args.config)
     _check_mass(args.test, args.mass_kg)
+    _check_degree(args.degree)
     rec = recording.read(args.recording)
     axis = _axis_name(cfg, rec.axes(), args.axis)
     check_writable(args.output, "the result")
-    result = identify.from_recording(rec, axis if rec.axes() else None, args.test, cfg.axes[axis],
-                                     mass_kg=args.mass_kg)
+    result = _fit(rec, axis if rec.axes() else None, args.test, cfg.axes[axis], args)
     write_result(args.output, result, axis=axis, source=args.recording)
     print(format_result(result, axis))
     print(f"result: {args.output}")
@@ -89,6 +110,7 @@ def run_live(args, cfg) -> int:
         raise VcmdError(f"--identify needs --axis (the config has axes {', '.join(cfg.axes)})")
     axis = _axis_name(cfg, [], args.axis)
     _check_mass(test, args.mass_kg)
+    _check_degree(args.degree)
     plan = identify.plan_excitation(test, cfg.axes[axis], cfg.loop.rate_hz)
     duration = plan.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
@@ -119,7 +141,7 @@ def run_live(args, cfg) -> int:
                   + ("(recording kept)" if args.record else "(give --record FILE to keep the recording)"))
             return EXIT_FAULT
         rec = recording.read(record)
-        result = identify.from_recording(rec, axis, test, cfg.axes[axis], mass_kg=args.mass_kg)
+        result = _fit(rec, axis, test, cfg.axes[axis], args)
         result.details["excitation"] = plan.description
         write_result(output, result, axis=axis,
                      source=args.record or f"a live run (vcmd run --identify {test}, not recorded)")
@@ -168,7 +190,7 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
              f"# {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
              f"# Paste the section(s) below under axes.{axis} in the config. The keys under 'uncertainty'",
              "# are 1-sigma in the same units; 'fit', 'details' and 'notes' say how good the fit was."]
-    for section in ("coil", "stage", "amplifier"):
+    for section in ("coil", "stage", "amplifier", "nonlinear"):
         values = getattr(result, section)
         if not values:
             continue
@@ -188,6 +210,14 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
 
 def format_result(result, axis: str) -> str:
     out = [f"identify {result.test}, axis {axis}:"]
+    if result.nonlinear:
+        sig = result.uncertainty.get("nonlinear", {})
+        out.append(f"  nonlinear.reference_excursion_m   {result.nonlinear['reference_excursion_m']:g}")
+        for key in ("force_constant_coefficients", "stiffness_coefficients"):
+            pairs = ", ".join(f"{c:+.4g} +- {e:.1g}" for c, e in zip(result.nonlinear[key], sig.get(key, [])))
+            out.append(f"  nonlinear.{key:24s} [{pairs}]")
+        lo, hi = result.details.get("range_m", [float("nan")] * 2)
+        out.append(f"  measured over {1e3 * lo:+.3g} .. {1e3 * hi:+.3g} mm at {len(result.details['levels'])} levels")
     for section in ("coil", "stage", "amplifier"):
         values = getattr(result, section) or {}
         sig = result.uncertainty.get(section, {})
@@ -201,7 +231,9 @@ def format_result(result, axis: str) -> str:
             else:
                 out.append(f"  {section}.{key:24s} {value:12.6g}    (not measured: copied)")
     q = result.quality
-    out.append(f"  fit: R^2 = {q.get('r_squared', float('nan')):.7f}, normalised RMS residual "
-               f"{q.get('nrmse', float('nan')):.3g}")
+    if "r_squared" in q:
+        out.append(f"  fit: R^2 = {q['r_squared']:.7f}, normalised RMS residual {q.get('nrmse', float('nan')):.3g}")
+    else:
+        out.append("  fit: " + ", ".join(f"{k} {v:.3g}" for k, v in q.items()))
     out += [f"  note: {n}" for n in result.notes]
     return "\n".join(out)

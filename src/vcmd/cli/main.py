@@ -91,14 +91,16 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     run.add_argument("--realtime", action="store_true",
                      help="run in real time even on the simulator (default: virtual time on sim)")
-    run.add_argument("--identify", metavar="TEST", choices=("electrical", "step", "sweep"),
+    run.add_argument("--identify", metavar="TEST", choices=("electrical", "step", "sweep", "nonlinear"),
                      help="commissioning: drive --axis open loop with TEST's excitation (electrical, step, "
-                          "sweep) and write the identified parameters (see vcmd identify); the recording "
-                          "is kept only if --record names it")
+                          "sweep, nonlinear) and write the identified parameters (see vcmd identify); the "
+                          "recording is kept only if --record names it")
     run.add_argument("--axis", help="the axis --identify drives")
     run.add_argument("-o", "--output", metavar="OUT.yaml",
                      help="where --identify writes its result (default identify-AXIS-TEST.yaml)")
     run.add_argument("--mass-kg", type=float, metavar="M", help="weighed moving mass, for --identify sweep")
+    run.add_argument("--degree", type=int, default=2, metavar="N",
+                     help="for --identify nonlinear: the polynomials' degree, 1 to 4 (default 2)")
 
     check = sub.add_parser("check", help="validate a config and print it resolved, with every default",
                            description="Load CONFIG with every check the loop would make; print the "

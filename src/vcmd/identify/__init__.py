@@ -18,6 +18,9 @@ Three tests, each a pure function of sampled arrays (numpy/scipy only):
     alpha i``, i.e. of the impedance ``Z(jw) = R + jwL + jw alpha^2 / (k - m w^2
     + jwc)``. The data fix alpha^2/m, k/m and c/m; the weighed mass fixes the
     scale.
+``nonlinear``
+    The sweep at several DC deflections: alpha(x) and k(x) as polynomials
+    (``axes.<name>.nonlinear``), positions integrated from dx/dI = alpha/k.
 
 Why the fits are pointwise and use a model of the current loop: the voltage
 relation ``v = R i + L i'`` holds at every instant, but ``i'`` at the sample
@@ -48,6 +51,7 @@ The package, one job a module:
 :mod:`.electrical_fit`   ``electrical``: R and L
 :mod:`.step_fit`         ``step``: the step/encoder fit
 :mod:`.sweep_fit`        ``sweep``: the chirp impedance fit
+:mod:`.nonlinear_fit`    ``nonlinear``: alpha(x) and k(x) from chirps at several DC levels
 :mod:`.recordings`       ``from_recording``: a test run on a recording
 =======================  ==============================================================
 
@@ -71,6 +75,7 @@ _WHERE = {
     "electrical": "electrical_fit",
     "log_decrement_estimate": "step_fit", "step": "step_fit",
     "excited_band": "sweep_fit", "sweep": "sweep_fit",
+    "nonlinear": "nonlinear_fit", "find_levels": "nonlinear_fit",
     "from_recording": "recordings",
 }
 

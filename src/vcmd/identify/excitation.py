@@ -13,7 +13,15 @@ import numpy as np
 from ..config import AxisConfig, CoilConfig, StageConfig
 from ..errors import RecordingError
 
-TESTS = ("electrical", "step", "sweep")
+TESTS = ("electrical", "step", "sweep", "nonlinear")
+
+#: the nonlinear test's DC levels, as fractions of its range, in the order driven: alternating
+#: sides, so the coil warms evenly and a drift does not pass for an asymmetry
+NONLINEAR_LEVELS = (0.0, 1 / 3, -1 / 3, 2 / 3, -2 / 3, 1.0, -1.0)
+NONLINEAR_RAMP_S = 2.0
+NONLINEAR_SETTLE_S = 1.0
+NONLINEAR_CHIRP_S = 8.0
+NONLINEAR_TAIL_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -100,4 +108,53 @@ def plan_excitation(test: str, axis_cfg: AxisConfig, rate_hz: float) -> Excitati
         return Excitation(current, burst_s + 0.05 + sweep_s + tail,
                           f"{burst_s:g} s of {burst.description}, then a current log chirp {amp:.3g} A, "
                           f"{f_lo:.3g}-{f_hi:.3g} Hz over {sweep_s:g} s")
+    if test == "nonlinear":
+        return _plan_nonlinear(axis_cfg, x_room, fn, zeta, rate_hz)
     raise RecordingError(f"unknown test {test!r}; tests: {', '.join(TESTS)}")
+
+
+def _raised_cosine(t: float, span: float) -> float:
+    """0 to 1 over ``span`` seconds with zero slope at both ends: a ramp that sets nothing ringing."""
+    if t <= 0:
+        return 0.0
+    if t >= span:
+        return 1.0
+    return 0.5 - 0.5 * math.cos(math.pi * t / span)
+
+
+def _plan_nonlinear(axis_cfg: AxisConfig, x_room: float, fn: float, zeta: float, rate_hz: float) -> Excitation:
+    """A short chirp across the resonance at each of several DC deflections (NONLINEAR_LEVELS of
+    ``x_room``): each level's impedance gives alpha and the local stiffness there
+    (:mod:`.nonlinear_fit`). A level is reached by a raised-cosine ramp and held a second first."""
+    coil, stage, lim = axis_cfg.coil, axis_cfg.stage, axis_cfg.limits
+    if zeta >= 1:
+        raise RecordingError("the nonlinear test sweeps across a resonance; this stage is overdamped "
+                             f"(zeta = {zeta:.3g}): measure alpha(x) and k(x) with an encoder")
+    dc_per_m = stage.stiffness_n_per_m / coil.force_constant_n_per_a
+    reach = min(x_room, 0.5 * lim.current_a / dc_per_m)       # the DC takes at most half the current
+    f_lo, f_hi = max(fn / 2, 0.1), min(2 * fn, 1000.0, rate_hz / 10)
+    # a chirp that moves the stage a twentieth of the spacing between levels at its band's edge
+    # (a chirp passes the resonance too fast to build up the steady-state peak: on the biflex
+    # stage, Q = 39, the excursion there is about 7 times the edge's)
+    edge = coil.force_constant_n_per_a / abs(stage.stiffness_n_per_m - stage.mass_kg * (2 * math.pi * f_lo) ** 2)
+    amp = min(0.1 * lim.current_a, (reach / 3 / 20) / edge)
+    rate = math.log(f_hi / f_lo) / NONLINEAR_CHIRP_S
+    levels = [f * reach * dc_per_m for f in NONLINEAR_LEVELS]
+    step_s = NONLINEAR_RAMP_S + NONLINEAR_SETTLE_S + NONLINEAR_CHIRP_S + NONLINEAR_TAIL_S
+
+    def current(t, levels=levels, amp=amp, f_lo=f_lo, rate=rate, step_s=step_s):
+        j = int(t // step_s)
+        if j >= len(levels):                       # the way back to rest
+            return levels[-1] * (1.0 - _raised_cosine(t - len(levels) * step_s, NONLINEAR_RAMP_S))
+        tau = t - j * step_s
+        before = levels[j - 1] if j > 0 else 0.0
+        dc = before + (levels[j] - before) * _raised_cosine(tau, NONLINEAR_RAMP_S)
+        tc = tau - NONLINEAR_RAMP_S - NONLINEAR_SETTLE_S
+        if 0 <= tc < NONLINEAR_CHIRP_S:
+            taper = min(1.0, tc / 0.5, (NONLINEAR_CHIRP_S - tc) / 0.5)
+            dc += amp * taper * math.sin(2 * math.pi * f_lo * (math.exp(rate * tc) - 1) / rate)
+        return dc
+    return Excitation(current, len(levels) * step_s + NONLINEAR_RAMP_S + 0.5,
+                      f"a current chirp {amp:.3g} A, {f_lo:.3g}-{f_hi:.3g} Hz over {NONLINEAR_CHIRP_S:g} s, "
+                      f"at each of {len(levels)} DC levels up to +-{max(levels):.3g} A "
+                      f"(+-{1e3 * reach:.3g} mm on the configured stage)")

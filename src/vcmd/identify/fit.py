@@ -31,6 +31,8 @@ class Result:
     stage: dict[str, float] | None = None
     #: the current's response to a command (vcmd.config.AmplifierConfig), where the test saw it
     amplifier: dict[str, float] | None = None
+    #: alpha(x) and k(x) (vcmd.config.NonlinearConfig), from the nonlinear test
+    nonlinear: dict[str, object] | None = None
     #: 1-sigma of each measured value, under the same section and key
     uncertainty: dict[str, dict[str, float]] = field(default_factory=dict)
     #: keys copied from the config because this test does not measure them

@@ -11,10 +11,12 @@ from .electrical_fit import electrical
 from .excitation import TESTS
 from .step_fit import step
 from .sweep_fit import sweep
+from .nonlinear_fit import nonlinear
 from .fit import check_not_clipped, Result
 
 
-def from_recording(rec, axis: str | None, test: str, axis_cfg: AxisConfig, mass_kg: float | None = None) -> Result:
+def from_recording(rec, axis: str | None, test: str, axis_cfg: AxisConfig, mass_kg: float | None = None,
+                   degree: int = 2, progress=None) -> Result:
     """Run ``test`` on a :class:`vcmd.recording.Recording` for ``axis`` (columns found by base name)."""
     from ..recording import require_finite
 
@@ -22,7 +24,7 @@ def from_recording(rec, axis: str | None, test: str, axis_cfg: AxisConfig, mass_
         raise RecordingError(f"unknown test {test!r}; tests: {', '.join(TESTS)}")
     col_axis = rec.select_axis(axis)
     _, dt = rec.time_axis()
-    names = {"electrical": ("v", "i"), "step": ("i", "x"), "sweep": ("v", "i")}[test]
+    names = {"electrical": ("v", "i"), "step": ("i", "x"), "sweep": ("v", "i"), "nonlinear": ("v", "i")}[test]
     cols = {}
     for name in names:
         cols[name] = rec.find(name, col_axis)
@@ -54,6 +56,8 @@ def from_recording(rec, axis: str | None, test: str, axis_cfg: AxisConfig, mass_
         return electrical(cols["v"], cols["i"], dt, coil, stage, u)
     if test == "step":
         return step(cols["x"], cols["i"], dt, coil, stage)
+    if test == "nonlinear":
+        return nonlinear(cols["v"], cols["i"], dt, coil, stage, axis_cfg.nonlinear, degree, progress)
     if mass_kg is None:
         raise RecordingError("the sweep test needs the weighed moving mass: give --mass-kg")
     return sweep(cols["v"], cols["i"], dt, coil, stage, mass_kg, u)

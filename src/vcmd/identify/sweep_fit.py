@@ -27,8 +27,22 @@ def excited_band(i: np.ndarray, dt: float, fraction: float = 0.05) -> tuple[floa
     return float(freqs[above[0]]), float(freqs[above[-1]])
 
 
+def _free_velocity(n: int, dt: float, b: float, d: float) -> np.ndarray:
+    """Two columns spanning the velocity of ``y'' + d y' + b y = 0`` from any start: a record cut
+    out while the stage still rings from what came before (the nonlinear test's levels)."""
+    t = np.arange(n) * dt
+    disc = 0.25 * d * d - b
+    if disc < 0:
+        decay = np.exp(-0.5 * d * t)
+        w = math.sqrt(-disc)
+        return np.column_stack([decay * np.cos(w * t), decay * np.sin(w * t)])
+    root = math.sqrt(disc)
+    return np.column_stack([np.exp((-0.5 * d + root) * t), np.exp((-0.5 * d - root) * t)])
+
+
 def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: StageConfig, mass_kg: float,
-          u: np.ndarray | None = None) -> Result:
+          u: np.ndarray | None = None, *, ringing_start: bool = False, drift: bool = False,
+          needs_inductance: bool = True) -> Result:
     """R, L, alpha, k, c from a current chirp and the coil's v and i only, ``mass_kg`` weighed.
 
     Fits ``v = R i + L i' + V0 + a y'`` with ``y'' + d y' + b y = i`` sample by sample (in the
@@ -36,6 +50,12 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     ``a = alpha^2 / m``, ``b = k / m``, ``d = c / m``: linear in R, L, V0, a and solved
     exactly for each (b, d). Starting values come from the spectrum of what R and L leave
     unexplained: its real part peaks at omega_n and is half as high a distance d apart.
+
+    ``ringing_start``: the record may begin with the stage moving (its free response is fitted
+    too); ``drift``: a voltage that drifts linearly over the record (R warming under a DC current
+    is ``dR(t) I``) is fitted too; ``needs_inductance=False``: L is fitted but not required to be
+    determined (a chirp without the electrical burst, below the coil's corner). All three for the
+    nonlinear test's levels (nonlinear_fit).
     """
     if not mass_kg > 0:
         raise RecordingError("the sweep test needs the weighed moving mass (--mass-kg), > 0")
@@ -49,9 +69,13 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     di = _loop_derivative(loop, i, dt)
     ones = np.ones_like(i)
 
+    extra = [np.linspace(-1.0, 1.0, len(i))] if drift else []
+
     def columns(theta):
-        y = second_order(i, dt, math.exp(theta[0]), math.exp(theta[1]), velocity=True)
-        return np.column_stack([i, di, ones, y])
+        b, d = math.exp(theta[0]), math.exp(theta[1])
+        y = second_order(i, dt, b, d, velocity=True)
+        free = [_free_velocity(len(i), dt, b, d)] if ringing_start else []
+        return np.column_stack([i, di, ones, y, *extra, *free])
 
     # the stage is driven by the measured current, joined linearly: what the loop model cannot
     # know (the back-EMF's push on the current) is in it, and the stage filters the rest
@@ -75,12 +99,12 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     starts = [np.array([2 * math.log(w), math.log(d)]) for w, d in guesses if w > 0 and d > 0]
     scale = max(float(np.sqrt(np.mean(v ** 2))), 1e-12)
     theta, coef, res, jac = _varpro(columns, v, starts, scale)
-    p = np.concatenate([coef, theta])             # R, L, V0, a, log b, log d
+    p = np.concatenate([coef, theta])             # R, L, V0, a, (drift, free response), log b, log d
     cov = _covariance(jac, res, len(p))
     m = float(mass_kg)
 
     def physical(q):
-        return np.array([q[0], q[1], math.sqrt(abs(q[3]) * m), math.exp(q[4]) * m, math.exp(q[5]) * m])
+        return np.array([q[0], q[1], math.sqrt(abs(q[3]) * m), math.exp(q[-2]) * m, math.exp(q[-1]) * m])
 
     values = physical(p)
     sigma = _propagate(physical, p, cov)
@@ -98,7 +122,8 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
         raise RecordingError(f"sweep fit gives R = {r_ohm:.3g} ohm where the config says "
                              f"{coil.resistance_ohm:.3g} ohm: this is not a current chirp through this coil")
     rel = np.abs(sigma / values)
-    if np.any(rel > MAX_RELATIVE_SIGMA):
+    judged = rel if needs_inductance else np.delete(rel, 1)
+    if np.any(judged > MAX_RELATIVE_SIGMA):
         raise RecordingError(f"too little excitation for the sweep test ({f_lo:.3g}-{f_hi:.3g} Hz): the impedance "
                              "does not determine R, L, alpha, k and c (1-sigma "
                              f"{', '.join(f'{100 * r:.2g} %' for r in rel)}); sweep wider across the resonance")
@@ -120,7 +145,7 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
                       "residual_rms_v": float(np.sqrt(np.mean(res ** 2))), "residual_over_noise": ratio}
     result.details.update({"band_hz": [f_lo, f_hi], "natural_frequency_hz": fn,
                            "damping_ratio": c / (2 * math.sqrt(k * m)),
-                           "alpha2_over_m": float(p[3]), "k_over_m": math.exp(p[4]), "c_over_m": math.exp(p[5]),
+                           "alpha2_over_m": float(p[3]), "k_over_m": math.exp(p[-2]), "c_over_m": math.exp(p[-1]),
                            "voltage_offset_v": float(p[2]),
                            "impedance": "Z(jw) = R + jwL + jw alpha^2 / (k - m w^2 + jwc)"})
     result.notes.append("the mass is taken as given; alpha, k and c scale with it (alpha as its square root)")
