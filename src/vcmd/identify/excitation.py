@@ -133,11 +133,15 @@ def _plan_nonlinear(axis_cfg: AxisConfig, x_room: float, fn: float, zeta: float,
     dc_per_m = stage.stiffness_n_per_m / coil.force_constant_n_per_a
     reach = min(x_room, 0.5 * lim.current_a / dc_per_m)       # the DC takes at most half the current
     f_lo, f_hi = max(fn / 2, 0.1), min(2 * fn, 1000.0, rate_hz / 10)
-    # a chirp that moves the stage a twentieth of the spacing between levels at its band's edge
-    # (a chirp passes the resonance too fast to build up the steady-state peak: on the biflex
-    # stage, Q = 39, the excursion there is about 7 times the edge's)
+    # a chirp small enough that alpha(x) and k(x) hardly change over its excursion, which is
+    # largest as it passes the resonance: there a twelfth of the spacing between levels. A chirp
+    # passes the resonance too fast to build the steady-state peak up: on the biflex stage
+    # (Q = 39) the peak was 7.8 times the band edge's excursion (measured), and at 5 times this
+    # amplitude (+-245 um at 1.6 mm, where alpha changes 1.3 % over it) the outermost levels'
+    # fits failed
     edge = coil.force_constant_n_per_a / abs(stage.stiffness_n_per_m - stage.mass_kg * (2 * math.pi * f_lo) ** 2)
-    amp = min(0.1 * lim.current_a, (reach / 3 / 20) / edge)
+    passing = min(8.0, 1.0 / (2.0 * zeta))
+    amp = min(0.1 * lim.current_a, (reach / 3 / 4) / (edge * passing))
     rate = math.log(f_hi / f_lo) / NONLINEAR_CHIRP_S
     levels = [f * reach * dc_per_m for f in NONLINEAR_LEVELS]
     step_s = NONLINEAR_RAMP_S + NONLINEAR_SETTLE_S + NONLINEAR_CHIRP_S + NONLINEAR_TAIL_S

@@ -35,6 +35,9 @@ MIN_LEVEL_S = 4.0
 BLOCK_S = 0.1
 #: the median of the blocks' medians over this many blocks is the level
 LEVEL_WINDOW_BLOCKS = 15
+#: a level's voltage may drift as a cubic in time: the coil warms under the DC (dR(t) I), on a
+#: coil at 8 K/W by 2 % over the outermost level; a straight line left the fit unphysical there
+DRIFT_DEGREE = 3
 #: a level's fit leaves this many blocks out at each end, where the median still smears a ramp
 MARGIN_BLOCKS = 5
 
@@ -91,7 +94,8 @@ def nonlinear(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: 
         seg = slice(first, stop)
         try:
             r = sweep(v[seg], i[seg] - dc, dt, coil, stage, stage.mass_kg, None,
-                      ringing_start=True, drift=True, needs_inductance=False)
+                      ringing_start=True, drift=DRIFT_DEGREE, needs_inductance=False,
+                      min_span_over_noise=30.0)
         except RecordingError as err:
             raise RecordingError(f"the nonlinear test's level at {dc:+.4g} A: {err}") from None
         rows.append((dc, r.coil["force_constant_n_per_a"], r.uncertainty["coil"]["force_constant_n_per_a"],

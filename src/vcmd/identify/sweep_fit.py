@@ -41,8 +41,8 @@ def _free_velocity(n: int, dt: float, b: float, d: float) -> np.ndarray:
 
 
 def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: StageConfig, mass_kg: float,
-          u: np.ndarray | None = None, *, ringing_start: bool = False, drift: bool = False,
-          needs_inductance: bool = True) -> Result:
+          u: np.ndarray | None = None, *, ringing_start: bool = False, drift: int = 0,
+          needs_inductance: bool = True, min_span_over_noise: float = 100.0) -> Result:
     """R, L, alpha, k, c from a current chirp and the coil's v and i only, ``mass_kg`` weighed.
 
     Fits ``v = R i + L i' + V0 + a y'`` with ``y'' + d y' + b y = i`` sample by sample (in the
@@ -52,24 +52,26 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     unexplained: its real part peaks at omega_n and is half as high a distance d apart.
 
     ``ringing_start``: the record may begin with the stage moving (its free response is fitted
-    too); ``drift``: a voltage that drifts linearly over the record (R warming under a DC current
-    is ``dR(t) I``) is fitted too; ``needs_inductance=False``: L is fitted but not required to be
-    determined (a chirp without the electrical burst, below the coil's corner). All three for the
-    nonlinear test's levels (nonlinear_fit).
+    too); ``drift``: a voltage that drifts slowly over the record (R warming under a DC current
+    is ``dR(t) I``) is fitted too, as a polynomial in time of that degree; ``needs_inductance=False``: L is fitted but not required to be
+    determined (a chirp without the electrical burst, below the coil's corner);
+    ``min_span_over_noise``: how many times the current noise the current must span. All four
+    for the nonlinear test's levels (nonlinear_fit), whose chirps are small on purpose.
     """
     if not mass_kg > 0:
         raise RecordingError("the sweep test needs the weighed moving mass (--mass-kg), > 0")
     result = Result(test="sweep")
     sig_i = noise_sigma(i)
-    if np.ptp(i) < 100 * max(sig_i, 1e-12):
+    if np.ptp(i) < min_span_over_noise * max(sig_i, 1e-12):
         raise RecordingError(f"too little excitation for the sweep test: the current spans {np.ptp(i):.3g} A "
-                             f"against {sig_i:.2g} A of noise (needs 100x)")
+                             f"against {sig_i:.2g} A of noise (needs {min_span_over_noise:g}x)")
     f_lo, f_hi = excited_band(i, dt)
     loop = _current_loop_or_none(u, i, dt, result)
     di = _loop_derivative(loop, i, dt)
     ones = np.ones_like(i)
 
-    extra = [np.linspace(-1.0, 1.0, len(i))] if drift else []
+    tau = np.linspace(-1.0, 1.0, len(i))
+    extra = [np.polynomial.legendre.Legendre.basis(n)(tau) for n in range(1, drift + 1)]
 
     def columns(theta):
         b, d = math.exp(theta[0]), math.exp(theta[1])
@@ -80,7 +82,7 @@ def sweep(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: Stag
     # the stage is driven by the measured current, joined linearly: what the loop model cannot
     # know (the back-EMF's push on the current) is in it, and the stage filters the rest
     # starting values: the spectrum of the voltage that R and L leave unexplained
-    base = np.column_stack([i, di, ones])
+    base = np.column_stack([i, di, ones, *extra])
     c0, *_ = np.linalg.lstsq(base, v, rcond=None)
     rest = v - base @ c0
     freqs = np.fft.rfftfreq(len(i), dt)
