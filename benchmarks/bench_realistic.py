@@ -59,6 +59,8 @@ VARIANTS: dict[str, dict] = {
     "today": {},                                   # the shipped estimator (track_force on)
     "no-force": {"track_force": False},            # without the force-step detector, as up to stop 21
     "adaptive": {"track_stiffness": True, "track_force": True},
+    # the stiffness filter without its excitation gate, as up to stop 24
+    "adaptive-ungated": {"track_stiffness": True, "track_force": True, "stiffness_min_frequency_ratio": 0.0},
 }
 
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
@@ -205,6 +207,11 @@ def cases(base_stem: str) -> list[Case]:
         Case("lissajous-base", LISSAJOUS, "none (the base config)", targets=Targets(rms_um=5.0)),
         Case("lissajous-stiffness-2%", LISSAJOUS, "stiffness x0.98", scaled("stage", "stiffness_n_per_m", 0.98),
              Targets(rms_um=5.0)),
+        Case("lissajous-stiffness+2%", LISSAJOUS, "stiffness x1.02", scaled("stage", "stiffness_n_per_m", 1.02)),
+        Case("lissajous-coil-warm-3%", LISSAJOUS, "coil resistance x1.03 from the start",
+             scaled("coil", "resistance_ohm", 1.03)),
+        Case("lissajous-coil-heating", LISSAJOUS, "coil heating 20 K/W, 30 s", heating(20.0, 30.0)),
+        Case("lissajous-payload+10%", LISSAJOUS, "mass x1.1", scaled("stage", "mass_kg", 1.1)),
         Case("raster-base", RASTER, "none (the base config)"),
     ]
     return out

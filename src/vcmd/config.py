@@ -174,6 +174,10 @@ class EstimatorConfig:
                                                doc="track_stiffness: relative random-walk rate of k")
     stiffness_averaging_s: float = bounds(gt=0, le=1000, default=1e-4,
                                           doc="track_stiffness: time over which innovations count as one")
+    stiffness_min_frequency_ratio: float = bounds(
+        ge=0, le=100, default=0.2,
+        doc="track_stiffness: dk learns only while the scan's frequency (sqrt of mean x'^2 / x^2) is at least "
+            "this share of the resonance; below it R's ripple as the coil heats looks like a stiffness error")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ def make_estimator(axis: AxisConfig, dt: float, voltage_noise_v: float, current_
     else:
         built = KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier,
                                 axis.protection.inductance_error(1.0 / dt))
+        built.set_travel(max(abs(axis.limits.position_m[0]), abs(axis.limits.position_m[1])))
     nonlinear.install(built._ws, built._b, axis.nonlinear, axis.coil.force_constant_n_per_a,
                       axis.stage.stiffness_n_per_m, axis.limits.position_m)
     return built

@@ -166,6 +166,12 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
+#: the stiffness filter's excitation gate judges the scan's frequency over this long [s]
+EXCITATION_S = 1.0
+#: and takes the stage's excursion as at least this share of its travel (the larger position limit)
+EXCITATION_FLOOR = 0.05
+
+
 class KalmanEstimator(KernelState):
     """The observer's Python face; its numbers live in an axis block (:mod:`vcmd.kernel.layout`)
     that the compiled tick updates (:func:`vcmd.kernel.estimator.kalman_update`). Same results
@@ -244,6 +250,8 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SLEW_K] = (sampled_l_error * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
+        ws[b + L.EST_EXC_LAMBDA] = math.exp(-dt / EXCITATION_S)
+        ws[b + L.EST_EXC_W2_MIN] = (est.stiffness_min_frequency_ratio * stage.natural_frequency_rad_s) ** 2
         self.track_force = est.track_force
         if est.track_force:
             ws[b + L.EST_CUSUM_LIMIT] = est.force_step_sigma
@@ -276,6 +284,11 @@ class KalmanEstimator(KernelState):
     def set_offsets(self, voltage_v: float, current_a: float) -> None:
         """Converter offsets measured with the amplifier disabled (subtracted from every sample)."""
         self.v_offset, self.i_offset = voltage_v, current_a
+
+    def set_travel(self, travel_m: float) -> None:
+        """The axis's travel (its larger position limit) [m]: the stiffness gate counts the
+        stage's excursion as at least EXCITATION_FLOOR of it (_stiffness_excited)."""
+        self._ws[self._b + L.EST_EXC_X2_MIN] = (EXCITATION_FLOOR * travel_m) ** 2
 
     def hold_force_steps(self, held: bool) -> None:
         """Stop (``held``) or restart the force-step detector, forgetting any step it was

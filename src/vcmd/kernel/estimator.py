@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from . import kernel
 from .poly import poly_scale
-from .layout import (EST_ALPHA_X, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
+from .layout import (EST_ALPHA_X, EST_EXC_LAMBDA, EST_EXC_W, EST_EXC_X2_MIN, EST_EXC_V2, EST_EXC_W2_MIN, EST_EXC_X2, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
@@ -71,6 +71,9 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
     ws[b + EST_DK] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
+    ws[b + EST_EXC_X2] = 0.0
+    ws[b + EST_EXC_V2] = 0.0
+    ws[b + EST_EXC_W] = 0.0
     ws[b + EST_RESISTANCE] = ws[b + EST_R0]
     _clear_sums(ws, b)
     ws[b + EST_V_PREV] = v
@@ -173,6 +176,30 @@ def kalman_update_resistance(ws, b):
 
 
 @kernel
+def _stiffness_excited(ws, b):
+    """Whether this tick may teach dk: only while the scan moves fast enough next to the
+    resonance. Below it the stiffness's signature in the back-EMF (in quadrature with i) is
+    that of R rippling at twice the scan's frequency as the coil heats and cools with i^2: on
+    the 0.15 Hz circle a 20 K/W coil's ripple reads as a 25 % stiffness error (the estimate
+    25-45 um off, "stage not moving"), and a coil 3 % warm, while dR converges, pushed dk to its
+    bound (30 um). Near the resonance the stiffness's signature is some 100 times larger and the
+    ripple 30 times smaller. The scan's frequency is the estimate's own, sqrt(mean x'^2 / mean
+    x^2) over the last second; dk holds while the gate is shut (docs/estimator.md)."""
+    lam = ws[b + EST_EXC_LAMBDA]
+    x = ws[b + EST_POSITION]
+    xd = ws[b + EST_VELOCITY]
+    x2 = lam * ws[b + EST_EXC_X2] + (1.0 - lam) * x * x
+    v2 = lam * ws[b + EST_EXC_V2] + (1.0 - lam) * xd * xd
+    w = lam * ws[b + EST_EXC_W] + (1.0 - lam)
+    ws[b + EST_EXC_X2] = x2
+    ws[b + EST_EXC_V2] = v2
+    ws[b + EST_EXC_W] = w
+    # (x^2 has a floor: from rest, the first ms of a blend-in would otherwise read as a fast
+    # scan, dk learn there and hold what it learned once the gate shut: 70 um on the circle)
+    return v2 >= ws[b + EST_EXC_W2_MIN] * max(x2, w * ws[b + EST_EXC_X2_MIN])
+
+
+@kernel
 def kalman_update(ws, b, v, i):
     """Fold in one sample; return the position estimate [m]."""
     if ws[b + EST_STARTED] == 0.0:
@@ -241,6 +268,8 @@ def kalman_update(ws, b, v, i):
         di = ws[b + EST_AMP_DI] if ws[b + EST_AMP_ON] != 0.0 else i - i_prev
         slew_w = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
         wk = slew_w if ws[b + EST_STEP_N] <= 0.0 else 0.0     # (none while a force step is measured)
+        if ws[b + EST_TRACK_K] != 0.0 and not _stiffness_excited(ws, b):
+            wk = 0.0
     if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
         V1 = ws[b + EST_V1]

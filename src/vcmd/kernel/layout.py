@@ -51,6 +51,12 @@ EST_P_DK = _a()
 EST_P_DK0 = _a()          # dk's variance at a reset, and the most it grows to (no excitation)
 EST_DK_MAX = _a()         # |dk| is bounded by this [N/m]
 EST_Q_K = _a()            # dk's random walk per tick [(N/m)^2]
+EST_EXC_LAMBDA = _a()     # the excitation gate's forgetting per tick (1 s)
+EST_EXC_X2 = _a()         # its mean x^2 and x'^2, forgotten: x'^2 / x^2 is the scan's frequency^2
+EST_EXC_V2 = _a()
+EST_EXC_W = _a()          # and the weight they carry (1 - lambda^n): means from a start are unbiased
+EST_EXC_W2_MIN = _a()     # dk learns only while x'^2 >= this x^2 (estimator.stiffness_min_frequency_ratio)
+EST_EXC_X2_MIN = _a()     # x^2 counts as at least this: (5 % of the position limit)^2
 EST_ACC_N = _a()
 EST_ACC_SS = _a()
 EST_ACC_SR = _a()

@@ -1,0 +1,54 @@
+"""track_stiffness's excitation gate: dk learns on a scan near the resonance, and holds on a
+slow one, where a heating coil's R ripple has the stiffness's signature."""
+
+from __future__ import annotations
+
+import yaml
+
+from vcmd import config
+from vcmd.job import resolve_scan, run_job
+
+from .conftest import SMALL_XY
+
+LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
+CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
+
+
+def _bench(estimator: dict, stiffness: float | None = None, heating: bool = False) -> config.Config:
+    data = yaml.safe_load(SMALL_XY)
+    plant = data["devices"]["plant"]
+    if stiffness is not None:
+        plant["channels"] = {ch: {"stage": {"stiffness_n_per_m": 3688.0 * stiffness}} for ch in ("x", "y")}
+    if heating:
+        plant["heating"] = {"thermal_resistance_k_per_w": 20.0, "thermal_time_constant_s": 30.0}
+    for axis in data["axes"].values():
+        axis["estimator"] = {"kind": "kalman", **estimator}
+    return config.loads(yaml.safe_dump(data))
+
+
+def _run(cfg, scan: str, seconds: float):
+    result = run_job(cfg, resolve_scan(cfg, scan, seconds), virtual=True)
+    worst = max(a["estimate_error_rms_m"] for a in result.summary["axes"].values())
+    return result, worst
+
+
+def test_near_the_resonance_dk_learns_a_stiffness_2_percent_low():
+    """The 5/4 Hz Lissajous on a stage 2 % softer than its model: without track_stiffness the
+    estimate runs off and "external force implausible" latches (71 um, at 9.3 s over 20 s);
+    with it, within 1 um (measured 0.30 um RMS over 20 s)."""
+    result, worst = _run(_bench({"track_stiffness": True}, stiffness=0.98), LISSAJOUS, 6.0)
+    assert result.faults == [], str(result.faults[0])
+    assert worst < 1e-6
+
+
+def test_on_the_slow_circle_the_gate_holds_dk_against_a_heating_coil():
+    """A 20 K/W coil on the 0.15 Hz circle: its R ripple at 0.3 Hz reads as a 25 % stiffness
+    error; ungated, dk took it (25 um, then "stage not moving" at 2.2 s). Gated, dk holds and
+    the estimate is as without track_stiffness (0.55 um over 20 s)."""
+    gated, worst = _run(_bench({"track_stiffness": True}, heating=True), CIRCLE, 6.0)
+    assert gated.faults == [], str(gated.faults[0])
+    plain, plain_worst = _run(_bench({}, heating=True), CIRCLE, 6.0)
+    assert worst == plain_worst
+    ungated, ungated_worst = _run(_bench({"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},
+                                         heating=True), CIRCLE, 6.0)
+    assert ungated.faults or ungated_worst > 5 * worst      # what the gate is for
