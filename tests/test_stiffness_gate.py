@@ -52,3 +52,17 @@ def test_on_the_slow_circle_the_gate_holds_dk_against_a_heating_coil():
     ungated, ungated_worst = _run(_bench({"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},
                                          heating=True), CIRCLE, 6.0)
     assert ungated.faults or ungated_worst > 5 * worst      # what the gate is for
+
+
+def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps():
+    """A coil 3 % warmer than at commissioning, on the 5/4 Hz Lissajous: while dR catches up
+    its error left innovations the force-step detector took for six steps adding to 1.26 N,
+    folded in for good (317 um RMS over 20 s, no fault). The detector now raises no alarm while
+    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s (still the worst case
+    there is; benchmarks/README.md)."""
+    data = yaml.safe_load(SMALL_XY)
+    data["devices"]["plant"]["channels"] = {ch: {"coil": {"resistance_ohm": 9.1 * 1.03}} for ch in ("x", "y")}
+    cfg = config.loads(yaml.safe_dump(data))
+    result, worst = _run(cfg, LISSAJOUS, 6.0)
+    assert result.faults == [], str(result.faults[0])
+    assert worst < 40e-6

@@ -166,6 +166,12 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
+#: the force-step detector raises no alarm while dR moves faster than this share of R per second
+#: (a coil warmer than R0 at a start: 3 % converges in about a second; a 20 K/W coil warms at
+#: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
+#: budget, the pulls and the recording hashes are the same at either
+DR_RATE_MAX_PER_S = 0.004
+
 #: the stiffness filter's excitation gate judges the scan's frequency over this long [s]
 EXCITATION_S = 1.0
 #: and takes the stage's excursion as at least this share of its travel (the larger position limit)
@@ -260,6 +266,7 @@ class KalmanEstimator(KernelState):
             ws[b + L.EST_INV_SIGMA] = 1.0 / math.sqrt(self.d.innovation_var)
             ws[b + L.EST_DF_PRIOR] = self.d.innovation_var / est.force_step_n ** 2
             ws[b + L.EST_DF_MAX] = est.force_step_max_n
+            ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm
             ws[b + L.EST_STEP_BLEND] = 1.0 - math.exp(-dt / STEP_BLEND_S)
             ws[b + L.EST_SIG:b + L.EST_SIG + L.STEP_HISTORY] = step_signature(self.d, L.STEP_HISTORY)
         self.resistance_ohm = self.r0

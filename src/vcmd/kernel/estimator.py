@@ -8,9 +8,11 @@ compiled and the plain-Python runs agree to the bit.
 
 from __future__ import annotations
 
+import math
+
 from . import kernel
 from .poly import poly_scale
-from .layout import (EST_ALPHA_X, EST_EXC_LAMBDA, EST_EXC_W, EST_EXC_X2_MIN, EST_EXC_V2, EST_EXC_W2_MIN, EST_EXC_X2, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
+from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, EST_EXC_W, EST_EXC_X2_MIN, EST_EXC_V2, EST_EXC_W2_MIN, EST_EXC_X2, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
@@ -69,6 +71,7 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
         ws[b + EST_W0 + j] = 0.0
     ws[b + EST_DR] = 0.0
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
+    ws[b + EST_DR_RATE] = 0.0
     ws[b + EST_DK] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
     ws[b + EST_EXC_X2] = 0.0
@@ -160,7 +163,13 @@ def kalman_update_resistance(ws, b):
         sigma_r = ws[b + EST_SIGMA_R]
         acc_ss = ws[b + EST_ACC_SS]
         p = 1.0 / (1.0 / m + acc_ss / sigma_r)
-        ws[b + EST_DR] = dr + p * (ws[b + EST_ACC_SR] - dr * acc_ss - dk * acc_rk) / sigma_r
+        new_dr = dr + p * (ws[b + EST_ACC_SR] - dr * acc_ss - dk * acc_rk) / sigma_r
+        ws[b + EST_DR] = new_dr
+        # how fast dR moves, forgotten over 0.1 s (the force-step detector's guard, _force_step)
+        block_s = acc_n * ws[b + EST_DT]
+        if block_s > 0.0:
+            keep = math.exp(-block_s / 0.1)
+            ws[b + EST_DR_RATE] = keep * ws[b + EST_DR_RATE] + (1.0 - keep) * abs(new_dr - dr) / block_s
         ws[b + EST_P_DR] = p
         ws[b + EST_RESISTANCE] = ws[b + EST_R0] + ws[b + EST_DR]
     if ws[b + EST_TRACK_K] != 0.0:
@@ -589,6 +598,13 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
     drift = ws[b + EST_CUSUM_DRIFT]
     hi = max(0.0, ws[b + EST_CUSUM_HI] + y - drift)
     lo = max(0.0, ws[b + EST_CUSUM_LO] - y - drift)
+    if ws[b + EST_DR_RATE] > ws[b + EST_DR_RATE_MAX]:
+        # dR is still catching up (a coil warmer than R0 at a start): its error leaves
+        # innovations of one sign that the CUSUM takes for steps, and each folded in stays in f
+        # for good. On a 5/4 Hz Lissajous a coil 3 % warm passed as six steps adding to 1.26 N,
+        # the estimate 340 um off and no fault. No alarm while dR moves this fast
+        hi = 0.0
+        lo = 0.0
     limit = ws[b + EST_CUSUM_LIMIT]
     dx = 0.0
     dv = 0.0
