@@ -99,7 +99,9 @@ def test_stiffness_filter_learns_no_stiffness_error_that_is_not_there(tmp_path, 
     like a stiffness error on a slow scan); with it, under 1 N/m. (In the loop itself, without
     the model and with ideal converters, the model check trips on that error at 1 s.)"""
     rec, _ = _record(_config(), tmp_path, 6.0)
-    cfg = _config(amplifier=modelled, estimator={"track_stiffness": True})
+    # (the filter itself, learning on the slow circle: without the excitation gate, which holds
+    # dk below a fifth of the resonance, tests/test_stiffness_gate.py)
+    cfg = _config(amplifier=modelled, estimator={"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0})
     _, _, est = estimate(cfg, rec, "y", smooth=False)       # (causal: the live update, offline)
     if modelled:
         assert abs(est.dk) < 1.0, est.dk
@@ -111,7 +113,7 @@ def test_sensor_noise_does_not_bias_the_stiffness(tmp_path):
     """With the realistic converters of sim-xy (76 uA of current noise) the slew weight comes
     from the amplifier model's current step: from the measured one, the noise inside the weight
     biased dk by about -25 N/m in closed loop (docs/estimator.md)."""
-    cfg = _config(noise=True, estimator={"track_stiffness": True})
+    cfg = _config(noise=True, estimator={"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0})
     rec, _ = _record(cfg, tmp_path, 10.0)
     _, _, est = estimate(cfg, rec, "y", smooth=False)
     assert abs(est.dk) < 6.0, est.dk

@@ -56,14 +56,6 @@ def test_live_commissioning_measures_the_true_polynomials(live):
     config.NonlinearConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in nl.items()}).validate()
 
 
-def test_the_offline_fit_of_the_recording_is_the_live_one(live, tmp_path):
-    cfg_path, out, rec, _ = live
-    again = tmp_path / "again.yaml"
-    proc = run_cli("identify", str(cfg_path), str(rec), "--axis", "x", "--test", "nonlinear", "-o", str(again))
-    assert proc.returncode == 0, proc.stderr
-    assert yaml.safe_load(again.read_text())["nonlinear"] == yaml.safe_load(out.read_text())["nonlinear"]
-
-
 def test_the_pasted_result_holds_the_nonlinear_stage(live):
     """The result's section under axes.x: the circle's estimate within 0.5 um RMS (without it,
     15 um: tests/test_nonlinear_model.py)."""

@@ -3,6 +3,7 @@ slow one, where a heating coil's R ripple has the stiffness's signature."""
 
 from __future__ import annotations
 
+import pytest
 import yaml
 
 from vcmd import config
@@ -48,7 +49,7 @@ def test_on_the_slow_circle_the_gate_holds_dk_against_a_heating_coil():
     gated, worst = _run(_bench({"track_stiffness": True}, heating=True), CIRCLE, 6.0)
     assert gated.faults == [], str(gated.faults[0])
     plain, plain_worst = _run(_bench({}, heating=True), CIRCLE, 6.0)
-    assert worst == plain_worst
+    assert worst == pytest.approx(plain_worst, rel=1e-6)      # (dk = 0: x = s + V dR + W 0)
     ungated, ungated_worst = _run(_bench({"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},
                                          heating=True), CIRCLE, 6.0)
     assert ungated.faults or ungated_worst > 5 * worst      # what the gate is for

@@ -216,8 +216,7 @@ def format_result(result, axis: str) -> str:
         for key in ("force_constant_coefficients", "stiffness_coefficients"):
             pairs = ", ".join(f"{c:+.4g} +- {e:.1g}" for c, e in zip(result.nonlinear[key], sig.get(key, [])))
             out.append(f"  nonlinear.{key:24s} [{pairs}]")
-        lo, hi = result.details.get("range_m", [float("nan")] * 2)
-        out.append(f"  measured over {1e3 * lo:+.3g} .. {1e3 * hi:+.3g} mm at {len(result.details['levels'])} levels")
+        out.append(f"  from {len(result.details['levels'])} DC levels (the range: the first note)")
     for section in ("coil", "stage", "amplifier"):
         values = getattr(result, section) or {}
         sig = result.uncertainty.get(section, {})
