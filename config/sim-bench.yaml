@@ -63,7 +63,7 @@ axes:
     coil: {resistance_ohm: 9.254519, inductance_h: 0.005250698, force_constant_n_per_a: 8.673184}      # R, L: electrical; alpha: sweep
     stage: {stiffness_n_per_m: 3744.555, damping_n_s_per_m: 4.373913, mass_kg: 6.335}      # k, c: sweep; the mass weighed
     amplifier: {bandwidth_hz: 1775.156, damping_ratio: 0.9468891, supply_v: 24.0}      # electrical; supply: its rating
-    nonlinear: {reference_excursion_m: 0.001, force_constant_coefficients: [-0.003400101, -0.015257], stiffness_coefficients: [0.0001766179, 0.007902654]}      # nonlinear
+    nonlinear: {reference_excursion_m: 0.001, force_constant_coefficients: [-0.00308551, -0.01524483], stiffness_coefficients: [0.0003370996, 0.007897565]}      # nonlinear
     sense: {device: plant, channel: x}
     drive: {device: plant, channel: x}
     estimator: {kind: kalman}
@@ -73,7 +73,7 @@ axes:
     coil: {resistance_ohm: 8.99784, inductance_h: 0.004943182, force_constant_n_per_a: 8.911956}      # R, L: electrical; alpha: sweep
     stage: {stiffness_n_per_m: 3652.936, damping_n_s_per_m: 3.578932, mass_kg: 6.335}      # k, c: sweep; the mass weighed
     amplifier: {bandwidth_hz: 1799.115, damping_ratio: 0.9478933, supply_v: 24.0}      # electrical; supply: its rating
-    nonlinear: {reference_excursion_m: 0.001, force_constant_coefficients: [0.003004964, -0.01192724], stiffness_coefficients: [0.001988745, 0.006142141]}      # nonlinear
+    nonlinear: {reference_excursion_m: 0.001, force_constant_coefficients: [0.002985414, -0.01234545], stiffness_coefficients: [0.001968281, 0.005819101]}      # nonlinear
     sense: {device: plant, channel: y}
     drive: {device: plant, channel: y}
     estimator: {kind: kalman}

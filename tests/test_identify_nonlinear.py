@@ -41,8 +41,8 @@ def live(tmp_path_factory):
 
 
 def test_live_commissioning_measures_the_true_polynomials(live):
-    """Measured: alpha [-0.00497, -0.02033], k [0.00002, 0.00972] against [-0.005, -0.02] and
-    [0, 0.01]: the force constant within 0.05 % and the spring within 0.03 % at 1 mm."""
+    """Measured: alpha [-0.00502, -0.02008], k [0.00004, 0.00992] against [-0.005, -0.02] and
+    [0, 0.01]: the force constant within 0.01 % and the spring within 0.01 % at 1 mm."""
     _, out, _, proc = live
     doc = yaml.safe_load(out.read_text())
     nl = doc["nonlinear"]

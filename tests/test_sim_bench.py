@@ -68,7 +68,7 @@ def test_the_model_is_near_the_true_plant_but_not_it():
 
 
 def test_the_circle_on_sim_bench_meets_its_target():
-    """Issue 14's target: RMS <= 2 um, max <= 10 um over 20 s (measured x 1.90 / 4.28 um)."""
+    """Issue 14's target: RMS <= 2 um, max <= 10 um over 20 s (measured x 1.91 / 4.41 um, y 1.29 / 3.48)."""
     cfg = config.load(BENCH)
     result = run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 20.0), virtual=True)
     assert result.faults == [], str(result.faults[0])

@@ -38,6 +38,8 @@ LEVEL_WINDOW_BLOCKS = 15
 #: a level's voltage may drift as a cubic in time: the coil warms under the DC (dR(t) I), on a
 #: coil at 8 K/W by 2 % over the outermost level; a straight line left the fit unphysical there
 DRIFT_DEGREE = 3
+#: each level is fitted on means over this many samples (_decimated)
+DECIMATE = 4
 #: a level's fit leaves this many blocks out at each end, where the median still smears a ramp
 MARGIN_BLOCKS = 5
 
@@ -92,8 +94,9 @@ def nonlinear(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: 
     rows = []
     for n, (first, stop, dc) in enumerate(levels):
         seg = slice(first, stop)
+        vs, is_, dts = _decimated(v[seg], i[seg] - dc, dt)
         try:
-            r = sweep(v[seg], i[seg] - dc, dt, coil, stage, stage.mass_kg, None,
+            r = sweep(vs, is_, dts, coil, stage, stage.mass_kg, None,
                       ringing_start=True, drift=DRIFT_DEGREE, needs_inductance=False,
                       min_span_over_noise=30.0)
         except RecordingError as err:
@@ -159,6 +162,14 @@ def nonlinear(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: 
     result.notes.append("the positions of the levels are integrated from the config's alpha0/k0: commission "
                         "those first (sweep or step)")
     return result
+
+
+def _decimated(v: np.ndarray, i: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """v and i averaged over blocks of DECIMATE samples: a level's chirp stays under 2 omega_n
+    (8 Hz on the biflex stage), far below even the averaged rate, and the coil's relations are
+    linear, so they hold for the means as for the samples; the fit is that many times faster."""
+    n = len(v) // DECIMATE * DECIMATE
+    return (v[:n].reshape(-1, DECIMATE).mean(axis=1), i[:n].reshape(-1, DECIMATE).mean(axis=1), dt * DECIMATE)
 
 
 def _weighted_fit(a: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
