@@ -100,3 +100,18 @@ def test_a_linear_model_leaves_the_polynomial_off():
     est = make_estimator(_bench(model=True).axes["x"], 1e-4, 6e-4, 7.6e-5)
     assert est._ws[est._b + L.EST_NL_ON] == 1.0
     assert np.allclose(est._ws[est._b + L.EST_NL_A:est._b + L.EST_NL_A + 4], [-0.005, -0.02, 0, 0])
+
+
+def test_offline_an_observer_with_the_polynomials_runs_causal_and_is_the_loop(tmp_path):
+    """vcmd estimate's smoother has the linear model's matrices: with alpha(x) and k(x) in the
+    model the estimate is the causal one, the loop's own xhat to the last digit."""
+    from vcmd import recording
+    from vcmd.offline import estimate
+
+    cfg = _bench(model=True)
+    path = tmp_path / "rec.csv"
+    assert run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 2.0), record=str(path),
+                   virtual=True).faults == []
+    rec = recording.read(path)
+    _, x, _ = estimate(cfg, rec, "x")                    # smooth asked for: causal given
+    np.testing.assert_allclose(x, rec.find("xhat", "x"), rtol=0, atol=1e-11)

@@ -39,6 +39,7 @@ from .config import Config
 from .controller import REST_SPREAD_FACTOR, rest_window_ticks
 from .errors import RecordingError
 from .estimators import KalmanEstimator, batch, make_estimator
+from .kernel.layout import EST_NL_ON
 from .estimators import amplifier as amplifier_model
 from .estimators import smoother as smoothing
 from .recording import Recording, require_finite
@@ -102,7 +103,8 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
                 offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
     # the force-step detector alone is smoothed with the steps it found as known inputs (below);
     # a tracked stiffness is not linear in the samples at all: that observer runs causal
-    smooth = smooth and (kalman or (observer and est.track_force and not est.track_stiffness))
+    smooth = smooth and (kalman or (observer and est.track_force and not est.track_stiffness
+                                    and not _nonlinear_model(est)))
     starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
     unknown_first = observer and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
     n = len(t)
@@ -206,7 +208,14 @@ def _linear(est) -> bool:
     (a tracked stiffness, the force-step detector) make it nonlinear. Their causal pass starts
     from an unknown state where the linear one would (its adaptive states hold their priors over
     the start-up); the force-step detector's steps then make it linear again (:func:`estimate`)."""
-    return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False))
+    return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False)
+                or _nonlinear_model(est))
+
+
+def _nonlinear_model(est) -> bool:
+    """Whether the axis's model has alpha(x) or k(x) (axes.<name>.nonlinear): the smoother's
+    matrices are the linear model's, so such an observer runs causal, as the loop does."""
+    return bool(est._ws[est._b + EST_NL_ON] != 0.0)
 
 
 def require_finite_estimate(rec: Recording, axis: str, x: np.ndarray, v: np.ndarray, i: np.ndarray) -> None:
