@@ -133,12 +133,12 @@ def _plan_nonlinear(axis_cfg: AxisConfig, x_room: float, fn: float, zeta: float,
     dc_per_m = stage.stiffness_n_per_m / coil.force_constant_n_per_a
     reach = min(x_room, 0.5 * lim.current_a / dc_per_m)       # the DC takes at most half the current
     f_lo, f_hi = max(fn / 2, 0.1), min(2 * fn, 1000.0, rate_hz / 10)
-    # a chirp small enough that alpha(x) and k(x) hardly change over its excursion, which is
-    # largest as it passes the resonance: there a twelfth of the spacing between levels. A chirp
-    # passes the resonance too fast to build the steady-state peak up: on the biflex stage
-    # (Q = 39) the peak was 7.8 times the band edge's excursion (measured), and at 5 times this
-    # amplitude (+-245 um at 1.6 mm, where alpha changes 1.3 % over it) the outermost levels'
-    # fits failed
+    # the chirp's excursion is largest as it passes the resonance: there a quarter of the spacing
+    # between levels, small enough that alpha(x) and k(x) hardly change over it and large enough
+    # that the floor's and the cables' vibration do not bias alpha's tilt (on sim-bench, at a
+    # third of this amplitude, c1 read +0.0005 against the true -0.004). A chirp passes the
+    # resonance too fast to build the steady-state peak up: on the biflex stage (Q = 39) the
+    # peak was 7.8 times the band edge's excursion (measured), hence "passing"
     edge = coil.force_constant_n_per_a / abs(stage.stiffness_n_per_m - stage.mass_kg * (2 * math.pi * f_lo) ** 2)
     passing = min(8.0, 1.0 / (2.0 * zeta))
     amp = min(0.1 * lim.current_a, (reach / 3 / 4) / (edge * passing))
