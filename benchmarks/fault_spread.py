@@ -11,6 +11,7 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
     python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
+    python benchmarks/fault_spread.py --estimator 'track_mass: true'   # with an opt-in state on
     python benchmarks/fault_spread.py stuck --scans circle --times 2.5,4,6 --seconds 10
                                                            # later injections, longer runs
     python benchmarks/fault_spread.py --no-track-force --silent-amplifier supply_collapse open_coil
@@ -44,6 +45,9 @@ def main() -> int:
     p.add_argument("--no-track-force", action="store_true",
                    help="with the estimator's force state off (estimator.track_force: false): the "
                         "model check alone")
+    p.add_argument("--estimator", metavar="KEYS", default="",
+                   help="estimator keys added to every axis's estimator block, YAML flow style, e.g. "
+                        "'track_mass: true' (the spread with an opt-in state on)")
     p.add_argument("--silent-amplifier", action="store_true",
                    help="the simulated amplifier reports no undervoltage of its own "
                         "(amplifier.undervoltage_fraction: 0): vcmd's amplifier check alone")
@@ -78,6 +82,8 @@ def main() -> int:
                     text = text.replace(*SILENT_AMPLIFIER)
                 if args.no_track_force:
                     text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
+                if args.estimator:
+                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, " + args.estimator)
                 cfg = config.loads(text)
                 result = run_job(cfg, resolve_scan(cfg, scan, args.seconds), virtual=True, record=str(out))
                 rec = recording.read(out)
