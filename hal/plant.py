@@ -141,6 +141,8 @@ class AxisPlant:
 
     def _set_nonlinear(self, p: PlantParams) -> None:
         """Turn the nonlinear path on and give it its constants (``PL_*`` of kernel/plant_rk4.py)."""
+        from vcmd.config import padded_coefficients
+
         from .plant_config import MAX_COEFFICIENTS, MAX_PAYLOAD, check_masses
 
         check_masses(p)
@@ -167,7 +169,7 @@ class AxisPlant:
         for at, coef in ((L.PL_A_POLY, p.force_constant_coefficients), (L.PL_K_POLY, p.stiffness_coefficients)):
             if len(coef) > MAX_COEFFICIENTS:
                 raise ValueError(f"at most {MAX_COEFFICIENTS} polynomial coefficients")
-            pw[at:at + MAX_COEFFICIENTS] = list(coef) + [0.0] * (MAX_COEFFICIENTS - len(coef))
+            pw[at:at + MAX_COEFFICIENTS] = padded_coefficients(coef)
         pw[L.PL_MAG_TC] = p.magnet_temperature_coefficient_per_k
         pw[L.PL_MAG_TAU] = p.magnet_time_constant_s
         pw[L.PL_MAG_COUPLING] = p.magnet_coupling

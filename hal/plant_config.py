@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
-from vcmd.config import MAX_COEFFICIENTS, CoilConfig, NonlinearConfig, StageConfig
+from vcmd.config import MAX_COEFFICIENTS, CoilConfig, NonlinearConfig, StageConfig  # noqa: F401 (MAX_COEFFICIENTS: hal.plant reads it here)
 from vcmd.errors import ConfigError
 from vcmd.schema import bounds
 

@@ -53,6 +53,11 @@ class StageConfig:
 MAX_COEFFICIENTS = 4
 
 
+def padded_coefficients(coef) -> list[float]:
+    """A polynomial's coefficients as the kernel holds them: MAX_COEFFICIENTS, zeros after."""
+    return [float(c) for c in coef] + [0.0] * (MAX_COEFFICIENTS - len(coef))
+
+
 @dataclass(frozen=True)
 class NonlinearConfig:
     """alpha(x) and k(x), as a loudspeaker's Bl(x) and Kms(x): dimensionless polynomials in

@@ -19,6 +19,7 @@ import textwrap
 from .. import __version__
 from ..errors import VcmdError
 from ..protocol import finite_or_null
+from .cmd_identify import TESTS as IDENTIFY_TESTS
 from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, prepare_kernel,
                      signals_interrupt)
 
@@ -91,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     run.add_argument("--realtime", action="store_true",
                      help="run in real time even on the simulator (default: virtual time on sim)")
-    run.add_argument("--identify", metavar="TEST", choices=("electrical", "step", "sweep", "nonlinear"),
+    run.add_argument("--identify", metavar="TEST", choices=IDENTIFY_TESTS,
                      help="commissioning: drive --axis open loop with TEST's excitation (electrical, step, "
                           "sweep, nonlinear) and write the identified parameters (see vcmd identify); the "
                           "recording is kept only if --record names it")

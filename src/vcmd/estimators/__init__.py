@@ -20,14 +20,14 @@ def make_estimator(axis: AxisConfig, dt: float, voltage_noise_v: float, current_
         voltage_noise_v = est.voltage_noise_v
     if est.current_noise_a is not None:
         current_noise_a = est.current_noise_a
+    travel_m = max(abs(axis.limits.position_m[0]), abs(axis.limits.position_m[1]))
     if est.kind == "backemf":
         built = BackEmfEstimator(axis.coil, dt, axis.amplifier)
     else:
         built = KalmanEstimator(axis.coil, axis.stage, est, dt, voltage_noise_v, current_noise_a, axis.amplifier,
                                 axis.protection.inductance_error(1.0 / dt))
-        built.set_travel(max(abs(axis.limits.position_m[0]), abs(axis.limits.position_m[1])))
-    nonlinear.install(built._ws, built._b, axis.nonlinear, axis.coil.force_constant_n_per_a,
-                      axis.stage.stiffness_n_per_m, axis.limits.position_m)
+        built.set_travel(travel_m)
+    nonlinear.install(built._ws, built._b, axis.nonlinear, travel_m)
     return built
 
 

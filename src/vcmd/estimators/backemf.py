@@ -45,6 +45,7 @@ class BackEmfEstimator(KernelState):
         self._amp_steps = amplifier_model.install(self._ws, 0, amplifier, dt)
         self.dt = dt
         self.alpha = coil.force_constant_n_per_a
+        self._ws[self._b + L.EST_ALPHA_X] = self.alpha   # (alpha at the estimate: nonlinear_at, with a polynomial)
         self.resistance_ohm = coil.resistance_ohm
         self.inductance = coil.inductance_h
 

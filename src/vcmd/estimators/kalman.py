@@ -231,6 +231,7 @@ class KalmanEstimator(KernelState):
         ws, b = self._ws, self._b
         ws[b + L.EST_KIND] = KIND_KALMAN
         ws[b + L.EST_ALPHA], ws[b + L.EST_R0], ws[b + L.EST_L] = self.alpha, self.r0, self.inductance
+        ws[b + L.EST_ALPHA_X] = self.alpha          # (alpha at the estimate: nonlinear_at, with a polynomial)
         ws[b + L.EST_STIFFNESS] = stage.stiffness_n_per_m
         ws[b + L.EST_K0:b + L.EST_K4 + 1] = K[:, 0]
         ws[b + L.EST_DT] = dt

@@ -12,7 +12,7 @@ import math
 
 from . import kernel
 from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, EST_EXC_V2, EST_EXC_W, EST_EXC_W2_MIN,
-                     EST_EXC_X2, EST_EXC_X2_MIN, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV,
+                     EST_EXC_X2, EST_EXC_X2_MIN, EST_NL_ON,
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
@@ -26,10 +26,12 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, 
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
                      EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1,
                      EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
-from .poly import poly_scale
+from .poly import model_scales
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
+#: dR's rate of change (EST_DR_RATE) is a mean forgotten over this long [s]
+DR_RATE_S = 0.1
 
 
 @kernel
@@ -39,18 +41,15 @@ def nonlinear_at(ws, b, x):
     The model's polynomials (axes.<name>.nonlinear) are read at the latest estimate: the force
     constant sets the force ``alpha(x) i`` and the back-EMF ``alpha(x) x'``, and the spring's
     part beyond ``k0 x`` enters the model step as a known force, held over the tick as ``f`` is.
-    Outside the position limits a fitted polynomial means nothing, so ``s`` is clamped there;
-    without a polynomial this is ``alpha0, 0``."""
+    Without a polynomial this is ``alpha0, 0`` (and ``EST_ALPHA_X`` stays the alpha0 the
+    estimator's constructor wrote)."""
     alpha = ws[b + EST_ALPHA]
     if ws[b + EST_NL_ON] == 0.0:
-        ws[b + EST_ALPHA_X] = alpha
         return alpha, 0.0
-    s_max = ws[b + EST_NL_S_MAX]
-    s = x * ws[b + EST_NL_XREF_INV]
-    s = s_max if s > s_max else (-s_max if s < -s_max else s)
-    alpha *= poly_scale(ws, b + EST_NL_A, s)
+    a_scale, k_scale = model_scales(ws, b, x)
+    alpha *= a_scale
     ws[b + EST_ALPHA_X] = alpha
-    return alpha, -ws[b + EST_STIFFNESS] * (poly_scale(ws, b + EST_NL_K, s) - 1.0) * x
+    return alpha, -ws[b + EST_STIFFNESS] * (k_scale - 1.0) * x
 
 
 @kernel
@@ -166,10 +165,10 @@ def kalman_update_resistance(ws, b):
         p = 1.0 / (1.0 / m + acc_ss / sigma_r)
         new_dr = dr + p * (ws[b + EST_ACC_SR] - dr * acc_ss - dk * acc_rk) / sigma_r
         ws[b + EST_DR] = new_dr
-        # how fast dR moves, forgotten over 0.1 s (the force-step detector's guard, _force_step)
+        # how fast dR moves, forgotten over DR_RATE_S (the force-step detector's guard, _force_step)
         block_s = acc_n * ws[b + EST_DT]
         if block_s > 0.0:
-            keep = math.exp(-block_s / 0.1)
+            keep = math.exp(-block_s / DR_RATE_S)
             ws[b + EST_DR_RATE] = keep * ws[b + EST_DR_RATE] + (1.0 - keep) * abs(new_dr - dr) / block_s
         ws[b + EST_P_DR] = p
         ws[b + EST_RESISTANCE] = ws[b + EST_R0] + ws[b + EST_DR]

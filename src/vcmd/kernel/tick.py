@@ -20,21 +20,21 @@ import math
 
 from . import kernel, tick_kernel
 from .estimator import estimator_update
-from .layout import (AXIS_BLOCK, AX_DELAYED, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW, AX_I_MAX,
-                     AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_U_OLD, AX_V_RANGE, AX_XHAT, AX_X_HIGH,
-                     AX_X_LOW, EST_ALPHA_X, EST_NL_A, EST_NL_K, EST_NL_ON, EST_NL_S_MAX, EST_NL_XREF_INV, EST_AMP_D, EST_AMP_I, EST_AMP_ON, EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET,
-                     EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z, EST_POSITION, EST_RESISTANCE, EST_STARTED,
-                     EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE, LATCH, MAX_EVENTS, PID_D, PID_I, PID_P,
-                     PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N, PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS,
-                     PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN, PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC,
-                     PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW, PR_MV_LIMIT, PR_V_MAX, RW_I, RW_N, RW_OK,
-                     RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V, RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0,
-                     WS_EVENTS, WS_HEADER, WS_NAXES)
+from .layout import (AXIS_BLOCK, AX_DELAYED, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, AX_FF_K, AX_FF_M, AX_FF_ON, AX_FOLLOW,
+                     AX_I_MAX, AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_U_OLD, AX_V_RANGE,
+                     AX_XHAT, AX_X_HIGH, AX_X_LOW, EST_ALPHA_X, EST_NL_ON, EST_AMP_D, EST_AMP_I, EST_AMP_ON,
+                     EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET, EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z,
+                     EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE,
+                     LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N,
+                     PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN,
+                     PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW,
+                     PR_MV_LIMIT, PR_V_MAX, RW_I, RW_N, RW_OK, RW_TICKS, RW_V, RW_V2, RW_WIN_I, RW_WIN_N, RW_WIN_V,
+                     RW_WIN_V2, WS_CMD_AT, WS_CMD_N, WS_EVENT0, WS_EVENTS, WS_HEADER, WS_NAXES)
 from ..row import AXIS_WIDTH, D, ENABLED, FF, FIRST_AXIS, ITERM, P, RES, T, U, V, X, XHAT
 from ..row import I as I_
 from ..row import R as R_
 from .pid import pid_update
-from .poly import poly_scale
+from .poly import model_scales
 from .trajectory import reference_at
 
 # FaultCause.code of the causes the kernel finds (vcmd.supervisor; a test holds them equal)
@@ -210,10 +210,8 @@ def feedforward(ws, b, r, rd, rdd):
     ff = ws[b + AX_FF_M] * rdd + ws[b + AX_FF_C] * rd
     if ws[b + EST_NL_ON] == 0.0:
         return ff + ws[b + AX_FF_K] * r
-    s_max = ws[b + EST_NL_S_MAX]
-    s = r * ws[b + EST_NL_XREF_INV]
-    s = s_max if s > s_max else (-s_max if s < -s_max else s)
-    return (ff + ws[b + AX_FF_K] * poly_scale(ws, b + EST_NL_K, s) * r) / poly_scale(ws, b + EST_NL_A, s)
+    a_scale, k_scale = model_scales(ws, b, r)
+    return (ff + ws[b + AX_FF_K] * k_scale * r) / a_scale
 
 
 @kernel
