@@ -23,9 +23,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 
 from ..config import MAX_COEFFICIENTS, CoilConfig, NonlinearConfig, StageConfig
-from ..errors import RecordingError
+from ..errors import ConfigError, RecordingError
 from .fit import Result
 from .sweep_fit import sweep
 
@@ -122,7 +123,6 @@ def nonlinear(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: 
     alpha0, k0 = coil.force_constant_n_per_a, stage.stiffness_n_per_m
     grid = np.linspace(dc.min(), dc.max(), 4001)
     slope = alpha0 * (pa(grid) / pa(0.0)) / (k0 * (pk(grid) / pk(0.0)))
-    from scipy.integrate import cumulative_trapezoid
     x_grid = cumulative_trapezoid(slope, grid, initial=0.0)
     x_grid -= np.interp(0.0, grid, x_grid)
     x = np.interp(dc, grid, x_grid)
@@ -139,7 +139,7 @@ def nonlinear(v: np.ndarray, i: np.ndarray, dt: float, coil: CoilConfig, stage: 
                              stiffness_coefficients=tuple(float(c) for c in ck))
     try:
         fitted.validate()
-    except Exception as err:
+    except ConfigError as err:
         raise RecordingError(f"the nonlinear fit is unphysical ({err}): are the levels on this axis's coil?") from None
     result.nonlinear = {"reference_excursion_m": x_ref,
                         "force_constant_coefficients": [float(c) for c in ca],
