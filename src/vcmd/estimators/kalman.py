@@ -171,7 +171,11 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
 #: budget, the pulls and the recording hashes are the same at either
 DR_RATE_MAX_PER_S = 0.004
+#: and none while dk moves faster than this share of k per second (track_stiffness converging)
+DK_RATE_MAX_PER_S = 0.01
 
+#: the time constant through which x takes the stiffness error as its filter updates it [s]
+STIFFNESS_BLEND_S = 0.05
 #: the stiffness filter's excitation gate judges the scan's frequency over this long [s]
 EXCITATION_S = 1.0
 #: and takes the stage's excursion as at least this share of its travel (the larger position limit)
@@ -257,6 +261,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SLEW_K] = (sampled_l_error * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
+        ws[b + L.EST_DK_BLEND] = 1.0 - math.exp(-dt / STIFFNESS_BLEND_S)
         ws[b + L.EST_EXC_LAMBDA] = math.exp(-dt / EXCITATION_S)
         ws[b + L.EST_EXC_W2_MIN] = (est.stiffness_min_frequency_ratio * stage.natural_frequency_rad_s) ** 2
         self.track_force = est.track_force
@@ -268,6 +273,7 @@ class KalmanEstimator(KernelState):
             ws[b + L.EST_DF_PRIOR] = self.d.innovation_var / est.force_step_n ** 2
             ws[b + L.EST_DF_MAX] = est.force_step_max_n
             ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm
+            ws[b + L.EST_DK_RATE_MAX] = DK_RATE_MAX_PER_S * stage.stiffness_n_per_m
             ws[b + L.EST_STEP_BLEND] = 1.0 - math.exp(-dt / STEP_BLEND_S)
             ws[b + L.EST_SIG:b + L.EST_SIG + L.STEP_HISTORY] = step_signature(self.d, L.STEP_HISTORY)
         self.resistance_ohm = self.r0

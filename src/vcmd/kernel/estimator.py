@@ -16,13 +16,13 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, 
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
-                     EST_DF_PRIOR, EST_DK, EST_DK_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
+                     EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX, EST_DK_RATE, EST_DK_RATE_MAX, EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
                      EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
                      EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_MOTION_STATE, EST_MV_A, EST_MV_CC, EST_MV_COUNT,
                      EST_MV_EVERY, EST_MV_FRACTION, EST_MV_LAMBDA, EST_MV_M2_MIN, EST_MV_MC, EST_MV_MM, EST_MV_N, EST_MV_YC,
                      EST_MV_YM, EST_MV_YY, EST_MV_Z, EST_MV_Z1, EST_MV_Z2, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
                      EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
-                     EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
+                     EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N, EST_STEP_PROVISIONAL,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
                      EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1,
                      EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
@@ -72,7 +72,9 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_DR] = 0.0
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
     ws[b + EST_DR_RATE] = 0.0
+    ws[b + EST_DK_RATE] = 0.0
     ws[b + EST_DK] = 0.0
+    ws[b + EST_DK_APPLIED] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
     ws[b + EST_EXC_X2] = 0.0
     ws[b + EST_EXC_V2] = 0.0
@@ -177,9 +179,14 @@ def kalman_update_resistance(ws, b):
         acc_kk = ws[b + EST_ACC_KK]
         m = min(ws[b + EST_P_DK] + ws[b + EST_Q_K] * acc_n, ws[b + EST_P_DK0])
         p = 1.0 / (1.0 / m + acc_kk / sigma_k)
-        dk += p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * ws[b + EST_ACC_RKW]) / sigma_k
+        new_dk = dk + p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * ws[b + EST_ACC_RKW]) / sigma_k
         dk_max = ws[b + EST_DK_MAX]
-        ws[b + EST_DK] = dk_max if dk > dk_max else (-dk_max if dk < -dk_max else dk)
+        new_dk = dk_max if new_dk > dk_max else (-dk_max if new_dk < -dk_max else new_dk)
+        ws[b + EST_DK] = new_dk
+        block_s = acc_n * ws[b + EST_DT]
+        if block_s > 0.0:
+            keep = math.exp(-block_s / DR_RATE_S)
+            ws[b + EST_DK_RATE] = keep * ws[b + EST_DK_RATE] + (1.0 - keep) * abs(new_dk - dk) / block_s
         ws[b + EST_P_DK] = p
     _clear_sums(ws, b)
 
@@ -337,7 +344,14 @@ def kalman_update(ws, b, v, i):
         if ws[b + EST_ACC_N] >= ws[b + EST_BLOCK]:
             kalman_update_resistance(ws, b)
         dr = ws[b + EST_DR]
-        dk = ws[b + EST_DK]
+        # x takes dk through a lag of tens of ms: a block's update moves dk by up to tens of N/m
+        # while it converges, W dk by some 20 um in one tick, and that jump, through the PID's
+        # derivative, rang sim-bench's 380 Hz coil mode until the force-step detector took the
+        # ringing for a 2.4 N step (the Lissajous tripped at 0.73 s). dR needs none: V dR moves
+        # by nanometres a block
+        dk = ws[b + EST_DK_APPLIED]
+        dk += (ws[b + EST_DK] - dk) * ws[b + EST_DK_BLEND]
+        ws[b + EST_DK_APPLIED] = dk
         position = s0 + nV0 * dr + nW0 * dk               # x = s + V dR + W dk
         ws[b + EST_VELOCITY] = s1 + nV1 * dr + nW1 * dk
     else:
@@ -571,6 +585,17 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
         _judge_step(ws, b, df)
+        provisional = ws[b + EST_STEP_PROVISIONAL] != 0.0
+        if provisional:
+            # measured and judged only: x takes none of it and none is folded (below)
+            ws[b + EST_STEP_N] -= 1.0
+            if ws[b + EST_STEP_N] <= 0.0:
+                # (the kept innovations stay: a bias older than they are is then no step,
+                # _date_step, where a history cleared here made an old bias read as a new step)
+                ws[b + EST_STEP_PROVISIONAL] = 0.0
+                ws[b + EST_CUSUM_HI] = 0.0
+                ws[b + EST_CUSUM_LO] = 0.0
+            return 0.0, 0.0
         # (the model check still judges the innovation with the step's share in it: a stuck stage
         # or a shorted coil leaves innovations a step could partly explain, and must not hide)
         ws[b + EST_STEP_SHARE] = sf * df
@@ -615,6 +640,16 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
             ws[b + EST_STEP_N] = ws[b + EST_STEP_TICKS]
             df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + ws[b + EST_DF_PRIOR])
             _judge_step(ws, b, df)
+            if ws[b + EST_DK_RATE] > ws[b + EST_DK_RATE_MAX]:
+                # dk is still converging (track_stiffness): its error leaves innovations a step
+                # fits, and a step folded in then stays in f for good (sim-bench's Lissajous:
+                # -0.11 N, 29 um off). The step is provisional: measured and judged, so a fault
+                # still latches as one, but never taken. (No alarm at all, as for dR above, held
+                # the detector off a real fault that moves dk too: a shorted coil 422 ticks)
+                ws[b + EST_STEP_PROVISIONAL] = 1.0
+                ws[b + EST_CUSUM_HI] = 0.0
+                ws[b + EST_CUSUM_LO] = 0.0
+                return 0.0, 0.0
             applied = df * ws[b + EST_STEP_BLEND]
             ws[b + EST_DF_APPLIED] = applied
             dx = ws[b + EST_VF] * applied

@@ -50,6 +50,8 @@ EST_DK = _a()             # the stiffness error [N/m] (estimator.track_stiffness
 EST_P_DK = _a()
 EST_P_DK0 = _a()          # dk's variance at a reset, and the most it grows to (no excitation)
 EST_DK_MAX = _a()         # |dk| is bounded by this [N/m]
+EST_DK_APPLIED = _a()     # dk as x takes it: through a first-order lag (kalman_update)
+EST_DK_BLEND = _a()       # that lag's share per tick, 1 - exp(-dt / STIFFNESS_BLEND_S)
 EST_Q_K = _a()            # dk's random walk per tick [(N/m)^2]
 EST_EXC_LAMBDA = _a()     # the excitation gate's forgetting per tick (1 s)
 EST_EXC_X2 = _a()         # its mean x^2 and x'^2, forgotten: x'^2 / x^2 is the scan's frequency^2
@@ -115,6 +117,9 @@ EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DR_RATE = _a()        # how fast dR moves: a mean of |its change| per second [ohm/s], forgotten over 0.1 s
 EST_DR_RATE_MAX = _a()    # while dR moves faster than this the CUSUM raises no alarm [ohm/s]
+EST_DK_RATE = _a()        # how fast dk moves, the same way [N/m/s]
+EST_DK_RATE_MAX = _a()    # beyond it a step found is provisional: measured and judged, never taken [N/m/s]
+EST_STEP_PROVISIONAL = _a()  # 1 while the step being measured is provisional (_force_step)
 EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]
 EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
 EST_STEP_AGE = _a()       # how many ticks before it was found the step being measured began
@@ -122,7 +127,7 @@ EST_STEP_ONSET = _a()     # offline (kalman_run): the sample that step began at
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
-                        EST_HIST_N)
+                        EST_HIST_N, EST_STEP_PROVISIONAL)
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
