@@ -52,15 +52,16 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 
 #: Estimator variants: each a set of overrides of every axis's ``estimator:`` block
-#: (vcmd.config.EstimatorConfig). The new estimator is one line here, for example
-#: ``"adaptive": {"track_stiffness": True}``; a key this checkout does not have is refused
-#: with a message, before anything runs.
+#: (vcmd.config.EstimatorConfig). A new estimator is one line here, for example
+#: ``"mass": {"track_mass": True}``; a key this checkout does not have is refused with a
+#: message, before anything runs.
 VARIANTS: dict[str, dict] = {
-    "today": {},                                   # the shipped estimator (track_force on)
+    # the shipped estimator: the force-step detector and (the amplifier modelled) the stiffness on
+    "today": {},
+    "no-stiffness": {"track_stiffness": False},    # dk held, as shipped up to stop 25
     "no-force": {"track_force": False},            # without the force-step detector, as up to stop 21
-    "adaptive": {"track_stiffness": True, "track_force": True},
     # the stiffness filter without its excitation gate, as up to stop 24
-    "adaptive-ungated": {"track_stiffness": True, "track_force": True, "stiffness_min_frequency_ratio": 0.0},
+    "ungated": {"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},
 }
 
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"

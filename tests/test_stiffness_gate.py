@@ -48,22 +48,42 @@ def test_on_the_slow_circle_the_gate_holds_dk_against_a_heating_coil():
     the estimate is as without track_stiffness (0.55 um over 20 s)."""
     gated, worst = _run(_bench({"track_stiffness": True}, heating=True), CIRCLE, 6.0)
     assert gated.faults == [], str(gated.faults[0])
-    plain, plain_worst = _run(_bench({}, heating=True), CIRCLE, 6.0)
+    plain, plain_worst = _run(_bench({"track_stiffness": False}, heating=True), CIRCLE, 6.0)
     assert worst == pytest.approx(plain_worst, rel=1e-6)      # (dk = 0: x = s + V dR + W 0)
     ungated, ungated_worst = _run(_bench({"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},
                                          heating=True), CIRCLE, 6.0)
     assert ungated.faults or ungated_worst > 5 * worst      # what the gate is for
 
 
-def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps():
+@pytest.mark.parametrize("track_stiffness,bound_m", [(False, 40e-6), (True, 50e-6)])
+def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffness, bound_m):
     """A coil 3 % warmer than at commissioning, on the 5/4 Hz Lissajous: while dR catches up
     its error left innovations the force-step detector took for six steps adding to 1.26 N,
     folded in for good (317 um RMS over 20 s, no fault). The detector now raises no alarm while
-    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s (still the worst case
-    there is; benchmarks/README.md)."""
+    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s with dk held. With dk
+    tracked (the default) dk takes up part of dR's error while dR converges (y, at 4 Hz next to
+    the resonance, where R shows least): 28 um RMS over 20 s, 41.9 um at worst over these 6 s,
+    still no fault (benchmarks/README.md)."""
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["channels"] = {ch: {"coil": {"resistance_ohm": 9.1 * 1.03}} for ch in ("x", "y")}
+    for axis in data["axes"].values():
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": track_stiffness}
     cfg = config.loads(yaml.safe_dump(data))
     result, worst = _run(cfg, LISSAJOUS, 6.0)
     assert result.faults == [], str(result.faults[0])
-    assert worst < 40e-6
+    assert worst < bound_m
+
+
+@pytest.mark.parametrize("amplifier,setting,tracked", [
+    (True, None, True), (False, None, False), (True, False, False), (False, True, True)])
+def test_the_stiffness_is_tracked_by_default_only_with_the_amplifier_modelled(amplifier, setting, tracked):
+    """Unset (null), track_stiffness is on where the amplifier's response is modelled: without the
+    model the sampled L di error on a brisk scan reads as a stiffness error (at 2 kHz dk took it,
+    57 um off). An explicit true or false is taken as said."""
+    from vcmd.config import AmplifierConfig, EstimatorConfig
+    from vcmd.estimators import KalmanEstimator
+
+    from .test_estimators import BIFLEX, COIL, DT
+    est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(track_stiffness=setting), DT, 6e-4, 7.6e-5,
+                          AmplifierConfig(bandwidth_hz=2000.0) if amplifier else None)
+    assert est.track_stiffness is tracked

@@ -23,8 +23,10 @@ Two answers (docs/estimator.md, "Offline"):
 observer with adaptive states (:func:`_linear`) is not linear in the samples, as the smoother
 assumes; its causal pass starts from an unknown state as the linear one does (the start-up's
 time-varying gain over the adaptive states' priors), then runs its own update. With the
-force-step detector alone (``track_force``, the default) that pass finds the steps, and the
-linear observer is smoothed with them as known inputs; a tracked stiffness runs causal.
+force-step detector (``track_force``) that pass finds the steps, with a tracked stiffness
+(``track_stiffness``) the stiffness error it ends with, and the linear observer is smoothed
+with the steps and that error's force ``-dk x`` as known inputs (:func:`spring_force`). A model
+with alpha(x), k(x) runs causal.
 """
 
 from __future__ import annotations
@@ -101,10 +103,10 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
             if float(np.std(wv)) <= REST_SPREAD_FACTOR * max(spec.voltage_noise_v, 1e-4):
                 zero_at = int(on[0])
                 offsets = (float(np.sum(wv)) / window, float(np.sum(wi)) / window)
-    # the force-step detector alone is smoothed with the steps it found as known inputs (below);
-    # a tracked stiffness is not linear in the samples at all: that observer runs causal
-    smooth = smooth and (kalman or (observer and est.track_force and not est.track_stiffness
-                                    and not _nonlinear_model(est)))
+    # the adaptive states are smoothed with what their causal pass found as known inputs: the
+    # force steps, and the force a tracked stiffness error puts on the stage (below); a model
+    # with alpha(x), k(x) runs causal (the smoother's matrices are linear)
+    smooth = smooth and (kalman or (observer and not _nonlinear_model(est)))
     starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
     unknown_first = observer and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
     n = len(t)
@@ -178,6 +180,8 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
                 steps: list = []
                 causal(reset, stop, unknown, False, u_held, corr, None, steps=steps)
                 force = known_force(stop - reset, steps)
+                if est.track_stiffness:
+                    force += spring_force(float(est.dk), out[reset:stop])
                 restart(reset)
             s0 = np.array(est.s, dtype=float) if kalman or force is not None else None
             blocks = [] if smooth else None
@@ -200,6 +204,17 @@ def known_force(n: int, steps: list) -> np.ndarray:
     force = np.zeros(n)
     for onset, df in steps:
         force[max(0, onset):] += df
+    return force
+
+
+def spring_force(dk: float, x: np.ndarray) -> np.ndarray:
+    """The force a stiffness error ``dk`` [N/m] puts on the stage over each sample's step [N],
+    ``-dk x(n-1)``, from the positions ``x`` of a causal pass (``x[0]`` the row it started from).
+    The smoother takes dk as the causal pass ended with it, as known from the first row: the
+    stiffness is a constant of the bench over a recording, and that value is the one learned from
+    all of it (where the scan never opened the excitation gate, the prior: 0)."""
+    force = np.zeros(len(x))
+    force[1:] = -dk * x[:-1]
     return force
 
 

@@ -55,8 +55,9 @@ ESTIMATE_DESCRIPTION = "\n\n".join(textwrap.fill(p, 88, break_on_hyphens=False) 
     "then backwards over the whole recording (a Rauch-Tung-Striebel smoother), so every row uses the "
     "rows after it too. That is the better answer offline, and a recording that starts with the "
     "stage moving is right within a fraction of a second. External force steps (a cable pull) are "
-    "found by a causal pass first and smoothed over as known forces; an observer that tracks the "
-    "stiffness (estimator.track_stiffness), or whose model has alpha(x) and k(x) (nonlinear:), runs causal.",
+    "found by a causal pass first and smoothed over as known forces, as is the force of a stiffness "
+    "error it tracks (estimator.track_stiffness); an axis whose model has alpha(x) and k(x) "
+    "(nonlinear:) runs causal.",
     "--causal gives what a live loop would have seen instead: each row from the rows before it "
     "only. On a vcmd run recording that is the loop's own xhat."))
 

@@ -166,6 +166,14 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
+def track_stiffness_by_default(amplifier: AmplifierConfig | None) -> bool:
+    """What ``estimator.track_stiffness`` left unset (null) means: on with the amplifier's response
+    modelled. Without the model the sampled L di error on a brisk scan is a residual in quadrature
+    with the current, where a stiffness error shows (2 kHz, no model, a brisk scan: dk learned it
+    and the estimate ran 57 um off against 3.6 with dk held)."""
+    return amplifier is not None and amplifier.bandwidth_hz is not None
+
+
 #: the force-step detector raises no alarm while dR moves faster than this share of R per second
 #: (a coil warmer than R0 at a start: 3 % converges in about a second; a 20 K/W coil warms at
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
@@ -224,6 +232,8 @@ class KalmanEstimator(KernelState):
         super().__init__()
         if est.track_force is None:
             est = replace(est, track_force=track_force_by_default(amplifier, dt))
+        if est.track_stiffness is None:
+            est = replace(est, track_stiffness=track_stiffness_by_default(amplifier))
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
         self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for
@@ -262,6 +272,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         ws[b + L.EST_DK_BLEND] = 1.0 - math.exp(-dt / STIFFNESS_BLEND_S)
+        ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm
         ws[b + L.EST_EXC_LAMBDA] = math.exp(-dt / EXCITATION_S)
         ws[b + L.EST_EXC_W2_MIN] = (est.stiffness_min_frequency_ratio * stage.natural_frequency_rad_s) ** 2
         self.track_force = est.track_force
@@ -272,7 +283,6 @@ class KalmanEstimator(KernelState):
             ws[b + L.EST_INV_SIGMA] = 1.0 / math.sqrt(self.d.innovation_var)
             ws[b + L.EST_DF_PRIOR] = self.d.innovation_var / est.force_step_n ** 2
             ws[b + L.EST_DF_MAX] = est.force_step_max_n
-            ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm
             ws[b + L.EST_DK_RATE_MAX] = DK_RATE_MAX_PER_S * stage.stiffness_n_per_m
             ws[b + L.EST_STEP_BLEND] = 1.0 - math.exp(-dt / STEP_BLEND_S)
             ws[b + L.EST_SIG:b + L.EST_SIG + L.STEP_HISTORY] = step_signature(self.d, L.STEP_HISTORY)

@@ -668,7 +668,8 @@ def kalman_run(ws, b, v, i, u_held, out, first, steps):
     Each force step folded in is logged as a row ``[onset, dF]`` of ``steps`` (while rows are
     left), the onset counted in samples from ``first`` (the sample ``v[0]`` is): the offline
     smoother takes them as known inputs (vcmd.estimators.smoother). Returns how many were
-    folded. A step still being measured at the end is not logged (its size is not settled)."""
+    folded. A step still being measured at the end is not logged (its size is not settled), nor
+    a provisional one (never folded)."""
     folded = 0
     for n in range(len(v)):
         measuring = ws[b + EST_STEP_N] > 0.0
@@ -678,7 +679,7 @@ def kalman_run(ws, b, v, i, u_held, out, first, steps):
         if ws[b + EST_STEP_N] > 0.0:
             if not measuring:                  # found at this sample, dated EST_STEP_AGE back
                 ws[b + EST_STEP_ONSET] = first + n - ws[b + EST_STEP_AGE]
-        elif measuring:                        # folded in at this sample
+        elif measuring and ws[b + EST_F] != f:  # folded in at this sample
             if folded < steps.shape[0]:
                 steps[folded, 0] = ws[b + EST_STEP_ONSET]
                 steps[folded, 1] = ws[b + EST_F] - f
