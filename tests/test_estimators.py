@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -116,6 +117,35 @@ def test_kalman_beats_backemf_with_resistance_error():
     assert err_k < 1e-6                       # under a micrometre with R 2 % off
     assert err_b > 100e-6                     # the paper's eq. 3 drifts by hundreds of micrometres
     assert kal.resistance_ohm == pytest.approx(9.1 * 1.02, rel=0.003)
+
+
+def test_an_r_error_from_the_first_sample_is_not_taken_for_a_force_step():
+    """Open loop, the biflex stage voltage-driven from rest at once (benchmarks/bench_accuracy.py's
+    case (d)), R 2 % off, the shipped estimator. dR's guard in the force-step detector looked at
+    how fast dR moves, and at the first samples dR has not moved yet: the R error's innovations
+    passed for a 0.53 N step, kept for good (83 um RMS at 1 Hz, 290 at 5 Hz, from stop 22 on). At
+    a reset dR is now presumed to be moving until it shows it is not: 0.057 um RMS."""
+    from vcmd.validation import voltage_driven_recording
+    lead, rate = 0.25, 1.0 / DT
+    true_coil = replace(COIL, resistance_ohm=COIL.resistance_ohm * 1.02)
+    s = 2j * math.pi
+    g = COIL.force_constant_n_per_a / ((COIL.inductance_h * s + true_coil.resistance_ohm)
+                                       * (BIFLEX.mass_kg * s * s + BIFLEX.damping_n_s_per_m * s + BIFLEX.stiffness_n_per_m)
+                                       + COIL.force_constant_n_per_a ** 2 * s)
+    ref = voltage_driven_recording(true_coil, BIFLEX, rate_hz=rate, duration_s=lead + 2.0,
+                                   amplitude_v=1e-3 / abs(g), frequency_hz=1.0, delay_s=lead)
+    rng = np.random.default_rng(1)
+    v = ref.v + 6e-4 * rng.standard_normal(len(ref.v))
+    i = ref.i + 7.6e-5 * rng.standard_normal(len(ref.i))
+    est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(), DT, 6e-4, 7.6e-5)
+    assert est.track_force                                    # (the default at 10 kHz)
+    n0 = int(lead * rate)
+    est.set_offsets(float(np.mean(v[:n0])), float(np.mean(i[:n0])))
+    est.reset(v[n0 - 1], i[n0 - 1], x0=0.0)
+    x = np.array([est.update(v[n], i[n]) for n in range(n0, len(v))])
+    late = slice(int(0.5 * rate), None)
+    assert est.force_n == 0.0                                 # no step kept
+    assert np.sqrt(np.mean((x[late] - ref.x[n0:][late]) ** 2)) < 1e-6
 
 
 def test_backemf_is_exact_with_ideal_converters():

@@ -71,7 +71,11 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
         ws[b + EST_W0 + j] = 0.0
     ws[b + EST_DR] = 0.0
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
-    ws[b + EST_DR_RATE] = 0.0
+    # dR is presumed to be moving until it shows it is not (the rate decays below the force-step
+    # detector's guard in 70 ms if it does not move): an R error present from the start leaves
+    # innovations of one sign before dR's first block has moved it, and the detector took them
+    # for a 0.53 N step it kept (open loop, R 2 % off: 83 um RMS; benchmarks/bench_accuracy.py (d))
+    ws[b + EST_DR_RATE] = 2.0 * ws[b + EST_DR_RATE_MAX]
     ws[b + EST_DK_RATE] = 0.0
     ws[b + EST_DK] = 0.0
     ws[b + EST_DK_APPLIED] = 0.0
