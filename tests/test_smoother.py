@@ -277,8 +277,8 @@ def test_the_smoother_takes_the_stiffness_error_the_causal_pass_learned_as_known
     """A stage 2 % stiffer than its model, on the 5/4 Hz Lissajous (dk learns there). Offline the
     causal pass ends with dk learned from the whole recording, and the linear observer is
     smoothed with its force -dk x as a known input from the first row: 0.30 um RMS on y against
-    the causal pass's 0.57 (measured; which spends its first second learning dk), and 26 um with
-    dk held, the 2 % scale error itself."""
+    the causal pass's 0.57 (measured; the causal pass spends its first second learning dk), and
+    26 um with dk held, the 2 % scale error itself."""
     data = yaml.safe_load((CONFIG / "sim-xy.yaml").read_text())
     data["devices"]["plant"]["channels"] = {ch: {"stage": {"stiffness_n_per_m": 3688.0 * 1.02}} for ch in "xy"}
     cfg_path = tmp_path / "stiff.yaml"

@@ -7,9 +7,12 @@ import pytest
 import yaml
 
 from vcmd import config
+from vcmd.config import AmplifierConfig, EstimatorConfig
+from vcmd.estimators import KalmanEstimator
 from vcmd.job import resolve_scan, run_job
 
 from .conftest import SMALL_XY
+from .test_estimators import BIFLEX, COIL, DT
 
 LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
@@ -80,10 +83,6 @@ def test_the_stiffness_is_tracked_by_default_only_with_the_amplifier_modelled(am
     """Unset (null), track_stiffness is on where the amplifier's response is modelled: without the
     model the sampled L di error on a brisk scan reads as a stiffness error (at 2 kHz dk took it,
     57 um off). An explicit true or false is taken as said."""
-    from vcmd.config import AmplifierConfig, EstimatorConfig
-    from vcmd.estimators import KalmanEstimator
-
-    from .test_estimators import BIFLEX, COIL, DT
     est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(track_stiffness=setting), DT, 6e-4, 7.6e-5,
                           AmplifierConfig(bandwidth_hz=2000.0) if amplifier else None)
     assert est.track_stiffness is tracked

@@ -179,7 +179,8 @@ def track_stiffness_by_default(amplifier: AmplifierConfig | None) -> bool:
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
 #: budget, the pulls and the recording hashes are the same at either
 DR_RATE_MAX_PER_S = 0.004
-#: and none while dk moves faster than this share of k per second (track_stiffness converging)
+#: a step found while dk moves faster than this share of k per second (track_stiffness converging)
+#: is provisional: measured and judged, never taken (kernel.estimator._force_step)
 DK_RATE_MAX_PER_S = 0.01
 
 #: the time constant through which x takes the stiffness error as its filter updates it [s]
