@@ -56,9 +56,8 @@ DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 #: ``"mass": {"track_mass": True}``; a key this checkout does not have is refused with a
 #: message, before anything runs.
 VARIANTS: dict[str, dict] = {
-    # the shipped estimator: the force-step detector and (the amplifier modelled) the stiffness on
-    "today": {},
-    "no-stiffness": {"track_stiffness": False},    # dk held, as shipped up to stop 25
+    "today": {},                                   # the shipped estimator (track_force on, dk held)
+    "stiffness": {"track_stiffness": True},        # the stiffness filter, opt-in (docs/estimator.md)
     "no-force": {"track_force": False},            # without the force-step detector, as up to stop 21
     # the stiffness filter without its excitation gate, as up to stop 24
     "ungated": {"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},

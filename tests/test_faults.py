@@ -59,9 +59,7 @@ _TABLE = {"stuck": ("x", "external force implausible"), "open_coil": ("y", "ampl
           "shorted_coil": ("x", "external force implausible"), "current_sign_flip": ("y", "current off its command"),
           "offset_step": ("x", "external force implausible"), "nan_reading": ("y", "reading not a number"),
           "out_of_range": ("x", "reading out of range"), "daq_timeout": ("y", "daq timeout"),
-          # (on this scan dk is tracked from the start, and the force-step detector measures the
-          # frozen readings' innovations as a 2.2 N force 26 ticks in, before the frozen check's 100)
-          "frozen": ("x", "external force implausible"),
+          "frozen": ("x", "frozen reading"),
           "supply_collapse": ("y", "supply lost"),          # the amplifier reports it
           "disturbance": ("x", "external force implausible")}
 CASES = [(kind, _TABLE[kind][0], extra, _TABLE[kind][1]) for kind, extra, *_ in SPREAD_CASES]

@@ -79,11 +79,15 @@ def test_the_circle_on_sim_bench_meets_its_target():
 
 def test_the_lissajous_on_sim_bench_meets_its_target_with_the_stiffness_tracked():
     """The 5/4 Hz Lissajous, above sim-bench's 3.8 Hz resonance, where the payload (+4 % mass
-    since commissioning) is a force the model lacks: dk learns it as a stiffness error at the
-    scan's frequency. 4.3 um RMS over 20 s, no fault (issue 14: <= 5). With dk held it ran
-    50 um off and tripped "model inconsistent" at 1.4 s; before its lag and the provisional step
-    (docs/estimator.md) dk's updates rang the 380 Hz coil mode into a 2.4 N "step" at 0.73 s."""
-    cfg = config.load(BENCH)
+    since commissioning) is a force the model lacks: with track_stiffness on, dk learns it as a
+    stiffness error at the scan's frequency. 4.3 um RMS over 20 s, no fault (issue 14: <= 5).
+    With dk held it runs 50 um off and trips "model inconsistent" at 1.4 s; before dk's lag and
+    the provisional step (docs/estimator.md) its updates rang the 380 Hz coil mode into a 2.4 N
+    "step" at 0.73 s."""
+    data = yaml.safe_load(BENCH.read_text())
+    for axis in data["axes"].values():
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": True}
+    cfg = config.loads(yaml.safe_dump(data))
     result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 20.0), virtual=True)
     assert result.faults == [], str(result.faults[0])
     assert max(result.summary["axes"][a]["tracking_error_rms_m"] for a in cfg.axes) <= 5e-6

@@ -195,8 +195,8 @@ def test_a_recording_that_starts_mid_motion_converges_within_half_a_second(tmp_p
     sigma = math.sqrt(est.d.P_post[0, 0])                      # the steady state's 1-sigma position error
     assert results["forward"] < 2 * sigma and results["smoothed"] < 2 * sigma, (results, sigma)
     # (with the amplifier modelled both are at the noise floor, 0.11-0.12 um: the smoother is no
-    # worse, within 15 %; without the model it won by 0.26 against 0.21 um)
-    assert results["smoothed"] <= 1.15 * results["forward"], results
+    # worse, within 10 %; without the model it won by 0.26 against 0.21 um)
+    assert results["smoothed"] <= 1.1 * results["forward"], results
     assert results["guess"] > 10 * results["forward"], results
     assert results["forward"] < 2e-6                           # the issue's bound on the biflex stage
 
@@ -274,13 +274,16 @@ def test_estimate_smooths_by_default_and_causal_is_the_live_loop(tmp_path):
 
 
 def test_the_smoother_takes_the_stiffness_error_the_causal_pass_learned_as_known(tmp_path):
-    """A stage 2 % stiffer than its model, on the 5/4 Hz Lissajous (dk learns there). Offline the
+    """A stage 2 % stiffer than its model, on the 5/4 Hz Lissajous, track_stiffness on (dk learns
+    there). Offline the
     causal pass ends with dk learned from the whole recording, and the linear observer is
     smoothed with its force -dk x as a known input from the first row: 0.30 um RMS on y against
     the causal pass's 0.57 (measured; the causal pass spends its first second learning dk), and
     26 um with dk held, the 2 % scale error itself."""
     data = yaml.safe_load((CONFIG / "sim-xy.yaml").read_text())
     data["devices"]["plant"]["channels"] = {ch: {"stage": {"stiffness_n_per_m": 3688.0 * 1.02}} for ch in "xy"}
+    for axis in data["axes"].values():
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": True}
     cfg_path = tmp_path / "stiff.yaml"
     cfg_path.write_text(yaml.safe_dump(data))
     proc = run_cli("run", str(cfg_path), "--scan", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", "--duration", "4",

@@ -7,12 +7,9 @@ import pytest
 import yaml
 
 from vcmd import config
-from vcmd.config import AmplifierConfig, EstimatorConfig
-from vcmd.estimators import KalmanEstimator
 from vcmd.job import resolve_scan, run_job
 
 from .conftest import SMALL_XY
-from .test_estimators import BIFLEX, COIL, DT
 
 LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
@@ -63,9 +60,9 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
     """A coil 3 % warmer than at commissioning, on the 5/4 Hz Lissajous: while dR catches up
     its error left innovations the force-step detector took for six steps adding to 1.26 N,
     folded in for good (317 um RMS over 20 s, no fault). The detector now raises no alarm while
-    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s with dk held. With dk
-    tracked (the default) dk takes up part of dR's error while dR converges (y, at 4 Hz next to
-    the resonance, where R shows least): 28 um RMS over 20 s, 41.9 um at worst over these 6 s,
+    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s with dk held (the default).
+    With track_stiffness on, dk takes up part of dR's error while dR converges (y, at 4 Hz next
+    to the resonance, where R shows least): 28 um RMS over 20 s, 41.9 um at worst over these 6 s,
     still no fault (benchmarks/README.md)."""
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["channels"] = {ch: {"coil": {"resistance_ohm": 9.1 * 1.03}} for ch in ("x", "y")}
@@ -77,12 +74,22 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
     assert worst < bound_m
 
 
-@pytest.mark.parametrize("amplifier,setting,tracked", [
-    (True, None, True), (False, None, False), (True, False, False), (False, True, True)])
-def test_the_stiffness_is_tracked_by_default_only_with_the_amplifier_modelled(amplifier, setting, tracked):
-    """Unset (null), track_stiffness is on where the amplifier's response is modelled: without the
-    model the sampled L di error on a brisk scan reads as a stiffness error (at 2 kHz dk took it,
-    57 um off). An explicit true or false is taken as said."""
-    est = KalmanEstimator(COIL, BIFLEX, EstimatorConfig(track_stiffness=setting), DT, 6e-4, 7.6e-5,
-                          AmplifierConfig(bandwidth_hz=2000.0) if amplifier else None)
-    assert est.track_stiffness is tracked
+@pytest.mark.parametrize("track_stiffness", [False, True])
+def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness):
+    """A 0.2 N pull on x 1.2 s into the 5/4 Hz Lissajous, held 1 s. With dk held (the default)
+    the force-step detector finds it: 3.3 um RMS over the 3 s (its edges' transients). With dk
+    tracked, still converging there, dk and dR take up the pull's transient first, dR's guard
+    holds the detector, the pull is never found: 42 um RMS, the pull's 54 um for as long as it
+    lasts. Why track_stiffness is off by default (docs/estimator.md)."""
+    data = yaml.safe_load(SMALL_XY)
+    data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": 1.2,
+                                           "duration_s": 1.0, "force_n": 0.2}]
+    for axis in data["axes"].values():
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": track_stiffness}
+    result, _ = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 3.0)
+    assert result.faults == [], str(result.faults[0])
+    rms = result.summary["axes"]["x"]["estimate_error_rms_m"]
+    if track_stiffness:
+        assert rms > 15e-6, rms            # the known hole: when it closes, turn the default on
+    else:
+        assert rms < 5e-6, rms

@@ -170,11 +170,11 @@ class EstimatorConfig:
                                      doc="track_force: CUSUM limit on the innovation that detects a step [sigmas]")
     force_step_drift_sigma: float = bounds(ge=0, le=100, default=0.35,
                                            doc="track_force: the CUSUM's allowance per tick [sigmas]")
-    track_stiffness: bool | None = bounds(
-        default=None,
-        doc="track the stiffness error dk (docs/estimator.md); default (null): on with the amplifier's "
-            "response modelled (axes.<name>.amplifier.bandwidth_hz), where the sampled model's L di error "
-            "no longer reads as a stiffness error; off without it")
+    track_stiffness: bool = bounds(
+        default=False,
+        doc="track the stiffness error dk (docs/estimator.md): holds brisk scans on a stage whose "
+            "stiffness or payload changed; off by default, since while dk converges (the first ~1.3 s "
+            "of a brisk scan) it takes up a cable pull the force-step detector would have found")
     stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,

@@ -166,14 +166,6 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
-def track_stiffness_by_default(amplifier: AmplifierConfig | None) -> bool:
-    """What ``estimator.track_stiffness`` left unset (null) means: on with the amplifier's response
-    modelled. Without the model the sampled L di error on a brisk scan is a residual in quadrature
-    with the current, where a stiffness error shows (2 kHz, no model, a brisk scan: dk learned it
-    and the estimate ran 57 um off against 3.6 with dk held)."""
-    return amplifier is not None and amplifier.bandwidth_hz is not None
-
-
 #: the force-step detector raises no alarm while dR moves faster than this share of R per second
 #: (a coil warmer than R0 at a start: 3 % converges in about a second; a 20 K/W coil warms at
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
@@ -233,8 +225,6 @@ class KalmanEstimator(KernelState):
         super().__init__()
         if est.track_force is None:
             est = replace(est, track_force=track_force_by_default(amplifier, dt))
-        if est.track_stiffness is None:
-            est = replace(est, track_stiffness=track_stiffness_by_default(amplifier))
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
         self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for
