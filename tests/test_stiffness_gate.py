@@ -78,8 +78,9 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
 def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness):
     """A 0.2 N pull on x 1.2 s into the 5/4 Hz Lissajous, held 1 s. With dk held (the default)
     the force-step detector finds it: 3.3 um RMS over the 3 s (its edges' transients). With dk
-    tracked, still converging there, dk and dR take up the pull's transient first, dR's guard
-    holds the detector, the pull is never found: 42 um RMS, the pull's 54 um for as long as it
+    tracked, still converging there, dk takes up part of the pull's transient and the CUSUM's
+    alarm comes past the detector's 512 kept innovations, where a step is taken for a bias older
+    than its history: the pull is never found, 42 um RMS, the pull's 54 um for as long as it
     lasts. Why track_stiffness is off by default (docs/estimator.md)."""
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": 1.2,
