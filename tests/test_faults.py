@@ -466,3 +466,16 @@ def test_at_low_rates_hard_starts_do_not_trip_and_model_faults_still_do(rate_hz)
         first = run_job(faulted, resolve_scan(faulted, SCAN, 1.0)).faults[0]
         assert first.axis == "x" and first.cause in causes, (kind, str(first))
         assert 0 <= first.tick - int(0.6 * rate_hz) <= 0.03 * rate_hz, kind     # within 30 ms, as at 10 kHz
+
+
+def test_without_resistance_tracking_the_force_step_detector_still_finds_a_disturbance(tmp_path):
+    """track_resistance: false. At a reset dR is presumed moving until it shows it is not (the
+    force-step detector holds meanwhile), and an untracked dR never shows it: the 20 N step took
+    285 ticks ("model inconsistent") instead of 12. Untracked, dR is not presumed to move."""
+    text = faulted_config("disturbance", "x", ", force_n: 20.0").replace(
+        "estimator: {kind: kalman", "estimator: {kind: kalman, track_resistance: false")
+    assert "track_resistance: false" in text
+    result, _ = run_faulted(text, tmp_path)
+    first = result.faults[0]
+    assert str(first.cause) == "external force implausible", str(first)
+    assert 0 <= first.tick - int(round(AT_S / DT)) <= BUDGET["disturbance"]

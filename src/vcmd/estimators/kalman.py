@@ -263,7 +263,9 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         ws[b + L.EST_DK_BLEND] = 1.0 - math.exp(-dt / STIFFNESS_BLEND_S)
-        ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm
+        # (0 where dR is not tracked: it never moves, and the reset's presumption that it does,
+        # kernel.estimator.kalman_reset, would otherwise hold the force-step detector for good)
+        ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm if est.track_resistance else 0.0
         ws[b + L.EST_EXC_LAMBDA] = math.exp(-dt / EXCITATION_S)
         ws[b + L.EST_EXC_W2_MIN] = (est.stiffness_min_frequency_ratio * stage.natural_frequency_rad_s) ** 2
         self.track_force = est.track_force
