@@ -4,6 +4,8 @@ held as well as a linear one."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -102,13 +104,19 @@ def test_a_linear_model_leaves_the_polynomial_off():
     assert np.allclose(est._ws[est._b + L.EST_NL_A:est._b + L.EST_NL_A + 4], [-0.005, -0.02, 0, 0])
 
 
-def test_offline_an_observer_with_the_polynomials_runs_causal_and_is_the_loop(tmp_path):
+@pytest.mark.parametrize("track_force", [True, False])
+def test_offline_an_observer_with_the_polynomials_runs_causal_and_is_the_loop(track_force, tmp_path):
     """vcmd estimate's smoother has the linear model's matrices: with alpha(x) and k(x) in the
-    model the estimate is the causal one, the loop's own xhat to the last digit."""
+    model the estimate is the causal one, the loop's own xhat to the last digit. Also with no
+    adaptive state on (track_force false), where the batch path took the linear filter and
+    dropped the polynomials (found in review, stop 26)."""
     from vcmd import recording
     from vcmd.offline import estimate
 
     cfg = _bench(model=True)
+    if not track_force:
+        cfg = replace(cfg, axes={name: replace(a, estimator=replace(a.estimator, track_force=False))
+                                 for name, a in cfg.axes.items()})
     path = tmp_path / "rec.csv"
     assert run_job(cfg, resolve_scan(cfg, "circle:diameter=2mm,frequency=0.15Hz", 2.0), record=str(path),
                    virtual=True).faults == []

@@ -41,7 +41,6 @@ from .config import Config
 from .controller import REST_SPREAD_FACTOR, rest_window_ticks
 from .errors import RecordingError
 from .estimators import KalmanEstimator, batch, make_estimator
-from .kernel.layout import EST_NL_ON
 from .estimators import amplifier as amplifier_model
 from .estimators import smoother as smoothing
 from .recording import Recording, require_finite
@@ -106,7 +105,7 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     # the adaptive states are smoothed with what their causal pass found as known inputs: the
     # force steps, and the force a tracked stiffness error puts on the stage (below); a model
     # with alpha(x), k(x) runs causal (the smoother's matrices are linear)
-    smooth = smooth and (kalman or (observer and not _nonlinear_model(est)))
+    smooth = smooth and observer and not est.nonlinear
     starts_disabled = enabled is not None and len(enabled) and enabled[0] <= 0.5
     unknown_first = observer and (start == "unknown" or (start == "auto" and (smooth or not starts_disabled)))
     n = len(t)
@@ -220,17 +219,12 @@ def spring_force(dk: float, x: np.ndarray) -> np.ndarray:
 
 def _linear(est) -> bool:
     """Whether the observer is linear in the samples, as the smoother assumes: adaptive states
-    (a tracked stiffness, the force-step detector) make it nonlinear. Their causal pass starts
-    from an unknown state where the linear one would (its adaptive states hold their priors over
-    the start-up); the force-step detector's steps then make it linear again (:func:`estimate`)."""
-    return not (getattr(est, "track_stiffness", False) or getattr(est, "track_force", False)
-                or _nonlinear_model(est))
-
-
-def _nonlinear_model(est) -> bool:
-    """Whether the axis's model has alpha(x) or k(x) (axes.<name>.nonlinear): the smoother's
-    matrices are the linear model's, so such an observer runs causal, as the loop does."""
-    return bool(est._ws[est._b + EST_NL_ON] != 0.0)
+    (a tracked stiffness, the force-step detector) and alpha(x), k(x) make it nonlinear. Their
+    causal pass starts from an unknown state where the linear one would (its adaptive states hold
+    their priors over the start-up); what the adaptive states found (the force steps, the
+    stiffness error) then makes it linear again as known inputs (:func:`estimate`); a model with
+    alpha(x), k(x) stays causal."""
+    return not (est.track_stiffness or est.track_force or est.nonlinear)
 
 
 def require_finite_estimate(rec: Recording, axis: str, x: np.ndarray, v: np.ndarray, i: np.ndarray) -> None:

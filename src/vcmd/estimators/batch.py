@@ -59,8 +59,10 @@ def run(est, v: np.ndarray, i: np.ndarray, blocks: list | None = None, offset: i
         corr = u_held = np.zeros(len(v))
     for start in range(0, len(v), CHUNK):
         sl = slice(start, start + CHUNK)
-        if isinstance(est, KalmanEstimator) and force is None and (est.track_stiffness or est.track_force):
-            # the adaptive states are not linear in the samples: the live update, compiled, in a loop
+        if isinstance(est, KalmanEstimator) and force is None and (est.track_stiffness or est.track_force
+                                                                   or est.nonlinear):
+            # the adaptive states, and alpha(x), k(x), are not linear in the samples: the live
+            # update, compiled, in a loop
             n = len(out[sl])
             log = np.zeros((n // max(1, est.step_ticks) + 2, 2))    # a fold takes step_ticks at least
             folded = kalman_run(est._ws, est._b, np.ascontiguousarray(v[sl], dtype=float),

@@ -210,6 +210,7 @@ class KalmanEstimator(KernelState):
     models_amplifier = flag(L.EST_AMP_ON, "whether the amplifier's slew inside a tick is modelled")
     track = flag(L.EST_TRACK)
     track_stiffness = flag(L.EST_TRACK_K)
+    nonlinear = flag(L.EST_NL_ON, "whether the model has alpha(x), k(x) (vcmd.estimators.nonlinear)")
     _acc_n = counter(L.EST_ACC_N)
     _acc_ss = scalar(L.EST_ACC_SS)
     _acc_sr = scalar(L.EST_ACC_SR)
