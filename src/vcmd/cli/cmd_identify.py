@@ -1,7 +1,7 @@
 """``vcmd identify``: commissioning tests on a recording, and their live form in ``vcmd run``.
 
-The result file starts with the ``coil``, ``stage`` and/or ``amplifier`` sections under exactly the config's
-keys, so they can be pasted under ``axes.NAME`` as they are. How far to trust them lives in
+The result file starts with the ``coil``, ``stage``, ``amplifier`` and/or ``nonlinear`` sections under exactly
+the config's keys, so they can be pasted under ``axes.NAME`` as they are. How far to trust them lives in
 separate top-level keys (``uncertainty``, ``fit``, ``details``, ``notes``) that a config never
 has, plus comments; keys a test does not measure are copied from the config and marked so.
 """
@@ -62,8 +62,10 @@ def _check_mass(test: str, mass_kg: float | None) -> None:
 
 
 def _check_degree(degree: int) -> None:
-    if not 1 <= degree <= 4:
-        raise VcmdError(f"--degree must be 1 to 4 (the polynomials' room in the estimator), got {degree}")
+    from ..config import MAX_COEFFICIENTS
+    if not 1 <= degree <= MAX_COEFFICIENTS:
+        raise VcmdError(f"--degree must be 1 to {MAX_COEFFICIENTS} (the polynomials' room in the estimator), "
+                        f"got {degree}")
 
 
 def _fit(rec, axis, test, axis_cfg, args):

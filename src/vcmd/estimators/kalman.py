@@ -166,6 +166,8 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
+#: how fast dR and dk move is a mean of |their change| per second forgotten over this long [s]
+RATE_FORGET_S = 0.1
 #: the force-step detector raises no alarm while dR moves faster than this share of R per second
 #: (a coil warmer than R0 at a start: 3 % converges in about a second; a 20 K/W coil warms at
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
@@ -253,6 +255,9 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_Q_R] = float(self.d.q_resistance)
         ws[b + L.EST_SIGMA_R] = float(self.d.resistance_innovation_var)
         ws[b + L.EST_BLOCK] = max(1, int(round(est.resistance_update_s / dt)))
+        block_s = ws[b + L.EST_BLOCK] * dt
+        ws[b + L.EST_BLOCK_S] = block_s
+        ws[b + L.EST_RATE_KEEP] = math.exp(-block_s / RATE_FORGET_S)
         ws[b + L.EST_P_DR0] = self.d.p_resistance0
         self.track_stiffness = est.track_stiffness
         ws[b + L.EST_Q_K] = float(self.d.q_stiffness)

@@ -103,14 +103,20 @@ def plan_excitation(test: str, axis_cfg: AxisConfig, rate_hz: float) -> Excitati
             t -= burst_s + 0.05
             if t >= sweep_s or t < 0:
                 return 0.0
-            taper = min(1.0, t / 0.5, (sweep_s - t) / 0.5)
-            return amp * taper * math.sin(2 * math.pi * f_lo * (math.exp(rate * t) - 1) / rate)
+            return _log_chirp(t, amp, f_lo, rate, sweep_s)
         return Excitation(current, burst_s + 0.05 + sweep_s + tail,
                           f"{burst_s:g} s of {burst.description}, then a current log chirp {amp:.3g} A, "
                           f"{f_lo:.3g}-{f_hi:.3g} Hz over {sweep_s:g} s")
     if test == "nonlinear":
         return _plan_nonlinear(axis_cfg, x_room, fn, zeta, rate_hz)
     raise RecordingError(f"unknown test {test!r}; tests: {', '.join(TESTS)}")
+
+
+def _log_chirp(t: float, amp: float, f_lo: float, rate: float, span_s: float) -> float:
+    """The sweep's current at ``t`` into it: a log chirp from ``f_lo`` (its frequency grows as
+    ``exp(rate t)``), tapered over its first and last 0.5 s of ``span_s``."""
+    taper = min(1.0, t / 0.5, (span_s - t) / 0.5)
+    return amp * taper * math.sin(2 * math.pi * f_lo * (math.exp(rate * t) - 1) / rate)
 
 
 def _raised_cosine(t: float, span: float) -> float:
@@ -155,8 +161,7 @@ def _plan_nonlinear(axis_cfg: AxisConfig, x_room: float, fn: float, zeta: float,
         dc = before + (levels[j] - before) * _raised_cosine(tau, NONLINEAR_RAMP_S)
         tc = tau - NONLINEAR_RAMP_S - NONLINEAR_SETTLE_S
         if 0 <= tc < NONLINEAR_CHIRP_S:
-            taper = min(1.0, tc / 0.5, (NONLINEAR_CHIRP_S - tc) / 0.5)
-            dc += amp * taper * math.sin(2 * math.pi * f_lo * (math.exp(rate * tc) - 1) / rate)
+            dc += _log_chirp(tc, amp, f_lo, rate, NONLINEAR_CHIRP_S)
         return dc
     return Excitation(current, len(levels) * step_s + NONLINEAR_RAMP_S + 0.5,
                       f"a current chirp {amp:.3g} A, {f_lo:.3g}-{f_hi:.3g} Hz over {NONLINEAR_CHIRP_S:g} s, "

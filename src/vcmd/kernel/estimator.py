@@ -8,13 +8,12 @@ compiled and the plain-Python runs agree to the bit.
 
 from __future__ import annotations
 
-import math
 
 from . import kernel
 from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, EST_EXC_V2, EST_EXC_W, EST_EXC_W2_MIN,
                      EST_EXC_X2, EST_EXC_X2_MIN, EST_NL_ON,
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
-                     EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK,
+                     EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX, EST_DK_RATE, EST_DK_RATE_MAX,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
@@ -22,7 +21,7 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, 
                      EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_MOTION_STATE, EST_MV_A, EST_MV_CC, EST_MV_COUNT,
                      EST_MV_EVERY, EST_MV_FRACTION, EST_MV_LAMBDA, EST_MV_M2_MIN, EST_MV_MC, EST_MV_MM, EST_MV_N, EST_MV_YC,
                      EST_MV_YM, EST_MV_YY, EST_MV_Z, EST_MV_Z1, EST_MV_Z2, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
-                     EST_Q_K, EST_Q_R, EST_R0, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
+                     EST_Q_K, EST_Q_R, EST_R0, EST_RATE_KEEP, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
                      EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
                      EST_STEP_PROVISIONAL,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
@@ -32,8 +31,6 @@ from .poly import model_scales
 
 KIND_KALMAN = 0
 KIND_BACKEMF = 1
-#: dR's rate of change (EST_DR_RATE) is a mean forgotten over this long [s]
-DR_RATE_S = 0.1
 
 
 @kernel
@@ -152,6 +149,15 @@ def _clear_sums(ws, b):
 
 
 @kernel
+def _track_rate(ws, b, at, change):
+    """How fast a bias moves: the mean of |its change per block| per second, forgotten over
+    0.1 s (``vcmd.estimators.kalman.RATE_FORGET_S``; the factor and the block's length are
+    the constructor's, EST_RATE_KEEP and EST_BLOCK_S: a block is always ``EST_BLOCK`` ticks)."""
+    keep = ws[b + EST_RATE_KEEP]
+    ws[b + at] = keep * ws[b + at] + (1.0 - keep) * abs(change) / ws[b + EST_BLOCK_S]
+
+
+@kernel
 def kalman_update_resistance(ws, b):
     """Fold a block's innovations into the biases (information form):  P = (M^-1 + S'S/R)^-1.
 
@@ -173,11 +179,7 @@ def kalman_update_resistance(ws, b):
         p = 1.0 / (1.0 / m + acc_ss / sigma_r)
         new_dr = dr + p * (ws[b + EST_ACC_SR] - dr * acc_ss - dk * acc_rk) / sigma_r
         ws[b + EST_DR] = new_dr
-        # how fast dR moves, forgotten over DR_RATE_S (the force-step detector's guard, _force_step)
-        block_s = acc_n * ws[b + EST_DT]
-        if block_s > 0.0:
-            keep = math.exp(-block_s / DR_RATE_S)
-            ws[b + EST_DR_RATE] = keep * ws[b + EST_DR_RATE] + (1.0 - keep) * abs(new_dr - dr) / block_s
+        _track_rate(ws, b, EST_DR_RATE, new_dr - dr)    # (the force-step detector's guard, _force_step)
         ws[b + EST_P_DR] = p
         ws[b + EST_RESISTANCE] = ws[b + EST_R0] + ws[b + EST_DR]
     if ws[b + EST_TRACK_K] != 0.0:
@@ -189,10 +191,7 @@ def kalman_update_resistance(ws, b):
         dk_max = ws[b + EST_DK_MAX]
         new_dk = dk_max if new_dk > dk_max else (-dk_max if new_dk < -dk_max else new_dk)
         ws[b + EST_DK] = new_dk
-        block_s = acc_n * ws[b + EST_DT]
-        if block_s > 0.0:
-            keep = math.exp(-block_s / DR_RATE_S)
-            ws[b + EST_DK_RATE] = keep * ws[b + EST_DK_RATE] + (1.0 - keep) * abs(new_dk - dk) / block_s
+        _track_rate(ws, b, EST_DK_RATE, new_dk - dk)
         ws[b + EST_P_DK] = p
     _clear_sums(ws, b)
 
@@ -355,9 +354,11 @@ def kalman_update(ws, b, v, i):
         # derivative, rang sim-bench's 380 Hz coil mode until the force-step detector took the
         # ringing for a 2.4 N step (the Lissajous tripped at 0.73 s). dR needs none: V dR moves
         # by nanometres a block
-        dk = ws[b + EST_DK_APPLIED]
-        dk += (ws[b + EST_DK] - dk) * ws[b + EST_DK_BLEND]
-        ws[b + EST_DK_APPLIED] = dk
+        dk = 0.0
+        if ws[b + EST_TRACK_K] != 0.0:
+            dk = ws[b + EST_DK_APPLIED]
+            dk += (ws[b + EST_DK] - dk) * ws[b + EST_DK_BLEND]
+            ws[b + EST_DK_APPLIED] = dk
         position = s0 + nV0 * dr + nW0 * dk               # x = s + V dR + W dk
         ws[b + EST_VELOCITY] = s1 + nV1 * dr + nW1 * dk
     else:
@@ -591,39 +592,42 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
         _judge_step(ws, b, df)
+        # a provisional step (found while dk converges, below) is measured and judged only: x
+        # takes none of it and nothing is folded
         provisional = ws[b + EST_STEP_PROVISIONAL] != 0.0
-        if provisional:
-            # measured and judged only: x takes none of it and none is folded (below)
-            ws[b + EST_STEP_N] -= 1.0
-            if ws[b + EST_STEP_N] <= 0.0:
+        dx = 0.0
+        dv = 0.0
+        applied = 0.0
+        if not provisional:
+            # (the model check still judges the innovation with the step's share in it: a stuck
+            # stage or a shorted coil leaves innovations a step could partly explain, and must
+            # not hide)
+            ws[b + EST_STEP_SHARE] = sf * df
+            # x takes the step as measured through a first-order lag of a few ms, not tick by
+            # tick: the step began ms before it was found, a jump of x would kick the PID's
+            # derivative, and dF answering each innovation at once would be a gain far above the
+            # filter's own that the loop and the sampled model's L-di error turn into an
+            # oscillation
+            applied = ws[b + EST_DF_APPLIED]
+            applied += (df - applied) * ws[b + EST_STEP_BLEND]
+            ws[b + EST_DF_APPLIED] = applied
+            dx = ws[b + EST_VF] * applied
+            dv = ws[b + EST_VF + 1] * applied
+        ws[b + EST_STEP_N] -= 1.0
+        if ws[b + EST_STEP_N] <= 0.0:
+            ws[b + EST_CUSUM_HI] = 0.0
+            ws[b + EST_CUSUM_LO] = 0.0
+            if provisional:
                 # (the kept innovations stay: a bias older than they are is then no step,
                 # _date_step, where a history cleared here made an old bias read as a new step)
                 ws[b + EST_STEP_PROVISIONAL] = 0.0
-                ws[b + EST_CUSUM_HI] = 0.0
-                ws[b + EST_CUSUM_LO] = 0.0
-            return 0.0, 0.0
-        # (the model check still judges the innovation with the step's share in it: a stuck stage
-        # or a shorted coil leaves innovations a step could partly explain, and must not hide)
-        ws[b + EST_STEP_SHARE] = sf * df
-        # x takes the step as measured through a first-order lag of a few ms, not tick by tick:
-        # the step began ms before it was found, a jump of x would kick the PID's derivative,
-        # and dF answering each innovation at once would be a gain far above the filter's own
-        # that the loop and the sampled model's L-di error turn into an oscillation
-        applied = ws[b + EST_DF_APPLIED]
-        applied += (df - applied) * ws[b + EST_STEP_BLEND]
-        ws[b + EST_DF_APPLIED] = applied
-        dx = ws[b + EST_VF] * applied
-        dv = ws[b + EST_VF + 1] * applied
-        ws[b + EST_STEP_N] -= 1.0
-        if ws[b + EST_STEP_N] <= 0.0:
-            for j in range(4):                           # fold: s += V_f dF, f += dF
-                ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
-            ws[b + EST_F] += applied
-            ws[b + EST_DF_APPLIED] = 0.0
-            ws[b + EST_STEP_SHARE] = 0.0
-            ws[b + EST_CUSUM_HI] = 0.0
-            ws[b + EST_CUSUM_LO] = 0.0
-            ws[b + EST_HIST_N] = 0.0                     # the folded step's innovations date no other
+            else:
+                for j in range(4):                       # fold: s += V_f dF, f += dF
+                    ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
+                ws[b + EST_F] += applied
+                ws[b + EST_DF_APPLIED] = 0.0
+                ws[b + EST_STEP_SHARE] = 0.0
+                ws[b + EST_HIST_N] = 0.0                 # the folded step's innovations date no other
         return dx, dv
     y = wk * r * ws[b + EST_INV_SIGMA]
     drift = ws[b + EST_CUSUM_DRIFT]
@@ -653,13 +657,11 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
                 # still latches as one, but never taken. (No alarm at all, as for dR above, held
                 # the detector off a real fault that moves dk too: a shorted coil 422 ticks)
                 ws[b + EST_STEP_PROVISIONAL] = 1.0
-                ws[b + EST_CUSUM_HI] = 0.0
-                ws[b + EST_CUSUM_LO] = 0.0
-                return 0.0, 0.0
-            applied = df * ws[b + EST_STEP_BLEND]
-            ws[b + EST_DF_APPLIED] = applied
-            dx = ws[b + EST_VF] * applied
-            dv = ws[b + EST_VF + 1] * applied
+            else:
+                applied = df * ws[b + EST_STEP_BLEND]
+                ws[b + EST_DF_APPLIED] = applied
+                dx = ws[b + EST_VF] * applied
+                dv = ws[b + EST_VF + 1] * applied
     ws[b + EST_CUSUM_HI] = hi
     ws[b + EST_CUSUM_LO] = lo
     return dx, dv

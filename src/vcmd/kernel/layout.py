@@ -56,7 +56,7 @@ EST_Q_K = _a()            # dk's random walk per tick [(N/m)^2]
 EST_EXC_LAMBDA = _a()     # the excitation gate's forgetting per tick (1 s)
 EST_EXC_X2 = _a()         # its mean x^2 and x'^2, forgotten: x'^2 / x^2 is the scan's frequency^2
 EST_EXC_V2 = _a()
-EST_EXC_W = _a()          # and the weight they carry (1 - lambda^n): means from a start are unbiased
+EST_EXC_W = _a()          # and the weight they carry (1 - lambda^n): the gate scales x^2's floor by it from a start
 EST_EXC_W2_MIN = _a()     # dk learns only while x'^2 >= this x^2 (estimator.stiffness_min_frequency_ratio)
 EST_EXC_X2_MIN = _a()     # x^2 counts as at least this: (5 % of the position limit)^2
 EST_ACC_N = _a()
@@ -117,6 +117,8 @@ EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DR_RATE = _a()        # how fast dR moves: a mean of |its change| per second [ohm/s], forgotten over 0.1 s
 EST_DR_RATE_MAX = _a()    # while dR moves faster than this the CUSUM raises no alarm [ohm/s]
+EST_RATE_KEEP = _a()      # those rates' forgetting per block, exp(-block / RATE_FORGET_S)
+EST_BLOCK_S = _a()        # a block's length [s]: EST_BLOCK ticks
 EST_DK_RATE = _a()        # how fast dk moves, the same way [N/m/s]
 EST_DK_RATE_MAX = _a()    # beyond it a step found is provisional: measured and judged, never taken [N/m/s]
 EST_STEP_PROVISIONAL = _a()  # 1 while the step being measured is provisional (_force_step)
