@@ -304,3 +304,12 @@ def test_sweep_refuses_a_recording_that_is_not_a_sweep(tmp_path):
                    "--mass-kg", "6.335", "-o", str(tmp_path / "o.yaml"))
     assert proc.returncode == 1 and "not a current chirp" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_the_clis_list_of_tests_is_the_excitation_planners():
+    """The CLI keeps its own copy of the test names (it does not import numpy at start-up): the
+    two lists must not drift apart."""
+    from vcmd.cli.cmd_identify import TESTS as cli_tests
+    from vcmd.identify.excitation import TESTS as planned
+
+    assert tuple(cli_tests) == tuple(planned)
