@@ -11,7 +11,7 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
     python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
-    python benchmarks/fault_spread.py --estimator 'track_mass: true'   # with an opt-in state on
+    python benchmarks/fault_spread.py --estimator 'track_stiffness: true'   # with an opt-in state on
     python benchmarks/fault_spread.py stuck --scans circle --times 2.5,4,6 --seconds 10
                                                            # later injections, longer runs
     python benchmarks/fault_spread.py --no-track-force --silent-amplifier supply_collapse open_coil
@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 from tests.test_faults import (DT, SILENT_AMPLIFIER, SPREAD, SPREAD_CASES, SPREAD_RUN_S, SPREAD_TIMES,  # noqa: E402
                                faulted_config)
 from vcmd import config, recording  # noqa: E402
+from vcmd.errors import VcmdError  # noqa: E402
 from vcmd.job import resolve_scan, run_job  # noqa: E402
 
 
@@ -46,8 +47,9 @@ def main() -> int:
                    help="with the estimator's force state off (estimator.track_force: false): the "
                         "model check alone")
     p.add_argument("--estimator", metavar="KEYS", default="",
-                   help="estimator keys added to every axis's estimator block, YAML flow style, e.g. "
-                        "'track_mass: true' (the spread with an opt-in state on)")
+                   help="estimator keys added to every axis's estimator block, YAML flow style without "
+                        "the braces, e.g. 'track_stiffness: true, stiffness_bound: 0.25' (the spread with "
+                        "an opt-in state on)")
     p.add_argument("--silent-amplifier", action="store_true",
                    help="the simulated amplifier reports no undervoltage of its own "
                         "(amplifier.undervoltage_fraction: 0): vcmd's amplifier check alone")
@@ -70,6 +72,13 @@ def main() -> int:
         p.error(f"--times: numbers in seconds, comma-separated, not {args.times!r}")
     if not times or any(not 0.0 < t < args.seconds for t in times):
         p.error(f"--times: each within the run, 0 < t < --seconds ({args.seconds:g} s)")
+    if args.estimator:
+        # (checked once, up front: a bad key is one line here, not a traceback after the first case)
+        try:
+            config.loads(faulted_config(args.faults[0], "x", cases[args.faults[0]][1], at_s=times[0])
+                         .replace("estimator: {kind: kalman", "estimator: {kind: kalman, " + args.estimator))
+        except VcmdError as exc:
+            p.error(f"--estimator {args.estimator!r}: {exc}")
     summary = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rec.csv"
