@@ -80,10 +80,9 @@ def test_the_circle_on_sim_bench_meets_its_target():
 def test_the_lissajous_on_sim_bench_meets_its_target_with_the_stiffness_tracked():
     """The 5/4 Hz Lissajous, above sim-bench's 3.8 Hz resonance, where the payload (+4 % mass
     since commissioning) is a force the model lacks: with track_stiffness on, dk learns it as a
-    stiffness error at the scan's frequency. 4.3 um RMS over 20 s, no fault (issue 14: <= 5).
-    With dk held it runs 50 um off and trips "model inconsistent" at 1.4 s; before dk's lag and
-    the provisional step (docs/estimator.md) its updates rang the 380 Hz coil mode into a 2.4 N
-    "step" at 0.73 s."""
+    stiffness error at the scan's frequency. 4.0 um RMS over 20 s, no fault (issue 14: <= 5).
+    With dk held it runs 50 um off and trips "model inconsistent" at 1.4 s; before dk's lag
+    (docs/estimator.md) its updates rang the 380 Hz coil mode into a 2.4 N "step" at 0.73 s."""
     data = yaml.safe_load(BENCH.read_text())
     for axis in data["axes"].values():
         axis["estimator"] = {**axis["estimator"], "track_stiffness": True}

@@ -74,23 +74,26 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
     assert worst < bound_m
 
 
-@pytest.mark.parametrize("track_stiffness", [False, True])
-def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness):
-    """A 0.2 N pull on x 1.2 s into the 5/4 Hz Lissajous, held 1 s. With dk held (the default)
-    the force-step detector finds it: 3.3 um RMS over the 3 s (its edges' transients). With dk
-    tracked, still converging there, dk takes up part of the pull's transient and the CUSUM's
-    alarm comes past the detector's 512 kept innovations, where a step is taken for a bias older
-    than its history: the pull is never found, 42 um RMS, the pull's 54 um for as long as it
-    lasts. Why track_stiffness is off by default (docs/estimator.md)."""
+@pytest.mark.parametrize("track_stiffness, at_s, hole", [(False, 0.8, False), (False, 1.2, False),
+                                                          (True, 0.8, False), (True, 1.2, True)])
+def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness, at_s, hole):
+    """A 0.2 N pull on x early in the 5/4 Hz Lissajous, held 1 s. With dk held (the default) the
+    force-step detector finds it: 2.5 / 3.3 um RMS over the 3 s at 0.8 / 1.2 s (its edges'
+    transients). With dk tracked it is found at 0.8 s (4.1 um; until stop 27 a step found while
+    dk moved was provisional, never taken: 41 um). At 1.2 s dk starts to learn as the pull
+    begins and takes up part of its transient. The CUSUM's alarm then comes past the detector's
+    512 kept innovations, where a step is taken for a bias older than its history. The pull is
+    never found (42 um RMS), and its end is folded in for good. The known hole, and why
+    track_stiffness is off by default (docs/estimator.md): when it closes, this test says so."""
     data = yaml.safe_load(SMALL_XY)
-    data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": 1.2,
+    data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": at_s,
                                            "duration_s": 1.0, "force_n": 0.2}]
     for axis in data["axes"].values():
         axis["estimator"] = {**axis["estimator"], "track_stiffness": track_stiffness}
     result, _ = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 3.0)
     assert result.faults == [], str(result.faults[0])
     rms = result.summary["axes"]["x"]["estimate_error_rms_m"]
-    if track_stiffness:
-        assert rms > 15e-6, rms            # the known hole: when it closes, turn the default on
+    if hole:
+        assert rms > 15e-6, rms
     else:
         assert rms < 5e-6, rms

@@ -173,14 +173,16 @@ class EstimatorConfig:
     track_stiffness: bool = bounds(
         default=False,
         doc="track the stiffness error dk (docs/estimator.md): holds brisk scans on a stage whose "
-            "stiffness or payload changed; off by default, since while dk converges (the first ~1.3 s "
-            "of a brisk scan) it takes up a cable pull the force-step detector would have found")
+            "stiffness or payload changed; off by default, since as dk starts to learn on a brisk scan "
+            "it can take up a cable pull beginning then, which the force-step detector would have "
+            "found (benchmarks/pull_onsets.py)")
     stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
                                     doc="track_stiffness: |k - k0| / k0 is held within this")
-    stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-4,
-                                               doc="track_stiffness: relative random-walk rate of k")
+    stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-3,
+                                               doc="track_stiffness: relative random-walk rate of k; also how "
+                                                   "fast dk forgets what it learned while it converged")
     stiffness_averaging_s: float = bounds(gt=0, le=1000, default=1e-4,
                                           doc="track_stiffness: time over which innovations count as one")
     stiffness_min_frequency_ratio: float = bounds(

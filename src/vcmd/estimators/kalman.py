@@ -166,16 +166,13 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
-#: how fast dR and dk move is a mean of |their change| per second forgotten over this long [s]
+#: how fast dR moves is a mean of |its change| per second forgotten over this long [s]
 RATE_FORGET_S = 0.1
 #: the force-step detector raises no alarm while dR moves faster than this share of R per second
 #: (a coil warmer than R0 at a start: 3 % converges in about a second; a 20 K/W coil warms at
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
 #: budget, the pulls and the recording hashes are the same at either
 DR_RATE_MAX_PER_S = 0.004
-#: a step found while dk moves faster than this share of k per second (track_stiffness converging)
-#: is provisional: measured and judged, never taken (kernel.estimator._force_step)
-DK_RATE_MAX_PER_S = 0.01
 
 #: the time constant through which x takes the stiffness error as its filter updates it [s]
 STIFFNESS_BLEND_S = 0.05
@@ -282,7 +279,6 @@ class KalmanEstimator(KernelState):
             ws[b + L.EST_INV_SIGMA] = 1.0 / math.sqrt(self.d.innovation_var)
             ws[b + L.EST_DF_PRIOR] = self.d.innovation_var / est.force_step_n ** 2
             ws[b + L.EST_DF_MAX] = est.force_step_max_n
-            ws[b + L.EST_DK_RATE_MAX] = DK_RATE_MAX_PER_S * stage.stiffness_n_per_m
             ws[b + L.EST_STEP_BLEND] = 1.0 - math.exp(-dt / STEP_BLEND_S)
             ws[b + L.EST_SIG:b + L.EST_SIG + L.STEP_HISTORY] = step_signature(self.d, L.STEP_HISTORY)
         self.resistance_ohm = self.r0

@@ -15,7 +15,7 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, 
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
-                     EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX, EST_DK_RATE, EST_DK_RATE_MAX,
+                     EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
                      EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
                      EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_MOTION_STATE, EST_MV_A, EST_MV_CC, EST_MV_COUNT,
@@ -23,7 +23,6 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, 
                      EST_MV_YM, EST_MV_YY, EST_MV_Z, EST_MV_Z1, EST_MV_Z2, EST_POSITION, EST_P_DK, EST_P_DK0, EST_P_DR, EST_P_DR0,
                      EST_Q_K, EST_Q_R, EST_R0, EST_RATE_KEEP, EST_RESISTANCE, EST_SF_SR, EST_SF_SS, EST_SIG, EST_SIGMA_K, EST_SIGMA_R,
                      EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
-                     EST_STEP_PROVISIONAL,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
                      EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1,
                      EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
@@ -75,7 +74,6 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     # innovations of one sign before dR's first block has moved it, and the detector took them
     # for a 0.53 N step it kept (open loop, R 2 % off: 83 um RMS; benchmarks/bench_accuracy.py (d))
     ws[b + EST_DR_RATE] = 2.0 * ws[b + EST_DR_RATE_MAX]
-    ws[b + EST_DK_RATE] = 0.0
     ws[b + EST_DK] = 0.0
     ws[b + EST_DK_APPLIED] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
@@ -191,7 +189,6 @@ def kalman_update_resistance(ws, b):
         dk_max = ws[b + EST_DK_MAX]
         new_dk = dk_max if new_dk > dk_max else (-dk_max if new_dk < -dk_max else new_dk)
         ws[b + EST_DK] = new_dk
-        _track_rate(ws, b, EST_DK_RATE, new_dk - dk)
         ws[b + EST_P_DK] = p
     _clear_sums(ws, b)
 
@@ -592,42 +589,29 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
         _judge_step(ws, b, df)
-        # a provisional step (found while dk converges, below) is measured and judged only: x
-        # takes none of it and nothing is folded
-        provisional = ws[b + EST_STEP_PROVISIONAL] != 0.0
-        dx = 0.0
-        dv = 0.0
-        applied = 0.0
-        if not provisional:
-            # (the model check still judges the innovation with the step's share in it: a stuck
-            # stage or a shorted coil leaves innovations a step could partly explain, and must
-            # not hide)
-            ws[b + EST_STEP_SHARE] = sf * df
-            # x takes the step as measured through a first-order lag of a few ms, not tick by
-            # tick: the step began ms before it was found, a jump of x would kick the PID's
-            # derivative, and dF answering each innovation at once would be a gain far above the
-            # filter's own that the loop and the sampled model's L-di error turn into an
-            # oscillation
-            applied = ws[b + EST_DF_APPLIED]
-            applied += (df - applied) * ws[b + EST_STEP_BLEND]
-            ws[b + EST_DF_APPLIED] = applied
-            dx = ws[b + EST_VF] * applied
-            dv = ws[b + EST_VF + 1] * applied
+        # (the model check still judges the innovation with the step's share in it: a stuck
+        # stage or a shorted coil leaves innovations a step could partly explain, and must not
+        # hide)
+        ws[b + EST_STEP_SHARE] = sf * df
+        # x takes the step as measured through a first-order lag of a few ms, not tick by tick:
+        # the step began ms before it was found, a jump of x would kick the PID's derivative,
+        # and dF answering each innovation at once would be a gain far above the filter's own
+        # that the loop and the sampled model's L-di error turn into an oscillation
+        applied = ws[b + EST_DF_APPLIED]
+        applied += (df - applied) * ws[b + EST_STEP_BLEND]
+        ws[b + EST_DF_APPLIED] = applied
+        dx = ws[b + EST_VF] * applied
+        dv = ws[b + EST_VF + 1] * applied
         ws[b + EST_STEP_N] -= 1.0
         if ws[b + EST_STEP_N] <= 0.0:
             ws[b + EST_CUSUM_HI] = 0.0
             ws[b + EST_CUSUM_LO] = 0.0
-            if provisional:
-                # (the kept innovations stay: a bias older than they are is then no step,
-                # _date_step, where a history cleared here made an old bias read as a new step)
-                ws[b + EST_STEP_PROVISIONAL] = 0.0
-            else:
-                for j in range(4):                       # fold: s += V_f dF, f += dF
-                    ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
-                ws[b + EST_F] += applied
-                ws[b + EST_DF_APPLIED] = 0.0
-                ws[b + EST_STEP_SHARE] = 0.0
-                ws[b + EST_HIST_N] = 0.0                 # the folded step's innovations date no other
+            for j in range(4):                           # fold: s += V_f dF, f += dF
+                ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
+            ws[b + EST_F] += applied
+            ws[b + EST_DF_APPLIED] = 0.0
+            ws[b + EST_STEP_SHARE] = 0.0
+            ws[b + EST_HIST_N] = 0.0                     # the folded step's innovations date no other
         return dx, dv
     y = wk * r * ws[b + EST_INV_SIGMA]
     drift = ws[b + EST_CUSUM_DRIFT]
@@ -650,18 +634,10 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
             ws[b + EST_STEP_N] = ws[b + EST_STEP_TICKS]
             df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + ws[b + EST_DF_PRIOR])
             _judge_step(ws, b, df)
-            if ws[b + EST_DK_RATE] > ws[b + EST_DK_RATE_MAX]:
-                # dk is still converging (track_stiffness): its error leaves innovations a step
-                # fits, and a step folded in then stays in f for good (sim-bench's Lissajous:
-                # -0.11 N, 29 um off). The step is provisional: measured and judged, so a fault
-                # still latches as one, but never taken. (No alarm at all, as for dR above, held
-                # the detector off a real fault that moves dk too: a shorted coil 422 ticks)
-                ws[b + EST_STEP_PROVISIONAL] = 1.0
-            else:
-                applied = df * ws[b + EST_STEP_BLEND]
-                ws[b + EST_DF_APPLIED] = applied
-                dx = ws[b + EST_VF] * applied
-                dv = ws[b + EST_VF + 1] * applied
+            applied = df * ws[b + EST_STEP_BLEND]
+            ws[b + EST_DF_APPLIED] = applied
+            dx = ws[b + EST_VF] * applied
+            dv = ws[b + EST_VF + 1] * applied
     ws[b + EST_CUSUM_HI] = hi
     ws[b + EST_CUSUM_LO] = lo
     return dx, dv
@@ -676,8 +652,7 @@ def kalman_run(ws, b, v, i, u_held, out, first, steps):
     Each force step folded in is logged as a row ``[onset, dF]`` of ``steps`` (while rows are
     left), the onset counted in samples from ``first`` (the sample ``v[0]`` is): the offline
     smoother takes them as known inputs (vcmd.estimators.smoother). Returns how many were
-    folded. A step still being measured at the end is not logged (its size is not settled), nor
-    a provisional one (never folded)."""
+    folded. A step still being measured at the end is not logged (its size is not settled)."""
     folded = 0
     for n in range(len(v)):
         measuring = ws[b + EST_STEP_N] > 0.0

@@ -117,11 +117,8 @@ EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DR_RATE = _a()        # how fast dR moves: a mean of |its change| per second [ohm/s], forgotten over 0.1 s
 EST_DR_RATE_MAX = _a()    # while dR moves faster than this the CUSUM raises no alarm [ohm/s]
-EST_RATE_KEEP = _a()      # those rates' forgetting per block, exp(-block / RATE_FORGET_S)
+EST_RATE_KEEP = _a()      # that rate's forgetting per block, exp(-block / RATE_FORGET_S)
 EST_BLOCK_S = _a()        # a block's length [s]: EST_BLOCK ticks
-EST_DK_RATE = _a()        # how fast dk moves, the same way [N/m/s]
-EST_DK_RATE_MAX = _a()    # beyond it a step found is provisional: measured and judged, never taken [N/m/s]
-EST_STEP_PROVISIONAL = _a()  # 1 while the step being measured is provisional (_force_step)
 EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]
 EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
 EST_STEP_AGE = _a()       # how many ticks before it was found the step being measured began
@@ -129,7 +126,7 @@ EST_STEP_ONSET = _a()     # offline (kalman_run): the sample that step began at
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
-                        EST_HIST_N, EST_STEP_PROVISIONAL)
+                        EST_HIST_N)
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
