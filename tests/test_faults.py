@@ -133,6 +133,19 @@ def test_a_cable_pull_is_found_and_pushed_back():
     assert worst[True] < 20e-6
 
 
+def test_a_cable_pull_just_after_the_enable_is_found():
+    """A 0.2 N pull on x 30 ms after the loop enables (0.39 s on this config; the enable resets
+    the estimator, the stage at rest). At a reset the force-step detector is held while dR's first
+    blocks show whether R is off. For 70 ms that hid every pull beginning within it: 101 um RMS,
+    the pull never found and its end folded in for good. Held for 25 ms now (DR_PRESUMED_S), the
+    pull is found: 2.7 um (benchmarks/pull_onsets.py)."""
+    pull = "    faults: [{kind: disturbance, channel: x, at_s: 0.42, duration_s: 1.0, force_n: 0.2}]"
+    cfg = config.loads(SMALL_XY.replace("    seed: 1", "    seed: 1\n" + pull, 1))
+    result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 3.0), virtual=True)
+    assert result.faults == [], str(result.faults[0])
+    assert result.summary["axes"]["x"]["estimate_error_rms_m"] < 5e-6
+
+
 def test_forces_that_add_up_past_a_bench_s_are_a_fault():
     """Steps of 0.45 N on x, 0.3 s apart, held: each is found, measured and folded in, and the
     loop holds the stage within 14 um (measured) while the force found adds up to 1.8 N; the

@@ -173,6 +173,11 @@ RATE_FORGET_S = 0.1
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
 #: budget, the pulls and the recording hashes are the same at either
 DR_RATE_MAX_PER_S = 0.004
+#: at a reset dR is presumed to move, and the detector held, for this long [s]: dR's first blocks
+#: then show whether it does. 70 ms (stop 26) also hid a cable pull that began within 70 ms of
+#: the loop's enable (a reset: 100 um, silent; benchmarks/pull_onsets.py); an R 2 % off from the
+#: first sample is kept out at 20 ms and up (tests/test_estimators.py)
+DR_PRESUMED_S = 0.025
 
 #: the time constant through which x takes the stiffness error as its filter updates it [s]
 STIFFNESS_BLEND_S = 0.05
@@ -269,6 +274,7 @@ class KalmanEstimator(KernelState):
         # (0 where dR is not tracked: it never moves, and the reset's presumption that it does,
         # kernel.estimator.kalman_reset, would otherwise hold the force-step detector for good)
         ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm if est.track_resistance else 0.0
+        ws[b + L.EST_DR_RATE_RESET] = ws[b + L.EST_DR_RATE_MAX] * math.exp(DR_PRESUMED_S / RATE_FORGET_S)
         ws[b + L.EST_EXC_LAMBDA] = math.exp(-dt / EXCITATION_S)
         ws[b + L.EST_EXC_W2_MIN] = (est.stiffness_min_frequency_ratio * stage.natural_frequency_rad_s) ** 2
         self.track_force = est.track_force

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 
 from . import kernel
-from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_EXC_LAMBDA, EST_EXC_V2, EST_EXC_W, EST_EXC_W2_MIN,
+from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESET, EST_EXC_LAMBDA, EST_EXC_V2, EST_EXC_W, EST_EXC_W2_MIN,
                      EST_EXC_X2, EST_EXC_X2_MIN, EST_NL_ON,
                      EST_ACC_KK, EST_ACC_KR, EST_ACC_N, EST_ACC_RK, EST_ACC_RKW, EST_ACC_SR, EST_ACC_SS, EST_ALPHA,
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
@@ -69,11 +69,12 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
         ws[b + EST_W0 + j] = 0.0
     ws[b + EST_DR] = 0.0
     ws[b + EST_P_DR] = ws[b + EST_P_DR0]
-    # dR is presumed to be moving until it shows it is not (the rate decays below the force-step
-    # detector's guard in 70 ms if it does not move): an R error present from the start leaves
-    # innovations of one sign before dR's first block has moved it, and the detector took them
-    # for a 0.53 N step it kept (open loop, R 2 % off: 83 um RMS; benchmarks/bench_accuracy.py (d))
-    ws[b + EST_DR_RATE] = 2.0 * ws[b + EST_DR_RATE_MAX]
+    # dR is presumed to be moving until its first blocks show whether it is (the rate decays below
+    # the force-step detector's guard in three blocks if it does not move: DR_PRESUMED_S): an R
+    # error present from the start leaves innovations of one sign before dR's first block has
+    # moved it, and the detector took them for a 0.53 N step it kept (open loop, R 2 % off:
+    # 83 um RMS; benchmarks/bench_accuracy.py (d))
+    ws[b + EST_DR_RATE] = ws[b + EST_DR_RATE_RESET]
     ws[b + EST_DK] = 0.0
     ws[b + EST_DK_APPLIED] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]

@@ -117,6 +117,7 @@ EST_DF_APPLIED = _a()     # dF as x has taken it so far
 EST_STEP_SHARE = _a()     # the step's share of the last innovation, for the dR filter
 EST_DR_RATE = _a()        # how fast dR moves: a mean of |its change| per second [ohm/s], forgotten over 0.1 s
 EST_DR_RATE_MAX = _a()    # while dR moves faster than this the CUSUM raises no alarm [ohm/s]
+EST_DR_RATE_RESET = _a()  # what that rate is presumed to be at a reset [ohm/s] (kalman_reset)
 EST_RATE_KEEP = _a()      # that rate's forgetting per block, exp(-block / RATE_FORGET_S)
 EST_BLOCK_S = _a()        # a block's length [s]: EST_BLOCK ticks
 EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [N]
