@@ -72,13 +72,22 @@ def main() -> int:
         p.error(f"--times: numbers in seconds, comma-separated, not {args.times!r}")
     if not times or any(not 0.0 < t < args.seconds for t in times):
         p.error(f"--times: each within the run, 0 < t < --seconds ({args.seconds:g} s)")
-    if args.estimator:
-        # (checked once, up front: a bad key is one line here, not a traceback after the first case)
-        try:
-            config.loads(faulted_config(args.faults[0], "x", cases[args.faults[0]][1], at_s=times[0])
-                         .replace("estimator: {kind: kalman", "estimator: {kind: kalman, " + args.estimator))
-        except VcmdError as exc:
-            p.error(f"--estimator {args.estimator!r}: {exc}")
+    def case_config(kind: str, axis: str, at_s: float) -> str:
+        """The case's config text with the options asked for."""
+        text = faulted_config(kind, axis, cases[kind][1], at_s=at_s)
+        if args.silent_amplifier:
+            text = text.replace(*SILENT_AMPLIFIER)
+        if args.no_track_force:
+            text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
+        if args.estimator:
+            text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, " + args.estimator)
+        return text
+
+    # (checked once, up front: a bad option is one line here, not a traceback after the first case)
+    try:
+        config.loads(case_config(args.faults[0], "x", times[0]))
+    except VcmdError as exc:
+        p.error(f"the options give no valid config: {exc}")
     summary = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rec.csv"
@@ -86,14 +95,7 @@ def main() -> int:
             _, extra, _, budget, _ = cases[kind]
             rows = []
             for (name, scan), axis, at_s in itertools.product(scans.items(), "xy", times):
-                text = faulted_config(kind, axis, extra, at_s=at_s)
-                if args.silent_amplifier:
-                    text = text.replace(*SILENT_AMPLIFIER)
-                if args.no_track_force:
-                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, track_force: false")
-                if args.estimator:
-                    text = text.replace("estimator: {kind: kalman", "estimator: {kind: kalman, " + args.estimator)
-                cfg = config.loads(text)
+                cfg = config.loads(case_config(kind, axis, at_s))
                 result = run_job(cfg, resolve_scan(cfg, scan, args.seconds), virtual=True, record=str(out))
                 rec = recording.read(out)
                 first = next((f for f in result.faults if f.axis == axis), None)

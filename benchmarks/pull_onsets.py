@@ -20,6 +20,7 @@ its transients, when found, 1-4 um). tests/test_stiffness_gate.py pins two rows 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -34,6 +35,8 @@ from vcmd.errors import VcmdError  # noqa: E402
 from vcmd.job import resolve_scan, run_job  # noqa: E402
 
 LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
+#: a grid larger than this is a typo (each onset is two runs of about a second)
+MAX_ONSETS = 2000
 
 
 def pulled(at_s: float, force_n: float, hold_s: float, estimator: dict) -> config.Config:
@@ -64,16 +67,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--estimator", metavar="KEYS", default="",
                    help="more estimator keys for the tracked column, YAML flow style without the braces")
     args = p.parse_args(argv)
-    if args.step <= 0 or args.last < args.first or args.first <= 0:
+    for name in ("first", "last", "step", "force", "hold", "seconds", "missed"):
+        if not math.isfinite(getattr(args, name)):
+            p.error(f"--{ {'first': 'from', 'last': 'to'}.get(name, name)} must be a finite number")
+    if not 0 < args.first <= args.last or args.step <= 0:
         p.error("onsets: 0 < --from <= --to, --step > 0")
+    if args.seconds <= 0 or args.hold <= 0 or args.missed <= 0:
+        p.error("--seconds, --hold and --missed must be > 0")
     if args.first >= args.seconds:
         p.error(f"--from {args.first:g} s is past the run's end (--seconds {args.seconds:g})")
+    last = min(args.last, args.seconds)
+    n = int(math.floor((last - args.first) / args.step + 1e-9)) + 1
+    if n > MAX_ONSETS:
+        p.error(f"{n} onsets; at most {MAX_ONSETS} (a larger --step, or a shorter span)")
     try:
         extra = yaml.safe_load("{" + args.estimator + "}") or {}
         if not isinstance(extra, dict):
             raise ValueError
     except (yaml.YAMLError, ValueError):
         p.error(f"--estimator {args.estimator!r}: keys in YAML flow style, e.g. 'stiffness_bound: 0.2'")
+    if "track_stiffness" in extra:
+        p.error("--estimator: the tracked column has track_stiffness on already; give the other keys")
     columns = {"dk held": {}, "dk tracked": {"track_stiffness": True, **extra}}
     try:
         for estimator in columns.values():       # (a bad key is one line, before the first run)
@@ -81,7 +95,6 @@ def main(argv: list[str] | None = None) -> int:
     except VcmdError as exc:
         p.error(str(exc))
 
-    n = int(round((args.last - args.first) / args.step)) + 1
     onsets = [round(args.first + k * args.step, 6) for k in range(n)]
     onsets = [t for t in onsets if t < args.seconds]
     print(f"{args.force:g} N on x for {args.hold:g} s, 5/4 Hz Lissajous, {args.seconds:g} s runs; "

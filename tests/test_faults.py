@@ -137,8 +137,8 @@ def test_a_cable_pull_just_after_the_enable_is_found():
     """A 0.2 N pull on x 30 ms after the loop enables (0.39 s on this config; the enable resets
     the estimator, the stage at rest). At a reset the force-step detector is held while dR's first
     blocks show whether R is off. For 70 ms that hid every pull beginning within it: 101 um RMS,
-    the pull never found and its end folded in for good. Held for 25 ms now (DR_PRESUMED_S), the
-    pull is found: 2.7 um (benchmarks/pull_onsets.py)."""
+    the pull never found and its end folded in for good. Held for three 10 ms blocks now
+    (DR_PRESUMED_S), the pull is found: 2.7 um (benchmarks/pull_onsets.py)."""
     pull = "    faults: [{kind: disturbance, channel: x, at_s: 0.42, duration_s: 1.0, force_n: 0.2}]"
     cfg = config.loads(SMALL_XY.replace("    seed: 1", "    seed: 1\n" + pull, 1))
     result = run_job(cfg, resolve_scan(cfg, "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", 3.0), virtual=True)

@@ -173,10 +173,11 @@ RATE_FORGET_S = 0.1
 #: 0.2 %/s at most). 1 %/s left the warm-coil Lissajous 28.6 um off, 0.4 %/s 14.6; every fault
 #: budget, the pulls and the recording hashes are the same at either
 DR_RATE_MAX_PER_S = 0.004
-#: at a reset dR is presumed to move, and the detector held, for this long [s]: dR's first blocks
-#: then show whether it does. 70 ms (stop 26) also hid a cable pull that began within 70 ms of
-#: the loop's enable (a reset: 100 um, silent; benchmarks/pull_onsets.py); an R 2 % off from the
-#: first sample is kept out at 20 ms and up (tests/test_estimators.py)
+#: at a reset dR is presumed to move for this long [s], and the force-step detector is held until
+#: the first block end after it (30 ms at the default 10 ms blocks): dR's first blocks then show
+#: whether it moves. 70 ms (stop 26) also hid a cable pull that began within 70 ms of the loop's
+#: enable (a reset: 100 um, silent; benchmarks/pull_onsets.py); an R 2 % off from the first
+#: sample is kept out at 20 ms and up (tests/test_estimators.py)
 DR_PRESUMED_S = 0.025
 
 #: the time constant through which x takes the stiffness error as its filter updates it [s]
