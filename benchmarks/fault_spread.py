@@ -92,7 +92,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rec.csv"
         for kind in args.faults:
-            _, extra, _, budget, _ = cases[kind]
+            _, _, _, budget, _ = cases[kind]
             rows = []
             for (name, scan), axis, at_s in itertools.product(scans.items(), "xy", times):
                 cfg = config.loads(case_config(kind, axis, at_s))

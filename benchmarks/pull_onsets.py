@@ -14,7 +14,8 @@ any machine.
                                                                 # the tracked column with other keys
 
 A row is "missed" when the RMS passes --missed (15 um: the pull alone is 54 um off while it lasts;
-its transients, when found, 1-4 um). tests/test_stiffness_gate.py pins two rows of it.
+its transients, when found, 1-4 um). tests/test_stiffness_gate.py pins four of its cells (0.8 and
+1.2 s, held and tracked).
 """
 
 from __future__ import annotations

@@ -663,7 +663,7 @@ def kalman_run(ws, b, v, i, u_held, out, first, steps):
         if ws[b + EST_STEP_N] > 0.0:
             if not measuring:                  # found at this sample, dated EST_STEP_AGE back
                 ws[b + EST_STEP_ONSET] = first + n - ws[b + EST_STEP_AGE]
-        elif measuring and ws[b + EST_F] != f:  # folded in at this sample
+        elif measuring:                        # folded in at this sample
             if folded < steps.shape[0]:
                 steps[folded, 0] = ws[b + EST_STEP_ONSET]
                 steps[folded, 1] = ws[b + EST_F] - f
