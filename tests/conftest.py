@@ -1,10 +1,14 @@
-"""Shared fixtures. Everything here runs in virtual time: no test sleeps."""
+"""Shared fixtures. Everything here runs in virtual time: no test sleeps, except in the modules
+marked ``realtime`` (their own docstrings say why and how wide their bounds are)."""
 
 from __future__ import annotations
 
+import fcntl
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -55,3 +59,57 @@ def pytest_sessionstart(session):
     from vcmd.kernel.compile import warm_up
 
     warm_up()
+
+
+#: Where the workers of one ``pytest -n N`` run keep the lock that runs the realtime tests alone
+#: (set by the controlling process, inherited by its workers; absent in a plain ``pytest``)
+_LOCK_DIR_ENV = "VCMD_TESTS_LOCK_DIR"
+
+
+def pytest_configure(config):
+    """Register the ``realtime`` mark; under pytest-xdist, make the lock its workers share."""
+    config.addinivalue_line(
+        "markers", "realtime: the verdict depends on a process keeping time against the wall clock "
+        "(an emulated board or drive, a watchdog, a rate check); under pytest -n these run alone")
+    distributed = getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput")
+    if distributed:
+        config._vcmd_lock_dir = tempfile.mkdtemp(prefix="vcmd-tests-lock-")
+        os.environ[_LOCK_DIR_ENV] = config._vcmd_lock_dir
+
+
+def pytest_unconfigure(config):
+    lock_dir = getattr(config, "_vcmd_lock_dir", None)
+    if lock_dir is not None:
+        os.environ.pop(_LOCK_DIR_ENV, None)
+        shutil.rmtree(lock_dir, ignore_errors=True)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _wall_clock_alone(request):
+    """Under ``pytest -n N``, a module marked ``realtime`` runs while no other test does.
+
+    A worker's simulations take a whole core, and a test that holds an emulated CAN drive's
+    SYNC or a serial board's sample period in real time missed it beside one (a following
+    error of 510 um against 500 on a corrupted serial link, a SYNC timeout on a CAN drive),
+    where it holds with a margin alone. The lock is a readers-writer lock on a file: every
+    other module holds it shared, a realtime one holds it alone, and a gate taken first keeps
+    a waiting realtime module from being starved by the shared holders. Module-scoped, so it is
+    taken before a module's own rigs start and released after they stop (with ``--dist
+    loadfile`` a module stays on one worker). Without pytest-xdist there is one process and
+    nothing to lock."""
+    lock_dir = os.environ.get(_LOCK_DIR_ENV)
+    if lock_dir is None:
+        yield
+        return
+    alone = request.node.get_closest_marker("realtime") is not None
+    with open(Path(lock_dir) / "gate", "a") as gate, open(Path(lock_dir) / "shared", "a") as shared:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(shared, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(shared, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(gate, fcntl.LOCK_UN)

@@ -18,6 +18,10 @@ import pytest
 from tests.daemon_rig import Daemon, NotifyListener
 from vcmd.notify import Notifier
 
+#: the watchdog's period and a stall are measured on the wall clock;
+#: under pytest -n this module runs alone (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 #: WatchdogSec for the test (systemd/vcmd.service has 2 s): pings every 0.5 s. At 0.2 s (pings
 #: every 0.1 s, a gap asked under 0.18 s) the bound was the machine's: under two CPU hogs the
 #: widest gap in 8 runs was 0.16 s (the SCHED_FIFO loop held off, and the listener thread, in the

@@ -22,6 +22,10 @@ from vcmd import recording
 
 from .conftest import CONFIG, assert_outputs_zero_from, run_cli
 
+#: the serial cases run in real time against the board emulator;
+#: under pytest -n this module runs alone (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 CAN_CONFIG = (CONFIG / "can-emulated.yaml").read_text(encoding="utf-8")
 CAN_RATE_HZ = 1000.0
 AT_S = 0.6                     # after the settle (0.39 s), the axes enabled and moving

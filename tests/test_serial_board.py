@@ -27,6 +27,10 @@ from vcmd import recording  # noqa: E402
 from .conftest import assert_outputs_zero_from  # noqa: E402
 from .serial_rig import CONFIG, ROOT, RUN, board_factory, make_config, report, run_host  # noqa: E402
 
+#: the host and the board emulator keep the board's sample period over a real pty;
+#: under pytest -n this module runs alone (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 #: The stall test checks the promise "a stall trips within 3 sample periods" with the deadline at
 #: 2 periods. It runs at a rate whose deadline (10 ms) is above the machine's own silences:
 #: on the 2-CPU dev VM the emulator's frames, pinned to a CPU of their own at SCHED_FIFO, still

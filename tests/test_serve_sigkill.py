@@ -22,6 +22,10 @@ from vcmd import recording
 
 from .daemon_rig import Daemon
 
+#: a daemon holds CAN drives' SYNC and a serial board's period in real time;
+#: under pytest -n this module runs alone (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 SCAN = "circle:diameter=2mm,frequency=0.15Hz"
 #: The serial case's rate. At config/serial-emulated.yaml's 2 kHz, under two CPU hogs, the pty
 #: link's silences (its kernel worker unscheduled: 10-50 ms several times a minute, once 207 ms,
