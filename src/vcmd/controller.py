@@ -770,8 +770,11 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
         return (f"an external force of {a:.2f} N measured, beyond the {b:.2f} N a bench may apply "
                 "(estimator.force_step_max_n): stuck, disconnected or mis-wired")
     if cause is FaultCause.MODEL:
+        # (a healthy stage far enough from its model trips this too, near its resonance: the
+        # words name that as well, and docs/faults.md what to do)
         return (f"innovation beyond {axis.cfg.protection.model_check_sigma:g} sigma in {a * 100:.0f} % "
-                "of recent ticks: stuck, disconnected or mis-wired")
+                "of recent ticks: stuck, disconnected or mis-wired, or the stage is no longer the "
+                "model commissioning measured (docs/faults.md)")
     if cause is FaultCause.NOT_MOVING:
         return (f"the back-EMF shows {a:.2f} of the motion the model predicts (a moving stage shows 1; "
                 f"protection.motion_check_fraction {b:g}): stuck or blocked")
