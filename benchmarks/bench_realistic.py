@@ -25,6 +25,8 @@ Virtual time (no --realtime), seeded noise: the same run twice gives the same ta
     python benchmarks/bench_realistic.py --config config/sim-bench.yaml
     python benchmarks/bench_realistic.py --quick               # a short smoke: 4 cases, 3 s each
     python benchmarks/bench_realistic.py --cases 'circle-pull*' --variants today --json
+    python benchmarks/bench_realistic.py --variants today --variant 'f10=disturbance_force_n: 0.01'
+                                                               # today beside a variant of your own
 """
 
 from __future__ import annotations
@@ -405,6 +407,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="vcmd run processes at once (default: 2)")
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout instead of a table")
     p.add_argument("--keep", type=Path, metavar="DIR", help="write the case configs here and keep them")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME=KEYS",
+                   help="one more variant, run after --variants: its name, '=', and estimator keys in YAML "
+                        "flow style without the braces, e.g. 'f10=disturbance_force_n: 0.01, "
+                        "resistance_averaging_s: 0.1' (repeatable)")
     args = p.parse_args(argv)
 
     chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -412,6 +418,20 @@ def main(argv: list[str] | None = None) -> int:
     if missing or not chosen:
         p.error(f"unknown variant {', '.join(missing) or '(none)'}; variants: {', '.join(VARIANTS)}")
     variants = {v: VARIANTS[v] for v in chosen}
+    for spec in args.variant:
+        name, sep, keys = spec.partition("=")
+        name = name.strip()
+        if not sep or not name or "|" in name:
+            p.error(f"--variant {spec!r}: NAME=KEYS, e.g. 'f10=disturbance_force_n: 0.01'")
+        if name in variants:
+            p.error(f"--variant {spec!r}: a variant {name!r} is in the run already")
+        try:
+            overrides = yaml.safe_load("{" + keys + "}") or {}
+        except yaml.YAMLError:
+            overrides = None
+        if not isinstance(overrides, dict) or not all(isinstance(k, str) for k in overrides):
+            p.error(f"--variant {spec!r}: the keys in YAML flow style, e.g. 'disturbance_force_n: 0.01'")
+        variants[name] = overrides
     check_variants(variants)
 
     all_cases = cases(args.config.stem)
