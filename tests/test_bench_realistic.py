@@ -98,3 +98,27 @@ def test_unknown_case_is_refused():
     proc = subprocess.run([sys.executable, str(SCRIPT), "--cases", "no-such-case"],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "no case matches 'no-such-case'" in proc.stderr
+
+
+def test_a_variant_of_ones_own_runs_beside_today():
+    """--variant NAME=KEYS: the keys reach the estimator (a 10 mN disturbance follows the floor's
+    vibration closer than the shipped 1 mN: 0.87 against 2.27 um over 20 s), in the same table."""
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--cases", "circle-vibration-5mN", "--variants",
+                           "today", "--variant", "f10=disturbance_force_n: 0.01"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    rms = {line.split("|")[2].strip(): float(line.split("|")[3]) for line in proc.stdout.splitlines()
+           if line.startswith("| circle-vibration-5mN |")}
+    assert set(rms) == {"today", "f10"}
+    assert rms["f10"] < 0.8 * rms["today"], rms
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("f10", "NAME=KEYS"),
+    ("f10=disturbance_force_n: [", "YAML flow style"),
+    ("today=track_force: false", "a variant 'today' is in the run already"),
+])
+def test_a_bad_variant_is_one_line(spec, words):
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--variants", "today", "--variant", spec],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr
