@@ -38,6 +38,7 @@ import fnmatch
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -415,14 +416,15 @@ def main(argv: list[str] | None = None) -> int:
 
     chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
     missing = [v for v in chosen if v not in VARIANTS]
-    if missing or not chosen:
+    if missing or not (chosen or args.variant):
         p.error(f"unknown variant {', '.join(missing) or '(none)'}; variants: {', '.join(VARIANTS)}")
     variants = {v: VARIANTS[v] for v in chosen}
     for spec in args.variant:
         name, sep, keys = spec.partition("=")
         name = name.strip()
-        if not sep or not name or "|" in name:
-            p.error(f"--variant {spec!r}: NAME=KEYS, e.g. 'f10=disturbance_force_n: 0.01'")
+        if not sep or not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+            p.error(f"--variant {spec!r}: NAME=KEYS, the name of letters, digits and _.+- (it names "
+                    "files), e.g. 'f10=disturbance_force_n: 0.01'")
         if name in variants:
             p.error(f"--variant {spec!r}: a variant {name!r} is in the run already")
         try:

@@ -70,7 +70,7 @@ def pytest_configure(config):
     """Register the ``realtime`` mark; under pytest-xdist, make the lock its workers share."""
     config.addinivalue_line(
         "markers", "realtime: the verdict depends on a process keeping time against the wall clock "
-        "(an emulated board or drive, a watchdog, a rate check); under pytest -n these run alone")
+        "(an emulated board or drive, a watchdog); under pytest -n these run alone")
     distributed = getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput")
     if distributed:
         config._vcmd_lock_dir = tempfile.mkdtemp(prefix="vcmd-tests-lock-")

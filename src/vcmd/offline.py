@@ -43,7 +43,7 @@ from .errors import RecordingError
 from .estimators import KalmanEstimator, batch, make_estimator
 from .estimators import amplifier as amplifier_model
 from .estimators import smoother as smoothing
-from .recording import Recording, require_finite
+from .recording import Recording, coil_columns
 
 
 def sense_spec_for(config: Config, axis: str) -> SenseSpec:
@@ -76,11 +76,7 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     if axis not in config.axes:
         raise RecordingError(f"the config has no axis {axis!r}; axes: {', '.join(config.axes)}")
     col_axis = rec.select_axis(axis)
-    t, dt = rec.time_axis()
-    v = rec.find("v", col_axis)
-    i = rec.find("i", col_axis)
-    require_finite(rec, "v", v)
-    require_finite(rec, "i", i)
+    t, dt, v, i = coil_columns(rec, axis)
     enabled = rec.find("enabled", col_axis, required=False)
     u = rec.find("u", col_axis, required=False)        # the commands, for the amplifier model
     spec = sense_spec_for(config, axis)

@@ -166,6 +166,20 @@ def require_finite(rec: Recording, name: str, values: np.ndarray) -> None:
                              f" ({len(bad)} in all)")
 
 
+def coil_columns(rec: Recording, axis: str | None) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """``(t, dt, v, i)`` of ``axis`` (None: the recording's only one), every check an estimate
+    needs made: a uniform time axis, both columns there and every value a number. Light on
+    purpose: ``vcmd estimate`` calls it before it loads the estimator, so a wrong file is one
+    line at once, not after seconds of start-up."""
+    col_axis = rec.select_axis(axis)
+    t, dt = rec.time_axis()
+    v = rec.find("v", col_axis)
+    i = rec.find("i", col_axis)
+    require_finite(rec, "v", v)
+    require_finite(rec, "i", i)
+    return t, dt, v, i
+
+
 def write_columns(path: str | Path, names: list[str], columns: list[np.ndarray]) -> None:
     """Write equal-length columns as a CSV with a header row (fast: one format call per chunk)."""
     data = np.column_stack(columns)
