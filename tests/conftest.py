@@ -84,6 +84,20 @@ def pytest_unconfigure(config):
         shutil.rmtree(lock_dir, ignore_errors=True)
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Under ``pytest -n N``, hand out whole modules (pytest-xdist's ``loadfile``) where it would
+    hand out single tests (its default, ``load``): a module's module-scoped rigs then start once,
+    on one worker, and a ``realtime`` module's lock spans them. Here rather than ``--dist
+    loadfile`` in addopts, so that a plain ``pytest`` without pytest-xdist still runs. Any
+    ``--dist`` but ``load`` (``loadscope``, ``each``, ...) is left to pytest-xdist."""
+    if config.getvalue("dist") != "load":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    return LoadFileScheduling(config, log)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _wall_clock_alone(request):
     """Under ``pytest -n N``, a module marked ``realtime`` runs while no other test does.
@@ -94,8 +108,8 @@ def _wall_clock_alone(request):
     where it holds with a margin alone. The lock is a readers-writer lock on a file: every
     other module holds it shared, a realtime one holds it alone, and a gate taken first keeps
     a waiting realtime module from being starved by the shared holders. Module-scoped, so it is
-    taken before a module's own rigs start and released after they stop (with ``--dist
-    loadfile`` a module stays on one worker). Without pytest-xdist there is one process and
+    taken before a module's own rigs start and released after they stop (a module stays on one
+    worker: :func:`pytest_xdist_make_scheduler`). Without pytest-xdist there is one process and
     nothing to lock."""
     lock_dir = os.environ.get(_LOCK_DIR_ENV)
     if lock_dir is None:
