@@ -418,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     missing = [v for v in chosen if v not in VARIANTS]
     if missing or not (chosen or args.variant):
         p.error(f"unknown variant {', '.join(missing) or '(none)'}; variants: {', '.join(VARIANTS)}")
+    from vcmd.config import estimator_keys
+    from vcmd.errors import ConfigError
+
     variants = {v: VARIANTS[v] for v in chosen}
     for spec in args.variant:
         name, sep, keys = spec.partition("=")
@@ -428,12 +431,9 @@ def main(argv: list[str] | None = None) -> int:
         if name in variants:
             p.error(f"--variant {spec!r}: a variant {name!r} is in the run already")
         try:
-            overrides = yaml.safe_load("{" + keys + "}") or {}
-        except yaml.YAMLError:
-            overrides = None
-        if not isinstance(overrides, dict) or not all(isinstance(k, str) for k in overrides):
-            p.error(f"--variant {spec!r}: the keys in YAML flow style, e.g. 'disturbance_force_n: 0.01'")
-        variants[name] = overrides
+            variants[name] = estimator_keys(keys)
+        except ConfigError as err:
+            p.error(f"--variant {spec!r}: {err}")
     check_variants(variants)
 
     all_cases = cases(args.config.stem)
@@ -454,7 +454,6 @@ def main(argv: list[str] | None = None) -> int:
     timing = Timing(QUICK_DURATION_S, QUICK_PULL_AT_S, QUICK_PULL_HOLD_S) if args.quick else Timing()
 
     from vcmd import config as vconfig
-    from vcmd.errors import ConfigError
 
     try:
         plant = true_plant(args.config)

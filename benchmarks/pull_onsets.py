@@ -82,11 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     if n > MAX_ONSETS:
         p.error(f"{n} onsets; at most {MAX_ONSETS} (a larger --step, or a shorter span)")
     try:
-        extra = yaml.safe_load("{" + args.estimator + "}") or {}
-        if not isinstance(extra, dict):
-            raise ValueError
-    except (yaml.YAMLError, ValueError):
-        p.error(f"--estimator {args.estimator!r}: keys in YAML flow style, e.g. 'stiffness_bound: 0.2'")
+        extra = config.estimator_keys(args.estimator)
+    except VcmdError as err:
+        p.error(f"--estimator: {err}")
     if "track_stiffness" in extra:
         p.error("--estimator: the tracked column has track_stiffness on already; give the other keys")
     columns = {"dk held": {}, "dk tracked": {"track_stiffness": True, **extra}}

@@ -471,6 +471,21 @@ def _examples_hint(path: str) -> str:
             f"`vcmd example {name} > {name}.yaml` writes one")
 
 
+def estimator_keys(text: str) -> dict:
+    """Estimator keys written on a command line, YAML flow style without the braces
+    (``'disturbance_force_n: 0.01, track_stiffness: true'``): the mapping, or a ConfigError. Only
+    the form is checked here; the keys and their values are checked by the config they go into.
+    For the benchmark scripts that run an estimator variant (benchmarks/)."""
+    try:
+        data, _ = load_yaml("{" + text + "}")
+    except ConfigError:
+        data = None
+    if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):
+        raise ConfigError(f"{text!r}: estimator keys in YAML flow style without the braces, "
+                          "e.g. 'disturbance_force_n: 0.01, resistance_averaging_s: 0.1'")
+    return data
+
+
 def loads(text: str, file: str | None = None) -> Config:
     """Validate config text (the string form of :func:`load`)."""
     data, lines = load_yaml(text, file)

@@ -73,10 +73,8 @@ def estimate(config: Config, rec: Recording, axis: str, *, smooth: bool = True, 
     """
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, not {start!r}")
-    if axis not in config.axes:
-        raise RecordingError(f"the config has no axis {axis!r}; axes: {', '.join(config.axes)}")
+    t, dt, v, i = coil_columns(rec, axis, config.axes)
     col_axis = rec.select_axis(axis)
-    t, dt, v, i = coil_columns(rec, axis)
     enabled = rec.find("enabled", col_axis, required=False)
     u = rec.find("u", col_axis, required=False)        # the commands, for the amplifier model
     spec = sense_spec_for(config, axis)

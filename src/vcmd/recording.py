@@ -166,11 +166,13 @@ def require_finite(rec: Recording, name: str, values: np.ndarray) -> None:
                              f" ({len(bad)} in all)")
 
 
-def coil_columns(rec: Recording, axis: str | None) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-    """``(t, dt, v, i)`` of ``axis`` (None: the recording's only one), every check an estimate
-    needs made: a uniform time axis, both columns there and every value a number. Light on
+def coil_columns(rec: Recording, axis: str, config_axes) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """``(t, dt, v, i)`` of ``axis``, every check an estimate needs made: the axis one of
+    ``config_axes``, a uniform time axis, both columns there and every value a number. Light on
     purpose: ``vcmd estimate`` calls it before it loads the estimator, so a wrong file is one
     line at once, not after seconds of start-up."""
+    if axis not in config_axes:
+        raise RecordingError(f"the config has no axis {axis!r}; axes: {', '.join(config_axes)}")
     col_axis = rec.select_axis(axis)
     t, dt = rec.time_axis()
     v = rec.find("v", col_axis)

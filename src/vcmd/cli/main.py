@@ -247,9 +247,7 @@ def cmd_estimate(args) -> int:
         axis = rec.select_axis(None) or (list(cfg.axes)[0] if len(cfg.axes) == 1 else None)
         if axis is None:
             raise VcmdError(f"the config has axes {', '.join(cfg.axes)}: choose one with --axis")
-    if axis not in cfg.axes:
-        raise VcmdError(f"the config has no axis {axis!r}; axes: {', '.join(cfg.axes)}")
-    recording.coil_columns(rec, axis)          # a wrong file is one line now, before the estimator loads
+    recording.coil_columns(rec, axis, cfg.axes)    # a wrong file is one line now, before the estimator loads
     check_writable(args.output, "the estimate")
     from ..offline import estimate
     from .progress import Progress
