@@ -162,4 +162,5 @@ def test_identify_electrical_writes_a_pasteable_amplifier_section(tmp_path):
     cfg = yaml.safe_load(yaml.safe_dump(BASE))
     cfg["axes"]["x"]["amplifier"] = section
     assert config.loads(yaml.safe_dump(cfg)).axes["x"].amplifier == replace(
-        AmplifierConfig(), bandwidth_hz=section["bandwidth_hz"], damping_ratio=section["damping_ratio"])
+        AmplifierConfig(), bandwidth_hz=section["bandwidth_hz"], damping_ratio=section["damping_ratio"],
+        supply_v=24.0)                                  # the config's supply, carried (not measured)

@@ -173,6 +173,25 @@ def test_cli_writes_pasteable_sections(recordings, tmp_path):
     assert cfg.axes["x"].stage.stiffness_n_per_m == pytest.approx(630.0, rel=0.02)
 
 
+def test_a_pasted_amplifier_section_keeps_the_configs_supply(recordings, tmp_path):
+    """The electrical test measures the amplifier's response, not its supply: the written section
+    carries the config's supply_v, so pasting it in place of the config's own keeps "supply lost"."""
+    rec_path = _write(recordings["xy-electrical"], tmp_path / "el.csv")
+    out = tmp_path / "el.yaml"
+    proc = run_cli("identify", str(XY), str(rec_path), "--axis", "x", "--test", "electrical", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    assert "supply_v" in "".join(ln for ln in text.splitlines()[:8] if ln.startswith("#"))   # the header says so
+    doc = yaml.safe_load(text)
+    assert doc["amplifier"]["supply_v"] == 24.0
+    assert "amplifier.supply_v" in proc.stdout and "copied" in proc.stdout
+    cfg = yaml.safe_load(XY.read_text())
+    cfg["axes"]["x"]["amplifier"] = doc["amplifier"]           # the paste: the whole section replaced
+    pasted = config.loads(yaml.safe_dump(cfg)).axes["x"].amplifier
+    assert pasted.supply_v == 24.0
+    assert pasted.bandwidth_hz == pytest.approx(2000.0, rel=0.01)
+
+
 def test_live_identify_from_vcmd_run(tmp_path):
     out, rec = tmp_path / "r.yaml", tmp_path / "r.csv"
     proc = run_cli("run", str(DPF), "--identify", "step", "--axis", "x", "-o", str(out), "--record", str(rec))

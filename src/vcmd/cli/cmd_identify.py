@@ -75,10 +75,28 @@ def _fit(rec, axis, test, axis_cfg, args):
 
     bar = Progress("vcmd identify", unit="levels")
     try:
-        return identify.from_recording(rec, axis, test, axis_cfg, mass_kg=args.mass_kg, degree=args.degree,
-                                       progress=bar)
+        result = identify.from_recording(rec, axis, test, axis_cfg, mass_kg=args.mass_kg, degree=args.degree,
+                                         progress=bar)
     finally:
         bar.close()
+    _carry_amplifier_keys(result, axis_cfg)
+    return result
+
+
+def _carry_amplifier_keys(result, axis_cfg) -> None:
+    """The written ``amplifier:`` section is pasted over the config's own, so it also carries the
+    config's keys the test does not measure (``supply_v``): without it, a paste would unset the
+    supply and with it the "supply lost" check. They are marked as copied in the file."""
+    from dataclasses import fields
+
+    if not result.amplifier:
+        return
+    for f in fields(axis_cfg.amplifier):
+        value = getattr(axis_cfg.amplifier, f.name)
+        if f.name in result.amplifier or value is None:
+            continue
+        result.amplifier[f.name] = value
+        result.from_config.append(f"amplifier.{f.name}")
 
 
 def cmd_identify(args) -> int:
@@ -190,8 +208,13 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
     copied = {key.split(" ")[0] for key in result.from_config}
     lines = [f"# vcmd identify --test {result.test}, axis {axis}, from {source}",
              f"# {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
-             f"# Paste the section(s) below under axes.{axis} in the config. The keys under 'uncertainty'",
-             "# are 1-sigma in the same units; 'fit', 'details' and 'notes' say how good the fit was."]
+             f"# Paste the section(s) below under axes.{axis} in the config, each in place of the config's own.",
+             "# The keys under 'uncertainty' are 1-sigma in the same units; 'fit', 'details' and 'notes'",
+             "# say how good the fit was."]
+    kept = [key.split(".", 1)[1] for key in sorted(copied) if key.startswith("amplifier.")]
+    if kept:
+        lines.append(f"# amplifier: also carries the config's {', '.join(kept)} (not measured), so a paste keeps "
+                     f"{'them' if len(kept) > 1 else 'it'}.")
     for section in ("coil", "stage", "amplifier", "nonlinear"):
         values = getattr(result, section)
         if not values:
@@ -199,7 +222,7 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
         lines.append(f"{section}:")
         for key, value in values.items():
             note = "   # from the config, not measured by this test" if f"{section}.{key}" in copied else ""
-            if f"{section}.{key}" in copied and result.test == "sweep":
+            if f"{section}.{key}" == "stage.mass_kg" and result.test == "sweep":
                 note = "   # weighed (--mass-kg), not measured by this test"
             lines.append(f"  {key}: {_plain(value)!r}{note}")
     extra = {"uncertainty": result.uncertainty, "fit": result.quality, "details": result.details,
@@ -212,6 +235,7 @@ def write_result(path: str, result, *, axis: str, source: str) -> None:
 
 def format_result(result, axis: str) -> str:
     out = [f"identify {result.test}, axis {axis}:"]
+    copied = {key.split(" ")[0] for key in result.from_config}
     if result.nonlinear:
         sig = result.uncertainty.get("nonlinear", {})
         out.append(f"  nonlinear.reference_excursion_m   {result.nonlinear['reference_excursion_m']:g}")
@@ -226,7 +250,7 @@ def format_result(result, axis: str) -> str:
             if key in sig:
                 rel = 100 * sig[key] / abs(value) if value else float("nan")
                 out.append(f"  {section}.{key:24s} {value:12.6g} +- {sig[key]:.2g} ({rel:.2g} %)")
-            elif section == "amplifier":
+            elif section == "amplifier" and f"amplifier.{key}" not in copied:
                 fit = result.details.get("current_loop", {}).get("r_squared", float("nan"))
                 out.append(f"  {section}.{key:24s} {value:12.6g}    (the current loop's fit, R^2 = {fit:.7f})")
             else:
