@@ -55,10 +55,13 @@ def assert_outputs_zero_from(fault_tick: int, rec, summary: dict) -> None:
 def pytest_sessionstart(session):
     """Compile the control kernel once, before any test (vcmd.kernel.compile). The tests that
     start vcmd as a process read its output line by line; what they test is not a first run's
-    compile (tests/test_kernel_cache.py is about that)."""
+    compile (tests/test_kernel_cache.py is about that). The offline smoother likewise: a first
+    compile says so on stderr, which tests of ``vcmd estimate``'s stderr would read."""
+    from vcmd.estimators.smoother import warm_up as warm_up_smoother
     from vcmd.kernel.compile import warm_up
 
     warm_up()
+    warm_up_smoother()
 
 
 #: Where the workers of one ``pytest -n N`` run keep the lock that runs the realtime tests alone

@@ -7,6 +7,7 @@ first runs go side by side, so the suite pays for about one.
 
 from __future__ import annotations
 
+import json
 import os
 import pty
 import select
@@ -14,6 +15,8 @@ import subprocess
 import sys
 import threading
 import time
+
+import pytest
 
 from vcmd.kernel.compile import COMPILING_MESSAGE
 
@@ -121,3 +124,52 @@ def test_the_unit_keeps_the_cache_where_protectsystem_strict_lets_it_write():
     assert "CacheDirectory=vcmd" in unit
     assert "Environment=NUMBA_CACHE_DIR=/var/cache/vcmd" in unit
     assert "ProtectSystem=strict" in unit
+
+
+# -- the first run's line, with stderr not a terminal (a pipe, a file, a CI log) ----------------
+
+def _fake_first_compile(monkeypatch, module: str, message: str) -> list:
+    """Make ``module.warm_up`` a first run: it announces, then does the real (cached) work."""
+    import importlib
+
+    mod = importlib.import_module(module)
+    real, calls = mod.warm_up, []
+
+    def first_run(announce=None):
+        calls.append(announce)
+        if announce is not None:
+            announce(message)
+        return real()
+    monkeypatch.setattr(mod, "warm_up", first_run)
+    return calls
+
+
+@pytest.mark.parametrize("command", [
+    ("run", str(CONFIG / "sim-dpf.yaml"), "--duration", "0.05", "--json"),
+    ("run", str(CONFIG / "sim-dpf.yaml"), "--identify", "electrical", "--axis", "x", "-o", "{tmp}/el.yaml"),
+    ("bench", str(CONFIG / "sim-dpf.yaml"), "--ticks", "100", "--realtime-seconds", "0", "--json"),
+])
+def test_a_first_compile_is_said_on_stderr_when_it_is_not_a_terminal(monkeypatch, capsys, tmp_path, command):
+    """capsys's stderr is no terminal: the line is there all the same, and stdout is only the result."""
+    from vcmd.cli.main import main
+
+    calls = _fake_first_compile(monkeypatch, "vcmd.kernel.compile", COMPILING_MESSAGE)
+    assert main([arg.format(tmp=tmp_path) for arg in command]) == 0
+    out, err = capsys.readouterr()
+    assert calls and err.count(COMPILING_MESSAGE) == 1, err
+    assert COMPILING_MESSAGE not in out
+    if "--json" in command:
+        json.loads(out)                                  # stdout stays one JSON object
+
+
+def test_estimates_first_compile_of_the_smoother_is_said_on_stderr_too(monkeypatch, capsys, tmp_path):
+    from vcmd.cli.main import main
+    from vcmd.estimators.smoother import COMPILING_MESSAGE as SMOOTHER_MESSAGE
+
+    rec = tmp_path / "rec.csv"
+    rec.write_text("t,v,i\n0,0,0\n0.0001,0.01,0.001\n0.0002,0.02,0.002\n")
+    calls = _fake_first_compile(monkeypatch, "vcmd.estimators.smoother", SMOOTHER_MESSAGE)
+    assert main(["estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(tmp_path / "o.csv")]) == 0
+    out, err = capsys.readouterr()
+    assert calls and err.count(SMOOTHER_MESSAGE) == 1, err
+    assert out.startswith("wrote ")

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from ..errors import VcmdError
+from .common import prepare_kernel
 
 EPILOG = """\
 examples:
@@ -44,6 +45,7 @@ def run(args) -> int:
     if not args.realtime_seconds >= 0:
         raise VcmdError(f"--realtime-seconds must be >= 0, got {args.realtime_seconds}")
     cfg = config.load(args.config)
+    prepare_kernel()                        # a first run's compile, said and done before any timing
     report = bench.run(cfg, ticks=args.ticks, realtime_seconds=args.realtime_seconds)
     print(json.dumps(report) if args.json else bench.format_report(report))
     return 0

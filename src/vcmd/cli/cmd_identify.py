@@ -14,7 +14,7 @@ import tempfile
 from datetime import datetime, timezone
 
 from ..errors import VcmdError
-from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable, signals_interrupt
+from .common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, check_writable, prepare_kernel, signals_interrupt
 
 TESTS = ("electrical", "step", "sweep", "nonlinear")
 
@@ -138,6 +138,7 @@ def run_live(args, cfg) -> int:
     output = args.output or f"identify-{axis}-{test}.yaml"
     check_writable(args.record, "the recording")
     check_writable(output, "the result")
+    prepare_kernel()
     # the fit needs the recording, but the user keeps it only by naming it with --record: no file
     # appears unasked in the working directory; otherwise it goes to a temporary file, removed here
     record = args.record or _temporary_csv(f"vcmd-identify-{axis}-{test}-")

@@ -49,15 +49,19 @@ def signals_interrupt() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def announce_on_stderr(message: str) -> None:
+    """Say that a first run compiles, on stderr (stdout stays the result, --json's too), on a
+    terminal or not: a CI log or a file would otherwise show seconds of silence."""
+    print(message, file=sys.stderr, flush=True)
+
+
 def prepare_kernel(announce: Callable[[str], None] | None = None):
     """Compile (first run) or load the control kernel before anything opens a device.
 
-    On a terminal, a first run prints one line while it compiles, and later runs print
-    nothing: the cache is kept (vcmd.kernel.compile). Returns the :class:`WarmUp` figures.
+    A first run prints one line on stderr while it compiles (or tells ``announce``), and later
+    runs print nothing: the cache is kept (vcmd.kernel.compile). Returns the :class:`WarmUp`
+    figures.
     """
     from ..kernel.compile import warm_up
 
-    if announce is None and sys.stderr.isatty():
-        def announce(message: str) -> None:
-            print(message, file=sys.stderr, flush=True)
-    return warm_up(announce)
+    return warm_up(announce or announce_on_stderr)

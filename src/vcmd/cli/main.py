@@ -20,8 +20,8 @@ from .. import __version__
 from ..errors import VcmdError
 from ..protocol import finite_or_null
 from .cmd_identify import TESTS as IDENTIFY_TESTS
-from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, check_writable, prepare_kernel,
-                     signals_interrupt)
+from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, announce_on_stderr, check_writable,
+                     prepare_kernel, signals_interrupt)
 
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
@@ -254,10 +254,7 @@ def cmd_estimate(args) -> int:
     if not args.causal:
         from ..estimators.smoother import warm_up
 
-        def announce(message: str) -> None:
-            if sys.stderr.isatty():
-                print(message, file=sys.stderr, flush=True)
-        warm_up(announce)
+        warm_up(announce_on_stderr)
     bar = Progress("vcmd estimate", unit="samples")
     try:
         t, x, _ = estimate(cfg, rec, axis, smooth=not args.causal, progress=bar)
