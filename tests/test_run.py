@@ -143,6 +143,28 @@ def test_a_scan_the_limits_refuse_is_refused_before_any_current_flows(spec, word
     assert not rec.exists()                      # nothing opened, nothing driven, nothing recorded
 
 
+def test_duration_takes_a_unit_as_a_scan_spec_does():
+    """--duration 500ms is --duration 0.5 (seconds), as duration=500ms is in a spec."""
+    times = []
+    for value in ("500ms", "0.5", "0.5s"):
+        proc = run_cli("run", str(CONFIG / "sim-dpf.yaml"), "--duration", value, "--json")
+        assert proc.returncode == 0, proc.stderr
+        times.append(json.loads(proc.stdout)["sim_time_s"])
+    assert times[0] == times[1] == times[2]
+
+
+@pytest.mark.parametrize("value,words", [
+    ("2x", "--duration='2x': unknown unit 'x'"),
+    ("2Hz", "is a frequency, expected a time"),
+    ("0ms", "--duration must be a positive number of seconds"),
+])
+def test_a_bad_duration_is_one_line(value, words):
+    proc = run_cli("run", str(CONFIG / "sim-dpf.yaml"), "--duration", value)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
 def test_run_job_checks_the_scan_before_opening_a_device(monkeypatch):
     from vcmd.errors import Refused
     from vcmd.hal.sim import SimDriver

@@ -115,7 +115,12 @@ def test_every_command_takes_the_common_options_after_it(argv):
     assert args.json is True and args.socket == "/s" and args.command == argv[0]
 
 
-@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "soon"])
+def test_a_timeout_takes_a_unit():
+    assert _parse("--timeout", "500ms", "status").timeout == 0.5
+    assert _parse("status", "--timeout", "2s").timeout == 2.0
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "soon", "5x", "2Hz"])
 def test_a_timeout_that_is_no_positive_number_is_a_usage_error(value, capsys):
     for argv in (["--timeout", value, "status"], ["status", "--timeout", value]):
         with pytest.raises(SystemExit) as err:

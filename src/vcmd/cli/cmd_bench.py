@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ..errors import VcmdError
-from .common import prepare_kernel
+from .common import parse_seconds, prepare_kernel
 
 EPILOG = """\
 examples:
@@ -31,8 +31,9 @@ def add_parser(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config")
     p.add_argument("--ticks", type=int, default=20_000, help="ticks in virtual time (default 20000)")
-    p.add_argument("--realtime-seconds", type=float, default=10.0, metavar="S",
-                   help="seconds of real-time running, for vcmd and then the bare loop (default 10; 0: skip)")
+    p.add_argument("--realtime-seconds", default=10.0, metavar="S",
+                   help="how long to run in real time, for vcmd and then the bare loop, in s or with a unit "
+                        "(30, 500ms, 1min; default 10; 0: skip)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -40,6 +41,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from .. import bench, config
 
+    args.realtime_seconds = parse_seconds(args.realtime_seconds, "--realtime-seconds")
     if args.ticks < 100:
         raise VcmdError(f"--ticks must be at least 100, got {args.ticks}")
     if not args.realtime_seconds >= 0:

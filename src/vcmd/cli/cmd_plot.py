@@ -86,16 +86,6 @@ def cmd_plot(args) -> int:
 
 def _seconds(text: str | None, name: str) -> float | None:
     """A time from the command line: a bare number is seconds, or one with a unit (500ms, 2min)."""
-    from ..units import parse_quantity
+    from .common import parse_seconds
 
-    if text is None:
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        return parse_quantity(text, "time", name=name)
-    if value != value or value in (float("inf"), float("-inf")):
-        from ..errors import VcmdError
-
-        raise VcmdError(f"{name} must be a finite time, got {text!r}")
-    return value
+    return parse_seconds(text, name)

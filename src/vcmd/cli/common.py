@@ -31,6 +31,17 @@ def check_writable(path: str | None, what: str) -> None:
         os.unlink(path)
 
 
+def parse_seconds(text: str | float | None, name: str) -> float | None:
+    """A time option from the command line, in seconds: a bare number is seconds, or one with a
+    unit (``2s``, ``500ms``, ``1min``), as in a scan spec. ``None`` (not given) and a default
+    that is already a number pass through; a bad value is one line naming ``name``."""
+    from ..units import parse_quantity
+
+    if text is None or isinstance(text, (int, float)):
+        return text
+    return parse_quantity(text, "time", name=name)
+
+
 def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 

@@ -21,7 +21,7 @@ from ..errors import VcmdError
 from ..protocol import finite_or_null
 from .cmd_identify import TESTS as IDENTIFY_TESTS
 from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, announce_on_stderr, check_writable,
-                     prepare_kernel, signals_interrupt)
+                     parse_seconds, prepare_kernel, signals_interrupt)
 
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
@@ -87,8 +87,9 @@ def _parser() -> argparse.ArgumentParser:
                          epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("config", help="YAML config, for example config/sim-xy.yaml")
     run.add_argument("--scan", metavar="SPEC", help="trajectory spec (default: the config's 'scan', else hold)")
-    run.add_argument("--duration", metavar="S", type=float,
-                     help="seconds of scan after the settle time (default: one period plus the ramp)")
+    run.add_argument("--duration", metavar="S",
+                     help="how long to scan after the settle time, in s or with a unit: 2.5, 2s, 500ms, "
+                          "1min (default: one period plus the ramp)")
     run.add_argument("--record", metavar="FILE", help="write every tick to this CSV recording")
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     run.add_argument("--realtime", action="store_true",
@@ -170,6 +171,7 @@ def cmd_run(args) -> int:
     from ..job import resolve_scan, run_job
     from .progress import Progress
 
+    args.duration = parse_seconds(args.duration, "--duration")
     cfg = cfgmod.load(args.config)
     if args.identify:
         from .cmd_identify import run_live

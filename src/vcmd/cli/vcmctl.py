@@ -342,10 +342,12 @@ def _error(reply: dict, args) -> int:
 
 
 def _timeout(text: str) -> float:
+    """--timeout: seconds, or a time with its unit (500ms), as every other time vcmctl takes."""
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+        value = parse_quantity(text, "time", name="--timeout")
+    except VcmdError as err:
+        # argparse names the option itself: "argument --timeout: '5x': unknown unit 'x', ..."
+        raise argparse.ArgumentTypeError(str(err).removeprefix("--timeout=")) from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
     return value
@@ -372,7 +374,7 @@ def _common_options(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--json", action="store_true", default=default(False),
                         help="print the daemon's JSON replies as they are")
     parser.add_argument("--timeout", type=_timeout, default=default(10.0), metavar="S",
-                        help="wait this long for a reply (default 10)")
+                        help="wait this long for a reply, in s or with a unit: 2.5, 500ms (default 10)")
 
 
 def _parser() -> argparse.ArgumentParser:
