@@ -1,4 +1,5 @@
-"""Every ``--help`` is plain text for a terminal: no reStructuredText left over from a docstring."""
+"""Every ``--help`` is plain text for a terminal: no reStructuredText left over from a docstring; and a
+usage error is one line that points to it."""
 
 from __future__ import annotations
 
@@ -27,3 +28,24 @@ def test_no_help_text_shows_markup(parser, prog):
     assert len(helps) > 5                     # the commands were found, not just the top level
     leaks = {p: MARKUP.findall(text) for p, text in helps.items() if MARKUP.search(text)}
     assert not leaks, leaks
+
+
+@pytest.mark.parametrize("module, argv, line", [
+    (main, ["run", "cfg.yaml", "--duration"],
+     "vcmd run: error: argument --duration: expected one argument (see vcmd run --help)"),
+    (main, ["run", "cfg.yaml", "--bogus"], "vcmd run: error: unrecognized arguments: --bogus (see vcmd run --help)"),
+    (main, ["identify", "cfg.yaml", "rec.csv", "--test", "foo", "-o", "o.yaml"],
+     "vcmd identify: error: argument --test: invalid choice: 'foo' (choose from 'electrical', 'step', 'sweep', "
+     "'nonlinear') (see vcmd identify --help)"),
+    (main, ["frobnicate"], "vcmd: error: argument COMMAND: invalid choice: 'frobnicate'"),
+    (main, [], "vcmd: error: the following arguments are required: COMMAND (see vcmd --help)"),
+    (vcmctl, ["move"], "vcmctl move: error: the following arguments are required: AXIS=POS (see vcmctl move --help)"),
+    (vcmctl, ["--timeout", "5x", "status"], "vcmctl: error: argument --timeout: '5x': unknown unit 'x'"),
+])
+def test_a_usage_error_is_one_line_and_exit_2(module, argv, line, capsys):
+    """As every other error of vcmd's: one line, no usage block; exit 2, the usage-error code."""
+    with pytest.raises(SystemExit) as err:
+        module.main(argv)
+    assert err.value.code == 2
+    out, stderr = capsys.readouterr()
+    assert out == "" and stderr.count("\n") == 1 and stderr.startswith(line), stderr

@@ -3,6 +3,7 @@ how a job that drives the stage is stopped by a signal."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import signal
@@ -11,8 +12,34 @@ from typing import Callable, Iterator
 
 from ..errors import VcmdError
 
-#: 0 done, 1 bad input (one line on stderr), 3 a fault latched, 130 interrupted (Ctrl-C, SIGTERM)
-EXIT_OK, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 3, 130
+#: 0 done, 1 bad input (one line on stderr), 2 usage (argparse: an unknown option, a missing
+#: argument; one line too), 3 a fault latched, 130 interrupted (Ctrl-C, SIGTERM)
+EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line, as every other error of vcmd's is:
+    ``vcmd run: error: argument --scan: expected one argument (see vcmd run --help)``, exit 2
+    (the usage-error convention), instead of a usage block. Subcommands' parsers are made of the
+    same class (argparse's add_subparsers takes the parent's)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def parse_args(self, args=None, namespace=None):
+        # argparse finds unknown options at the top level; the command they follow names them
+        args, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self._command_parser(args).error(f"unrecognized arguments: {' '.join(extras)}")
+        return args
+
+    def _command_parser(self, args) -> argparse.ArgumentParser:
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                chosen = action.choices.get(getattr(args, action.dest, None))
+                if chosen is not None:
+                    return chosen
+        return self
 
 
 def check_writable(path: str | None, what: str) -> None:

@@ -3,8 +3,9 @@
 Every user mistake ends as one line on stderr and a non-zero exit code, never
 a traceback: a traceback means a bug in vcmd, and should be reported.
 
-Exit codes: 0 done; 1 bad input (config, spec, recording); 3 the job ran but
-a fault latched; 130 interrupted.
+Exit codes: 0 done; 1 bad input (config, spec, recording); 2 usage (an unknown
+option, a missing argument: argparse's, in one line too); 3 the job ran but a
+fault latched; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from .. import __version__
 from ..errors import VcmdError
 from ..protocol import finite_or_null
 from .cmd_identify import TESTS as IDENTIFY_TESTS
-from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, announce_on_stderr, check_writable,
-                     parse_seconds, prepare_kernel, signals_interrupt)
+from .common import (EXIT_FAULT, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, OneLineParser, announce_on_stderr,
+                     check_writable, parse_seconds, prepare_kernel, signals_interrupt)
 
 
 #: commands that live in their own module ``vcmd.cli.cmd_NAME``, each with
@@ -44,6 +45,9 @@ trajectory specs (units on every value; lengths must name theirs, other bare num
   lissajous:amplitude=1mm,fx=5Hz,fy=4Hz    zigzag:amplitude=1mm,fx=0.15Hz,fy=0.75Hz
   raster:width=2mm,height=2mm,lines=10,frequency=0.5Hz
   every scan also takes ramp=S (smooth blend-in time) and duration=S
+
+exit codes: 0 done, 1 bad input (config, spec, recording), 2 usage, 3 a fault latched,
+  130 interrupted
 """
 
 
@@ -71,7 +75,7 @@ docs/estimator.md ("Offline") says what each assumes.
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="vcmd",
         description="Sensorless position control of voice-coil flexure stages: the stage position is "
                     "estimated from the coil's voltage and current, and a PID loop closes on it.",

@@ -12,7 +12,7 @@ Exit codes, for scripts::
 
     0  done
     1  the daemon answered with an error (refused, invalid, unavailable, internal)
-    2  usage error (from argparse, or a value vcmctl cannot send)
+    2  usage error (from argparse, or a value vcmctl cannot send), in one line
     3  status: a fault is latched
     4  no daemon to talk to (no socket, nothing listening on it, permission denied)
     5  the connection broke or timed out mid-request
@@ -39,6 +39,7 @@ from .. import __version__
 from ..errors import VcmdError
 from ..protocol import VERSION
 from ..units import format_milli, format_milli_range, parse_quantity
+from .common import OneLineParser
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_FAULT, EXIT_NO_DAEMON, EXIT_BROKEN, EXIT_BUSY = 0, 1, 2, 3, 4, 5, 6
 EXIT_INTERRUPTED = 130
@@ -378,7 +379,7 @@ def _common_options(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vcmctl", description="Command a running vcmd serve through its socket. "
+    p = OneLineParser(prog="vcmctl", description="Command a running vcmd serve through its socket. "
                                 "--socket, --json and --timeout go before or after the command.",
                                 epilog=EXIT_CODES_HELP)
     # the package's version: vcmctl ships with the vcmd it talks to
