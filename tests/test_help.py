@@ -49,3 +49,17 @@ def test_a_usage_error_is_one_line_and_exit_2(module, argv, line, capsys):
     assert err.value.code == 2
     out, stderr = capsys.readouterr()
     assert out == "" and stderr.count("\n") == 1 and stderr.startswith(line), stderr
+
+
+def test_run_help_says_what_the_tables_columns_and_the_settle_time_are():
+    text = main._parser()._subparsers._group_actions[0].choices["run"].format_help()
+    table = main.format_summary({
+        "scan": "hold", "config": "c.yaml", "sim_time_s": 1.0, "ticks": 1, "rate_hz": 1.0, "wall_time_s": 1.0,
+        "axes": {}, "virtual_time": True, "recording": None, "faults": [], "interrupted": False})
+    explained = text[text.index("the result table"):text.index("settle time:")]
+    for column in ("est rms", "est max", "track rms", "track max", "accuracy", "R est"):
+        assert column in table.splitlines()[1]                      # the table's own heading ...
+        assert column in explained, column                           # ... is explained in the help
+    assert "|xhat - x|" in text and "|r - x|" in text
+    assert "100 (1 - track max / amplitude), the amplitude half the span of r" in text
+    assert "settle time: before it enables" in text and "loop.settle_s" in text

@@ -50,6 +50,25 @@ exit codes: 0 done, 1 bad input (config, spec, recording), 2 usage, 3 a fault la
   130 interrupted
 """
 
+#: what vcmd run's table means (format_summary; the figures are vcmd.telemetry.AxisStats')
+RUN_TABLE_HELP = """\
+the result table, per axis, over the ticks the axis was enabled (the blend-in ramp included,
+the settle time not), against the true position x (the simulator's, or an encoder's; "-" for a
+device that knows none):
+  est rms, est max [um]      rms and max of |xhat - x|: how far the sensorless estimate was off
+  track rms, track max [um]  rms and max of |r - x|: how far the stage was from the reference r
+  accuracy [%]               100 (1 - track max / amplitude), the amplitude half the span of r
+                             ("-" for a reference that does not move, such as hold)
+  R est [ohm]                the coil resistance the estimator ended with (kalman tracks it as
+                             the coil heats; backemf keeps the config's)
+
+settle time: before it enables, vcmd run holds every axis disabled for loop.settle_s (at least
+1.5 periods of the stage's resonance), averaging the converters' offsets and making sure the
+stage is at rest (longer while it still rings, up to 30 s). It is part of the stage time the
+first line reports, not of --duration.
+
+"""
+
 
 ESTIMATE_DESCRIPTION = "\n\n".join(textwrap.fill(p, 88, break_on_hyphens=False) for p in (
     "Run an axis's estimator on a CSV recording with columns t [s], v [V] and i [A] (axis-prefixed "
@@ -88,12 +107,13 @@ def _parser() -> argparse.ArgumentParser:
                          description="Open the devices disabled, zero the converters' offsets, enable, "
                                      "run the scan (smoothly from where the stage is), disable. On the "
                                      "simulator this runs in virtual time, as fast as the machine allows.",
-                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         epilog=RUN_TABLE_HELP + EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("config", help="YAML config, for example config/sim-xy.yaml")
     run.add_argument("--scan", metavar="SPEC", help="trajectory spec (default: the config's 'scan', else hold)")
     run.add_argument("--duration", metavar="S",
-                     help="how long to scan after the settle time, in s or with a unit: 2.5, 2s, 500ms, "
-                          "1min (default: one period plus the ramp)")
+                     help="how long to scan after the settle time (the axes held disabled at the start "
+                          "while the converters' offsets are zeroed; see below), in s or with a unit: 2.5, "
+                          "2s, 500ms, 1min (default: one period plus the ramp)")
     run.add_argument("--record", metavar="FILE", help="write every tick to this CSV recording")
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     run.add_argument("--realtime", action="store_true",
