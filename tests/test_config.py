@@ -85,6 +85,13 @@ def test_check_cli_prints_resolved_config():
     assert "track_resistance" in proc.stdout      # defaults are filled in
 
 
+@pytest.mark.parametrize("name, counts", [("sim-dpf.yaml", "1 axis, 1 device,"), ("sim-xy.yaml", "2 axes, 1 device,")])
+def test_check_counts_in_words_that_agree(name, counts):
+    proc = run_cli("check", str(CONFIG / name))
+    assert proc.returncode == 0, proc.stderr
+    assert f"OK ({counts} " in proc.stdout.splitlines()[0], proc.stdout
+
+
 @pytest.mark.parametrize("text,words", [
     ("", "empty"),
     ("axes: [1, 2", "not valid YAML"),

@@ -63,3 +63,10 @@ def test_run_help_says_what_the_tables_columns_and_the_settle_time_are():
     assert "|xhat - x|" in text and "|r - x|" in text
     assert "100 (1 - track max / amplitude), the amplitude half the span of r" in text
     assert "settle time: before it enables" in text and "loop.settle_s" in text
+
+
+@pytest.mark.parametrize("command", ["estimate", "check"])
+def test_every_argument_of_estimate_and_check_says_what_it_is(command):
+    parser = main._parser()._subparsers._group_actions[0].choices[command]
+    bare = [a.dest for a in parser._actions if not a.help]
+    assert not bare, bare

@@ -132,16 +132,20 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a config and print it resolved, with every default",
                            description="Load CONFIG with every check the loop would make; print the "
                                        "resolved config (defaults filled in) or the first problem.")
-    check.add_argument("config")
+    check.add_argument("config", help="YAML config to validate, for example config/sim-xy.yaml")
     check.add_argument("--json", action="store_true", help="print the resolved config as JSON")
 
     est = sub.add_parser("estimate", help="run the estimator on a recording (t, v, i columns)",
                          description=ESTIMATE_DESCRIPTION, epilog=ESTIMATE_EPILOG,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
-    est.add_argument("config")
-    est.add_argument("recording")
+    est.add_argument("config", help="YAML config whose axis model (coil, stage, estimator) runs on the "
+                                    "recording, for example config/sim-xy.yaml")
+    est.add_argument("recording", metavar="REC.csv",
+                     help="CSV with t [s] and the axis's v [V], i [A] (a vcmd run --record file, or "
+                          "plain t,v,i)")
     est.add_argument("--axis", help="which axis (needed when the recording has several)")
-    est.add_argument("-o", "--output", required=True, metavar="OUT.csv")
+    est.add_argument("-o", "--output", required=True, metavar="OUT.csv",
+                     help="where the estimate goes: t_s,x_m, one row per recording row")
     est.add_argument("--causal", action="store_true",
                      help="no smoothing: each row estimated from the rows before it, as the live loop "
                           "does (a vcmd run recording gives back its xhat); a recording that does not "
@@ -184,10 +188,15 @@ def cmd_check(args) -> int:
     else:
         import yaml
 
-        print(f"# {args.config}: OK ({len(cfg.axes)} axes, {len(cfg.devices)} devices, "
+        print(f"# {args.config}: OK ({_count(len(cfg.axes), 'axis', 'axes')}, "
+              f"{_count(len(cfg.devices), 'device', 'devices')}, "
               f"{cfg.loop.rate_hz:g} Hz, {'virtual' if cfg.virtual_time() else 'real'} time)")
         print(yaml.safe_dump(plain, sort_keys=False, default_flow_style=None), end="")
     return EXIT_OK
+
+
+def _count(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
 
 
 def cmd_run(args) -> int:
