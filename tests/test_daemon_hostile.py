@@ -518,6 +518,44 @@ def test_a_watch_nobody_reads_neither_stalls_the_server_nor_counts_as_idle(scann
 
 
 
+def test_a_connection_waiting_for_its_reply_cannot_queue_unbounded_requests(scanning):
+    """Was: while a connection waited on the recorder (here SIGSTOPped, as a stalled disk stops it)
+    or on the loop, the daemon went on reading it with no bound but 100 000 lines: 60 KiB lines
+    streamed behind a record start took 1.4 GB into the daemon in 2.5 s. Now past 4 MiB queued
+    it answers one busy line and closes that connection; the others go on."""
+    import signal
+
+    from vcmd.server import MAX_QUEUED_BYTES
+
+    writer = _recorder(scanning)["writer_pid"]
+    line = b'{"version": 1, "cmd": "status", "id": "' + b"a" * 60_000 + b'"}\n'
+    cap = 64 * MAX_QUEUED_BYTES
+    sent, closed = 0, False
+    c = Conn(scanning.socket, timeout=5.0)
+    os.kill(writer, signal.SIGSTOP)
+    try:
+        # the recorder cannot answer: this connection waits (up to the daemon's 5 s) for it
+        c.sock.sendall(b'{"version": 1, "cmd": "record", "action": "start", "path": "no-such-dir/q.csv"}\n')
+        while sent < cap:
+            try:
+                c.sock.sendall(line)              # a timeout here (the daemon stopped reading) fails
+            except (BrokenPipeError, ConnectionResetError):
+                closed = True
+                break
+            sent += len(line)
+        assert closed, f"{sent / 2**20:.0f} MiB taken in on one connection waiting for its reply"
+        assert sent < 4 * MAX_QUEUED_BYTES, sent   # the bound, and what the socket buffers hold
+        _closed_with_busy(c, "too many requests queued")
+        assert_unharmed(scanning)
+    finally:
+        os.kill(writer, signal.SIGCONT)
+        c.close()
+    rec = _wait_recorder(scanning, lambda r: r["writer"] == "running")
+    assert rec["writer"] == "running" and rec["path"] is None, rec
+    assert_unharmed(scanning)
+
+
+
 # -- the protocol, vcmctl and the config (deliver 5, 7 and 8) ------------------------------------
 
 #: the default daemon.max_clients, which the module's daemon runs with (sim-xy has no daemon section)

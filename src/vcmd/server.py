@@ -25,6 +25,10 @@ Defences, each answered rather than acted on:
 * a client that does not read its replies: closed once its output buffer
   passes :data:`MAX_OUTPUT_BYTES`, or once it has taken none of it for
   ``client_idle_s``; watch streams drop rows instead, before encoding them.
+* a client that queues requests faster than they are answered (above all
+  while it waits on the loop or the recorder, when none of its requests is
+  answered): a busy line and the connection is closed once more than
+  :data:`MAX_QUEUED_BYTES` (or :data:`MAX_QUEUED_REQUESTS`) are waiting.
 
 Nothing here waits: every socket is non-blocking and is written only as far
 as the kernel takes, and the journal is written by the main thread (a stderr
@@ -69,6 +73,14 @@ ACCEPT_PER_PASS = 64
 #: 64 KiB of ``{}`` lines kept a fifth one's ``status`` waiting 6-7 s (2 kHz sim-xy, loaded
 #: 2-CPU VM): one recv's worth of lines, thousands of requests, was answered in one go.
 REQUESTS_PER_PASS = 32
+#: the most request bytes one connection may have queued, read but not yet answered (at least
+#: four of the longest requests). A connection waiting on the loop or the recorder is not
+#: answered, but it is still read: without a bound, a client that sent a command the loop was
+#: slow to take (or a record start on a stalled disk) and then streamed 60 KiB lines had the
+#: daemon take 1.4 GB into memory in 2.5 s, and up to 100 000 such lines per connection.
+MAX_QUEUED_BYTES = 4 * 1024 * 1024
+#: the most requests one connection may have queued, however short
+MAX_QUEUED_REQUESTS = 100_000
 
 
 class Connection:
@@ -82,6 +94,7 @@ class Connection:
         self.inbuf = bytearray()
         self.outbuf = bytearray()
         self.lines: collections.deque = collections.deque()
+        self.queued = 0               # bytes in lines
         self.busy = False
         self.closing = False          # close once the output is written
         self.watch: dict | None = None
@@ -94,6 +107,7 @@ class Server:
         self.path = path
         self.commands = Commands(daemon)
         self.max_line = daemon.config.daemon.max_request_bytes
+        self.max_queued = max(MAX_QUEUED_BYTES, 4 * self.max_line)
         self.max_clients = daemon.config.daemon.max_clients
         self.idle_s = daemon.config.daemon.client_idle_s
         self._next_expiry = 0.0
@@ -269,6 +283,7 @@ class Server:
                 self._oversized(conn)
                 break
             conn.lines.append(bytes(conn.inbuf[pos:nl]))
+            conn.queued += nl - pos
             pos = search = nl + 1
         del conn.inbuf[:pos]                  # (emptied already when oversized)
         if len(conn.lines) > queued:
@@ -276,9 +291,14 @@ class Server:
         if conn.watch is not None and conn.lines:
             self._end_watch(conn)
         self._pump(conn)
-        if len(conn.lines) > 100_000:
-            self._reply(conn, pr.error(None, "busy", "too many requests queued on this connection"))
+        if conn.number in self.conns and not conn.closing and (
+                len(conn.lines) > MAX_QUEUED_REQUESTS or conn.queued > self.max_queued):
+            self._reply(conn, pr.error(None, "busy", f"too many requests queued on this connection ("
+                                                     f"{len(conn.lines)} requests, {conn.queued} bytes not "
+                                                     f"yet answered; at most {MAX_QUEUED_REQUESTS} and "
+                                                     f"{self.max_queued}); closing the connection"))
             conn.lines.clear()
+            conn.queued = 0
             conn.closing = True
             self._flush(conn)
 
@@ -286,6 +306,7 @@ class Server:
         self.errors += 1
         conn.inbuf.clear()
         conn.lines.clear()
+        conn.queued = 0
         self._reply(conn, pr.error(None, "bad_request",
                                    f"request longer than {self.max_line} bytes; closing the connection"))
         conn.closing = True
@@ -339,6 +360,7 @@ class Server:
                 return
             turn -= 1
             line = conn.lines.popleft()
+            conn.queued -= len(line)
             # hand the interpreter lock to the loop between requests, if it is waiting: a
             # flood of 11 000 bad requests cost the 10 kHz loop 2 900 late ticks per second
             # without this, and 500 with it (tests/test_daemon_fuzz.py, -s prints them)
