@@ -135,6 +135,23 @@ def test_a_scan_is_checked_over_its_whole_path(scanning, spec, words):
     assert_unharmed(scanning)
 
 
+@pytest.mark.parametrize("spec", [
+    "raster:width=1e-20mm,height=1mm,frequency=5e-324Hz",     # passed every check, then r = nan: fault
+    "hold:ramp=5e-324s",                                       # ramp^2 = 0: r'' = nan, a fault
+    "step:axis=x,amplitude=1e-20mm,at=1e308s,rise=1e-300s",    # "internal: ZeroDivisionError"
+    "lissajous:amplitude=1mm,fx=5e-324Hz,fy=1Hz",              # "internal: OverflowError"
+    "zigzag:amplitude=1mm,fx=1Hz,fy=1e308Hz",                  # "internal: OverflowError"
+])
+def test_a_spec_whose_numbers_overflow_is_invalid_not_a_fault_or_a_bug(scanning, spec):
+    """Each number of these specs is finite, but the path made of them is not (0.5 / 5e-324 Hz is
+    inf): some passed the scan check and drove nan from the first tick, the others were answered
+    as an internal error. Now each is invalid in one line, before anything is checked or applied."""
+    before = scanning.request("status")["loop"]["commands_applied"]
+    assert_refused(request(scanning, "scan", spec=spec), "out of range", code="invalid")
+    assert scanning.request("status")["loop"]["commands_applied"] == before
+    assert_unharmed(scanning)
+
+
 def test_absurd_gains_are_refused(scanning):
     """Case 6: kp 1e9, ki 1e12, kd 1e6 went bang-bang at the current clamp and tripped nothing."""
     assert_refused(request(scanning, "gains", kp=1e9, ki=1e12, kd=1e6), "commissioned", code="refused")

@@ -48,7 +48,7 @@ import numpy as np
 
 from .errors import Refused
 from .trajectory import (SMOOTH_W1_MAX, SMOOTH_W2_MAX, SMOOTH_W3_MAX, AxisTrajectory, Scan, ShapeBounds,
-                         bounds_of)
+                         bounds_of, kernel_form)
 from .units import format_milli, format_milli_range
 
 #: the fewest loop ticks per period of a scan's fastest content
@@ -132,6 +132,22 @@ def check_bounds(axis, name: str, b: ShapeBounds, what: str, rate_hz: float | No
     _check_need(axis, name, need, what)
 
 
+def check_finite(name: str, shape, b: ShapeBounds, what: str) -> None:
+    """Refuse a shape whose time scale or parameters are not finite numbers.
+
+    Bounds are worked out from the parameters, and an infinite time scale makes them small, not
+    large: a raster at 5e-324 Hz has a half period of 0.5 / 5e-324 = inf, so its line steps'
+    speed bound is pitch / inf = 0 and it passed every check, then drove r = nan from the first
+    tick (0 * inf), a fault that disabled both axes.
+    """
+    form = kernel_form(shape)
+    numbers = [b.low, b.high, b.v_max, b.a_max, b.f_max_hz, b.j_max, *(form[1] if form else ())]
+    if not math.isfinite(b.span_s) or any(math.isnan(v) for v in numbers) \
+            or (form is not None and not all(math.isfinite(v) for v in form[1])):
+        raise Refused(f"{what}: axis {name}'s path has a time scale or parameter that is not a finite "
+                      "number (a frequency, rise, corner or turn too close to 0?); refused")
+
+
 def check_scan(scan: Scan, axes: Mapping[str, object], *, rate_hz: float | None = None,
                starts: Mapping[str, float] | None = None) -> None:
     """Raise :class:`~vcmd.errors.Refused` if ``scan`` breaks any axis's limits anywhere.
@@ -139,13 +155,26 @@ def check_scan(scan: Scan, axes: Mapping[str, object], *, rate_hz: float | None 
     ``rate_hz`` adds the aliasing check; ``starts`` (axis -> position [m]) the blend-in from
     where each axis is.
     """
+    try:
+        _check_scan(scan, axes, rate_hz, starts)
+    except ArithmeticError as err:
+        what = "a division by zero" if isinstance(err, ZeroDivisionError) else "an overflow"
+        raise Refused(f"scan {scan.spec}: out of range ({what} checking the path; refused)") from None
+
+
+def _check_scan(scan: Scan, axes: Mapping[str, object], rate_hz: float | None,
+                starts: Mapping[str, float] | None) -> None:
     what = f"scan {scan.spec}"
+    ramp = scan.ramp_s
+    if not (math.isfinite(ramp) and ramp >= 0.0):
+        raise Refused(f"{what}: its blend-in time {ramp:g} s is not a finite time (refused)")
     for name, shape in scan.shapes.items():
         axis = axes[name]
         b = bounds_of(shape)
         if b is None:
             raise Refused(f"{what}: axis {name}'s shape has no bounds to check (refused)")
         check_bounds(axis, name, b, what, rate_hz, shape)
+        check_finite(name, shape, b, what)
         if starts and name in starts and scan.ramp_s > 0:
             blend = AxisTrajectory(shape, 0.0, starts[name], scan.ramp_s)
             check_bounds(axis, name, blend_bounds(b, starts[name], scan.ramp_s), f"{what} (blend-in)",

@@ -254,6 +254,12 @@ class _Key:
     positive: bool = False
 
 
+#: the smallest and largest magnitude a number in a spec may have (SI), 0 aside. The shapes'
+#: formulas take cubes, and products of a few parameters, which stay well inside a float's
+#: range this way; past it they did not: a raster at 5e-324 Hz has a half period of
+#: 0.5 / 5e-324 = inf and drove r = 0 * inf = nan, hold:ramp=5e-324s an r'' of 0 / 0 (5e-324
+#: squared is 0), step:rise=1e-300s divided by zero in the check itself
+SPEC_MIN, SPEC_MAX = 1e-30, 1e30
 _COMMON = {"ramp": _Key("time", -1.0), "duration": _Key("time", -1.0)}
 _PERIODIC_1D = {"axis": _Key("axis", ""), "amplitude": _Key("length"), "frequency": _Key("frequency", positive=True),
                 "phase": _Key("angle", 0.0), "offset": _Key("length", 0.0)}
@@ -331,6 +337,9 @@ def parse_scan(spec: str, axes: Sequence[str]) -> Scan:
             values[key] = text
         else:
             value = parse_quantity(text, k.dimension, name=f"{name}: {key}")
+            if value != 0.0 and not SPEC_MIN <= abs(value) <= SPEC_MAX:
+                raise SpecError(f"{name}: {key}={text!r} is out of range: a value other than 0 must be "
+                                f"between {SPEC_MIN:g} and {SPEC_MAX:g} in SI units")
             if k.positive and not value > 0:
                 raise SpecError(f"{name}: {key}={text!r} must be > 0")
             values[key] = value
@@ -339,7 +348,12 @@ def parse_scan(spec: str, axes: Sequence[str]) -> Scan:
             if k.default is None:
                 raise SpecError(f"{name}: missing parameter {key!r} ({k.dimension})")
             values[key] = k.default
-    return _build(name, values, list(axes), spec)
+    try:
+        return _build(name, values, list(axes), spec)
+    except ArithmeticError as err:
+        # parameters each in range, but a product or quotient of them is not: the spec's fault
+        what = "a division by zero" if isinstance(err, ZeroDivisionError) else "an overflow"
+        raise SpecError(f"{name}: the parameters are out of range ({what} computing the path)") from None
 
 
 def _axis1(values, axes, name) -> str:
