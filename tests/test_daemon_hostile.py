@@ -152,6 +152,19 @@ def test_a_spec_whose_numbers_overflow_is_invalid_not_a_fault_or_a_bug(scanning,
     assert_unharmed(scanning)
 
 
+def test_a_scan_without_a_blend_in_may_not_start_with_a_jump(scanning):
+    """Was: ramp=0 skipped the blend-in check, and with it any look at where the axes are: held
+    at 4 mm, a sine offset to -3 mm was accepted and its 7 mm step of the reference tripped the
+    following error on the first tick. The check runs from the axes' references before the
+    loop refuses a busy axis, so the module's circle shows it."""
+    s = scanning.request("status")["axes"]
+    x = s["x"]["reference_m"]
+    far = -0.003 if x > 0 else 0.003
+    spec = f"sine:axis=x,amplitude=0.5mm,frequency=1Hz,offset={far * 1e3:g}mm,ramp=0"
+    assert_refused(request(scanning, "scan", spec=spec), "without a blend-in", "would jump", code="refused")
+    assert_unharmed(scanning)
+
+
 def test_absurd_gains_are_refused(scanning):
     """Case 6: kp 1e9, ki 1e12, kd 1e6 went bang-bang at the current clamp and tripped nothing."""
     assert_refused(request(scanning, "gains", kp=1e9, ki=1e12, kd=1e6), "commissioned", code="refused")

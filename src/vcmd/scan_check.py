@@ -31,6 +31,9 @@ the spec language carries its :class:`~vcmd.trajectory.ShapeBounds`
   edge's or the blend-in's time scale) must have at least
   :data:`SAMPLES_PER_PERIOD` loop ticks per period. A faster spec cannot be
   followed by the loop at all, whatever the limits say.
+* no jump: a scan without a blend-in (``ramp=0``) must start where each of its
+  axes is, within :data:`JUMP_TOLERANCE_M`: its reference is the shape itself
+  from the first tick on.
 
 ``vcmd run`` and ``vcmd serve`` call the same functions, so a spec the
 daemon refuses is refused by a single job too, with the same words. Each
@@ -51,6 +54,8 @@ from .trajectory import (SMOOTH_W1_MAX, SMOOTH_W2_MAX, SMOOTH_W3_MAX, AxisTrajec
                          bounds_of, kernel_form)
 from .units import format_milli, format_milli_range
 
+#: the largest step of the reference a scan without a blend-in (ramp=0) may start with
+JUMP_TOLERANCE_M = 1e-6
 #: the fewest loop ticks per period of a scan's fastest content
 SAMPLES_PER_PERIOD = 20
 #: a sampled current check's grid: fine enough for a margin of this share of the limit ...
@@ -179,3 +184,18 @@ def _check_scan(scan: Scan, axes: Mapping[str, object], rate_hz: float | None,
             blend = AxisTrajectory(shape, 0.0, starts[name], scan.ramp_s)
             check_bounds(axis, name, blend_bounds(b, starts[name], scan.ramp_s), f"{what} (blend-in)",
                          rate_hz, blend.at)
+        elif starts and name in starts:
+            check_no_jump(name, shape, starts[name], what)
+
+
+def check_no_jump(name: str, shape, start: float, what: str) -> None:
+    """Without a blend-in (ramp=0) the reference is the shape from the first tick on: refuse a
+    shape that does not start where the axis is. Was: held at 4 mm, ``sine:axis=x,amplitude=1mm,
+    frequency=1Hz,offset=-3mm,ramp=0`` was accepted and its 7 mm step of the reference tripped
+    the following error on the first tick; with a wider following-error limit it is driven at
+    the current clamp."""
+    p0 = shape(0.0)[0]
+    if not abs(p0 - start) <= JUMP_TOLERANCE_M:
+        raise Refused(f"{what}: without a blend-in (ramp 0 s) axis {name}'s reference would jump from "
+                      f"{format_milli(start, 'm', '.4g')} to {format_milli(p0, 'm', '.4g')} on the first "
+                      "tick; give a ramp (a step: a later at), or start the shape where the axis is (refused)")
