@@ -624,6 +624,15 @@ def test_a_move_to_1e308_is_refused_in_finite_words(scanning):
     assert_unharmed(scanning)
 
 
+@pytest.mark.parametrize("key", ["velocity_m_per_s", "acceleration_m_per_s2"])
+def test_a_move_that_would_never_arrive_is_invalid(scanning, key):
+    """Was: velocity or acceleration 5e-324 passed "> 0": the move took inf s, was answered with a
+    duration of null, never arrived, and held the axis busy (move) until a stop."""
+    reply = request(scanning, "move", positions_m={"x": 0.001}, **{key: 5e-324})
+    assert_refused(reply, key, "must be >= 1e-09", code="invalid")
+    assert_unharmed(scanning)
+
+
 def test_vcmctl_options_go_before_or_after_the_command(scanning):
     for args in (("status", "--json"), ("--json", "status"), ("status", "--json", "--timeout", "5")):
         out = scanning.vcmctl(*args)

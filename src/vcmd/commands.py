@@ -43,6 +43,10 @@ from .trajectory import AxisTrajectory, bounds_of, parse_scan
 
 #: a reference slower than this counts as at rest
 REST_SPEED_M_PER_S = 1e-9
+#: the slowest move: slower counts as at rest. With the slowest acceleration, a move across
+#: any travel a stage has takes a finite time (12 mm: 1.2e7 s at 1e-9 m/s)
+MIN_MOVE_VELOCITY_M_PER_S = REST_SPEED_M_PER_S
+MIN_MOVE_ACCELERATION_M_PER_S2 = 1e-9
 RECENT_WINDOW_S = 0.1
 MAX_STALL_S = 10.0
 #: how far an axis may have moved between a scan's blend-in check and its start
@@ -213,8 +217,12 @@ class Commands:
         if not isinstance(targets, dict) or not targets:
             raise RequestError("invalid", "move: 'positions_m' must be a mapping axis -> position [m]")
         cfg = self.d.config.daemon
-        v = pr.number(req, "velocity_m_per_s", default=cfg.move_velocity_m_per_s, gt=0, le=10)
-        acc = pr.number(req, "acceleration_m_per_s2", default=cfg.move_acceleration_m_per_s2, gt=0, le=1000)
+        # floors, not just > 0: at 5e-324 m/s (or m/s2) a move took inf s, was answered with a
+        # duration of null, never arrived and held the axis "busy (move)" until a stop
+        v = pr.number(req, "velocity_m_per_s", default=cfg.move_velocity_m_per_s, ge=MIN_MOVE_VELOCITY_M_PER_S,
+                      le=10)
+        acc = pr.number(req, "acceleration_m_per_s2", default=cfg.move_acceleration_m_per_s2,
+                        ge=MIN_MOVE_ACCELERATION_M_PER_S2, le=1000)
         goals = {}
         for a, p in targets.items():
             if a not in self.axes:
