@@ -548,6 +548,46 @@ def test_a_watch_nobody_reads_neither_stalls_the_server_nor_counts_as_idle(scann
 
 
 
+#: refused by the scan check, but only after its 20 000-point current grid: 8-16 ms each
+COSTLY_SCAN = b'{"version": 1, "cmd": "scan", "spec": "step:axis=x,amplitude=5.9mm,rise=0.3s,at=1e6s"}\n'
+
+
+def test_a_flood_of_costly_requests_does_not_hold_an_operator_out(scanning):
+    """Was: a turn was 32 requests however long they took. 15 clients pipelining scans the check
+    refuses after its grid held each pass for 7-12 s: an operator's status timed out after 30 s,
+    or was closed as idle before the server had read it. Now a turn ends after about 5 ms."""
+    import threading
+
+    floods = [Conn(scanning.socket, timeout=30.0) for _ in range(MAX_CLIENTS - 2)]
+
+    def flood(c: Conn) -> None:
+        try:
+            c.sock.sendall(COSTLY_SCAN * 2000)         # more than the daemon checks in a minute
+        except OSError:
+            pass                                       # closed at the end of the test
+    threads = [threading.Thread(target=flood, args=(c,), daemon=True) for c in floods]
+    try:
+        for t in threads:
+            t.start()
+        time.sleep(1.0)                                # every flood connection has requests queued
+        took = []
+        for _ in range(3):
+            t0 = time.monotonic()
+            s = request(scanning, "status")
+            took.append(time.monotonic() - t0)
+            assert s.get("ok") is True, s
+        print(f"status beside {len(floods)} floods of costly scans: {', '.join(f'{t:.2f}' for t in took)} s")
+        # 2-CPU VM, loaded: 0.6-0.9 s for vcmctl status (0.2 s of it vcmctl's start); before, > 30 s
+        assert max(took) < 5.0, took
+    finally:
+        for c in floods:
+            c.sock.shutdown(socket.SHUT_RDWR)
+            c.close()
+        for t in threads:
+            t.join(5.0)
+    assert_unharmed(scanning)
+
+
 def test_a_connection_waiting_for_its_reply_cannot_queue_unbounded_requests(scanning):
     """Was: while a connection waited on the recorder (here SIGSTOPped, as a stalled disk stops it)
     or on the loop, the daemon went on reading it with no bound but 100 000 lines: 60 KiB lines

@@ -73,6 +73,11 @@ ACCEPT_PER_PASS = 64
 #: 64 KiB of ``{}`` lines kept a fifth one's ``status`` waiting 6-7 s (2 kHz sim-xy, loaded
 #: 2-CPU VM): one recv's worth of lines, thousands of requests, was answered in one go.
 REQUESTS_PER_PASS = 32
+#: and at most this long: a turn ends after its first request past it. Counting alone did not
+#: bound a pass: a scan the check refuses after its 20 000-point grid costs 8-16 ms, so 15 clients
+#: each pipelining those held every pass for 7-12 s, and an operator's ``vcmctl status`` timed
+#: out (30 s) or was closed as idle before the server had read it
+TURN_S = 0.005
 #: the most request bytes one connection may have queued, read but not yet answered (at least
 #: four of the longest requests). A connection waiting on the loop or the recorder is not
 #: answered, but it is still read: without a bound, a client that sent a command the loop was
@@ -351,11 +356,13 @@ class Server:
     # -- requests ------------------------------------------------------------------------------
     def _pump(self, conn: Connection) -> None:
         """Answer this connection's queued requests in order, at most :data:`REQUESTS_PER_PASS`
-        now: the rest are left for the next pass, so no pipeline holds the others up."""
+        and about :data:`TURN_S` now: the rest are left for the next pass, so no pipeline holds
+        the others up."""
         turn = REQUESTS_PER_PASS
+        until = time.monotonic() + TURN_S
         while conn.lines and not conn.busy and conn.watch is None and not conn.closing \
                 and conn.number in self.conns:
-            if turn == 0:
+            if turn == 0 or (turn < REQUESTS_PER_PASS and time.monotonic() >= until):
                 self._pending[conn.number] = conn
                 return
             turn -= 1
