@@ -588,6 +588,39 @@ def test_a_flood_of_costly_requests_does_not_hold_an_operator_out(scanning):
     assert_unharmed(scanning)
 
 
+def test_a_request_the_server_has_not_read_yet_is_not_idle(tmp_path):
+    """Was: the idle rule looked only at what the server had read. With client_idle_s 0.2 s and
+    passes of 0.4 s (14 floods of costly scans, 2-CPU VM), every status sent on connecting was
+    closed as "no complete request in 0.2 s" before the server had read it. A daemon of its own:
+    the module's runs the default 5 s."""
+    import threading
+
+    config = tmp_path / "idle-0.2s.yaml"
+    config.write_text(SIM_XY_TEXT + "\ndaemon:\n  client_idle_s: 0.2\n", encoding="utf-8")
+    d = Daemon(tmp_path, config=config)
+    floods: list[Conn] = []
+    try:
+        floods = [Conn(d.socket, timeout=30.0) for _ in range(MAX_CLIENTS - 2)]
+        for c in floods:
+            threading.Thread(target=lambda c=c: _send_quietly(c, COSTLY_SCAN * 2000), daemon=True).start()
+        time.sleep(1.0)
+        for _ in range(5):
+            reply = raw(d, b'{"version": 1, "cmd": "status"}', timeout=10.0)
+            assert reply.get("ok") is True, reply
+    finally:
+        for c in floods:
+            c.sock.shutdown(socket.SHUT_RDWR)
+            c.close()
+        d.kill()
+
+
+def _send_quietly(c: Conn, data: bytes) -> None:
+    try:
+        c.sock.sendall(data)
+    except OSError:
+        pass                                           # closed at the end of the test
+
+
 def test_a_connection_waiting_for_its_reply_cannot_queue_unbounded_requests(scanning):
     """Was: while a connection waited on the recorder (here SIGSTOPped, as a stalled disk stops it)
     or on the loop, the daemon went on reading it with no bound but 100 000 lines: 60 KiB lines

@@ -233,6 +233,8 @@ class Server:
         for conn in list(self.conns.values()):
             if conn.busy or conn.watch is not None or conn.lines or now - conn.active <= self.idle_s:
                 continue              # waiting on the loop or on its turn, or receiving a stream
+            if _unread(conn.sock):
+                continue              # it sent something this thread has not read yet: not idle
             self._close_with(conn, pr.error(None, "busy", f"no complete request in {self.idle_s:g} s "
                                                           f"(daemon.client_idle_s); closing the connection"))
 
@@ -504,6 +506,17 @@ class Server:
                 if w["left"] <= 0:
                     self._end_watch(conn)
                     self._pump(conn)
+
+
+def _unread(sock: socket.socket) -> bool:
+    """Whether bytes wait in the kernel for this thread to read them. A pass can last longer than
+    ``client_idle_s`` (0.2 s is allowed; a flood of requests that are slow to check, a loaded
+    machine): a client that connected and sent its request at once was closed as idle, with
+    "no complete request in 0.2 s", before the server had read the request."""
+    try:
+        return bool(sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT))
+    except OSError:                   # nothing waiting (EAGAIN), or the connection is gone
+        return False
 
 
 def _eviction_order(conn: Connection) -> tuple:
