@@ -614,6 +614,30 @@ def test_a_request_the_server_has_not_read_yet_is_not_idle(tmp_path):
         d.kill()
 
 
+def test_a_closing_connection_that_keeps_sending_and_never_reads_is_still_dropped(scanning):
+    """A connection being closed (here after an oversized line) whose replies it never reads waits
+    for its output to go; its input is thrown away. Sending on all the while must not count as
+    activity: it is dropped after client_idle_s like any connection that takes no output."""
+    c = Conn(scanning.socket, timeout=5.0)
+    try:
+        c.sock.sendall(b'{"version": 1, "cmd": "status"}\n' * 200)    # ~1 MB of replies, never read
+        c.sock.sendall(b"x" * 70_000)                                   # oversized: closing
+        t0 = time.monotonic()
+        closed = False
+        while time.monotonic() - t0 < IDLE_S + 3.0:
+            try:
+                c.sock.sendall(b"y" * 262_144)              # as fast as the daemon reads
+            except (BrokenPipeError, ConnectionResetError):
+                closed = True
+                break
+        took = time.monotonic() - t0
+        assert closed, f"still connected after {took:.1f} s"
+        assert took < IDLE_S + 2.0, took
+    finally:
+        c.close()
+    assert_unharmed(scanning)
+
+
 def _send_quietly(c: Conn, data: bytes) -> None:
     try:
         c.sock.sendall(data)

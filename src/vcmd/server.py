@@ -233,8 +233,9 @@ class Server:
         for conn in list(self.conns.values()):
             if conn.busy or conn.watch is not None or conn.lines or now - conn.active <= self.idle_s:
                 continue              # waiting on the loop or on its turn, or receiving a stream
-            if _unread(conn.sock):
+            if not conn.closing and _unread(conn.sock):
                 continue              # it sent something this thread has not read yet: not idle
+                                      # (a closing one's input is thrown away: no reason to wait)
             self._close_with(conn, pr.error(None, "busy", f"no complete request in {self.idle_s:g} s "
                                                           f"(daemon.client_idle_s); closing the connection"))
 
