@@ -101,7 +101,9 @@ def test_stiffness_filter_learns_no_stiffness_error_that_is_not_there(tmp_path, 
     rec, _ = _record(_config(), tmp_path, 6.0)
     # (the filter itself, learning on the slow circle: without the excitation gate, which holds
     # dk below a fifth of the resonance, tests/test_stiffness_gate.py)
-    cfg = _config(amplifier=modelled, estimator={"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0})
+    # (and learning from the start: on evidence, dk would not start on what it is asked to learn here)
+    cfg = _config(amplifier=modelled, estimator={"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0,
+                                                 "stiffness_evidence_sigma2": 0.0})
     _, _, est = estimate(cfg, rec, "y", smooth=False)       # (causal: the live update, offline)
     if modelled:
         assert abs(est.dk) < 1.0, est.dk

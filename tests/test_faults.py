@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import yaml
 import pytest
 
 from vcmd import config, recording
@@ -492,3 +493,22 @@ def test_without_resistance_tracking_the_force_step_detector_still_finds_a_distu
     first = result.faults[0]
     assert str(first.cause) == "external force implausible", str(first)
     assert 0 <= first.tick - int(round(AT_S / DT)) <= BUDGET["disturbance"]
+
+
+def test_with_track_stiffness_a_stuck_stage_is_caught_as_with_dk_held():
+    """A stage stuck on the 1 Hz circle at 1.37 s: with dk held the model check latches it in
+    916 ticks (95 um of excursion). Its innovations are also evidence of a stiffness error (a
+    stuck stage is a stiff one), and with track_stiffness dk starts on them while the step the
+    force-step detector found is measured. That step was found before the evidence was warm, so
+    it stands (a step dropped at dk's start took 1457 ticks and 293 um here; stop 29): the same
+    ticks as with dk held."""
+    ticks = {}
+    for name, keys in (("held", {}), ("tracked", {"track_stiffness": True})):
+        data = yaml.safe_load(faulted_config("stuck", "x", at_s=1.3717))
+        for axis in data["axes"].values():
+            axis["estimator"] = {**axis["estimator"], **keys}
+        cfg = config.loads(yaml.safe_dump(data))
+        result = run_job(cfg, resolve_scan(cfg, SPREAD["circle1"], SPREAD_RUN_S), virtual=True)
+        first = next(f for f in result.faults if f.axis == "x")
+        ticks[name] = first.tick - int(round(1.3717 / DT))
+    assert ticks["tracked"] <= 1.05 * ticks["held"] + 5, ticks

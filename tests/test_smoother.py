@@ -283,7 +283,8 @@ def test_the_smoother_takes_the_stiffness_error_the_causal_pass_learned_as_known
     data = yaml.safe_load((CONFIG / "sim-xy.yaml").read_text())
     data["devices"]["plant"]["channels"] = {ch: {"stage": {"stiffness_n_per_m": 3688.0 * 1.02}} for ch in "xy"}
     for axis in data["axes"].values():
-        axis["estimator"] = {**axis["estimator"], "track_stiffness": True}
+        # (dk learning from the start: the smoother's use of it is the point, not when it starts)
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": True, "stiffness_evidence_sigma2": 0.0}
     cfg_path = tmp_path / "stiff.yaml"
     cfg_path.write_text(yaml.safe_dump(data))
     proc = run_cli("run", str(cfg_path), "--scan", "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz", "--duration", "4",

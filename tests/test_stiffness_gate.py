@@ -13,6 +13,9 @@ from .conftest import SMALL_XY
 
 LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
 CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
+#: dk learning from the start, as track_stiffness did until stop 29
+FROM_THE_START_KEYS = {"track_stiffness": True, "stiffness_evidence_sigma2": 0.0}
+BOUND_ON_EVIDENCE_M = 5e-6
 
 
 def _bench(estimator: dict, stiffness: float | None = None, heating: bool = False) -> config.Config:
@@ -33,13 +36,17 @@ def _run(cfg, scan: str, seconds: float):
     return result, worst
 
 
-def test_near_the_resonance_dk_learns_a_stiffness_2_percent_low():
+@pytest.mark.parametrize("estimator, bound_m", [({"track_stiffness": True}, BOUND_ON_EVIDENCE_M),
+                                                 (FROM_THE_START_KEYS, 1e-6)], ids=["on-evidence", "from-start"])
+def test_near_the_resonance_dk_learns_a_stiffness_2_percent_low(estimator, bound_m):
     """The 5/4 Hz Lissajous on a stage 2 % softer than its model: without track_stiffness the
-    estimate runs off and "external force implausible" latches (71 um, at 9.3 s over 20 s);
-    with it, within 1 um (measured 0.30 um RMS over 20 s)."""
-    result, worst = _run(_bench({"track_stiffness": True}, stiffness=0.98), LISSAJOUS, 6.0)
+    estimate runs off and "external force implausible" latches (71 um, at 9.3 s over 20 s).
+    With dk learning from the start, within 1 um over these 6 s (0.30 um RMS over 20 s). dk
+    starting on evidence (the default since stop 29) waits for the error to show, some 0.1 s
+    after the scan gets brisk: 2.33 um RMS over 20 s (benchmarks/README.md, stop 29)."""
+    result, worst = _run(_bench(estimator, stiffness=0.98), LISSAJOUS, 6.0)
     assert result.faults == [], str(result.faults[0])
-    assert worst < 1e-6
+    assert worst < bound_m
 
 
 def test_on_the_slow_circle_the_gate_holds_dk_against_a_heating_coil():
@@ -74,22 +81,28 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
     assert worst < bound_m
 
 
-@pytest.mark.parametrize("track_stiffness, at_s, hole", [(False, 0.8, False), (False, 1.2, False),
-                                                          (True, 0.8, False), (True, 1.2, True)])
-def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness, at_s, hole):
+FROM_THE_START = FROM_THE_START_KEYS
+
+
+@pytest.mark.parametrize("estimator, at_s, hole", [({}, 0.8, False), ({}, 1.2, False),
+                                                   ({"track_stiffness": True}, 0.8, False),
+                                                   ({"track_stiffness": True}, 1.2, False),
+                                                   (FROM_THE_START, 0.8, False), (FROM_THE_START, 1.2, True)],
+                         ids=["held-0.8", "held-1.2", "tracked-0.8", "tracked-1.2", "from-start-0.8", "from-start-1.2"])
+def test_a_cable_pull_early_in_a_brisk_scan(estimator, at_s, hole):
     """A 0.2 N pull on x early in the 5/4 Hz Lissajous, held 1 s. With dk held (the default) the
     force-step detector finds it: 2.5 / 3.3 um RMS over the 3 s at 0.8 / 1.2 s (its edges'
-    transients). With dk tracked it is found at 0.8 s (4.1 um; until stop 27 a step found while
-    dk moved was provisional, never taken: 41 um). At 1.2 s dk starts to learn as the pull
-    begins and takes up part of its transient. The CUSUM's alarm then comes past the detector's
-    512 kept innovations, where a step is taken for a bias older than its history. The pull is
-    never found (42 um RMS), and its end is folded in for good. The known hole, and why
-    track_stiffness is off by default (docs/estimator.md): when it closes, this test says so."""
+    transients). With dk learning from the start (stiffness_evidence_sigma2 0, track_stiffness
+    until stop 29) the 1.2 s pull is the hole: dk starts to learn as the pull begins and takes up
+    part of its transient, the CUSUM's alarm comes past the detector's 512 kept innovations, where
+    a step is taken for a bias older than its history, and the pull is never found (42 um RMS).
+    Since stop 29 dk starts only on evidence of a stiffness error, which a stage that is its
+    model never shows: the pull is found as with dk held (the same 3.3 um)."""
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": at_s,
                                            "duration_s": 1.0, "force_n": 0.2}]
     for axis in data["axes"].values():
-        axis["estimator"] = {**axis["estimator"], "track_stiffness": track_stiffness}
+        axis["estimator"] = {**axis["estimator"], **estimator}
     result, _ = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 3.0)
     assert result.faults == [], str(result.faults[0])
     rms = result.summary["axes"]["x"]["estimate_error_rms_m"]
@@ -97,3 +110,17 @@ def test_a_cable_pull_early_in_a_brisk_scan(track_stiffness, at_s, hole):
         assert rms > 15e-6, rms
     else:
         assert rms < 5e-6, rms
+
+
+def test_on_a_stage_that_is_its_model_dk_never_starts():
+    """The test suite's sim-xy is its own model: on the 5/4 Hz Lissajous the evidence for a
+    stiffness error stays under 4 sigma^2 (the start needs 50), dk never learns, and the estimate
+    is dk held's (benchmarks/recording_hash.py: the same recordings to the bit; the summary's
+    RMS is summed in chunks as the writer wakes, so it is compared to 1e-12). That is why a cable
+    pull can no longer meet dk's first learning there (test_a_cable_pull_early_in_a_brisk_scan)."""
+    held, held_worst = _run(_bench({"track_stiffness": False}), LISSAJOUS, 3.0)
+    tracked, tracked_worst = _run(_bench({"track_stiffness": True}), LISSAJOUS, 3.0)
+    assert held.faults == [] and tracked.faults == []
+    for axis in ("x", "y"):
+        assert (tracked.summary["axes"][axis]["estimate_error_rms_m"]
+                == pytest.approx(held.summary["axes"][axis]["estimate_error_rms_m"], rel=1e-12)), axis

@@ -173,9 +173,8 @@ class EstimatorConfig:
     track_stiffness: bool = bounds(
         default=False,
         doc="track the stiffness error dk (docs/estimator.md): holds brisk scans on a stage whose "
-            "stiffness or payload changed; off by default, since as dk starts to learn on a brisk scan "
-            "it can take up a cable pull beginning then, which the force-step detector would have "
-            "found (benchmarks/pull_onsets.py)")
+            "stiffness or payload changed; off by default (a payload past stiffness_bound leaves dk at "
+            "its bound, silent, where dk held trips: benchmarks/README.md, stop 29)")
     stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
@@ -185,6 +184,11 @@ class EstimatorConfig:
                                                    "fast dk forgets what it learned while it converged")
     stiffness_averaging_s: float = bounds(gt=0, le=1000, default=1e-4,
                                           doc="track_stiffness: time over which innovations count as one")
+    stiffness_evidence_sigma2: float = bounds(
+        ge=0, le=1e6, default=50.0,
+        doc="track_stiffness: dk starts to learn only once a stiffness error fits the innovations of the "
+            "last 0.25 s by this much [sigma^2]; a cable pull reaches 18-40, a stage 4 % off its model "
+            "100 within half a second; 0: dk learns from the start")
     stiffness_min_frequency_ratio: float = bounds(
         ge=0, le=100, default=0.2,
         doc="track_stiffness: dk learns only while the scan's frequency (sqrt of mean x'^2 / x^2) is at least "

@@ -182,6 +182,24 @@ DR_PRESUMED_S = 0.025
 
 #: the time constant through which x takes the stiffness error as its filter updates it [s]
 STIFFNESS_BLEND_S = 0.05
+#: dk starts to learn on evidence (``estimator.stiffness_evidence_sigma2``): the fit of a stiffness
+#: error to the innovations, forgotten over this long [s]. On a stage that is its model dk then
+#: never starts, and a cable pull meeting dk's first learning (which took up part of its transient
+#: and hid it: 3 of 33 onsets on the 5/4 Hz Lissajous) cannot happen (benchmarks/README.md, stop 29)
+STIFFNESS_EVIDENCE_S = 0.25
+#: evidence past this [sigma^2] is warm: a step found then, while dk does not learn yet, may be the
+#: stiffness error's first innovations, and is dropped if dk starts while it is measured. A cold
+#: one stands: a stuck stage's step comes before its evidence (0.05 sigma^2), and dropping it
+#: took the stuck stage on the 1 Hz circle 1457 ticks and 293 um to latch, against 916 and 95
+STIFFNESS_WARM_SIGMA2 = 10.0
+#: a warm step's fold waits at most this long for the evidence to cool or to start dk [s]
+STEP_WAIT_S = 0.3
+#: a dropped step is measured on for this long while x lets go of it through its lag [s]
+STEP_LET_GO_S = 0.05
+#: the force-step detector raises no alarm while dk moves faster than this share of k per second:
+#: as dk settles after its start, the stiffness error left shows as innovations of one sign
+#: (sim-bench's y on the 5/4 Hz Lissajous folded a -0.095 N step at 57 sigma^2, 30 um RMS)
+DK_RATE_MAX_PER_S = 0.01
 #: the stiffness filter's excitation gate judges the scan's frequency over this long [s]
 EXCITATION_S = 1.0
 #: and takes the stage's excursion as at least this share of its travel (the larger position limit)
@@ -272,6 +290,12 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
         ws[b + L.EST_DK_BLEND] = 1.0 - math.exp(-dt / STIFFNESS_BLEND_S)
+        ws[b + L.EST_DKE_KEEP] = math.exp(-dt / STIFFNESS_EVIDENCE_S)
+        ws[b + L.EST_DKE_LIMIT] = est.stiffness_evidence_sigma2
+        ws[b + L.EST_DKE_WARM] = STIFFNESS_WARM_SIGMA2
+        ws[b + L.EST_DK_RATE_MAX] = DK_RATE_MAX_PER_S * stage.stiffness_n_per_m
+        ws[b + L.EST_STEP_WAIT_MAX] = round(STEP_WAIT_S / dt)
+        ws[b + L.EST_STEP_LET_GO] = round(STEP_LET_GO_S / dt)
         # (0 where dR is not tracked: it never moves, and the reset's presumption that it does,
         # kernel.estimator.kalman_reset, would otherwise hold the force-step detector for good)
         ws[b + L.EST_DR_RATE_MAX] = DR_RATE_MAX_PER_S * coil.resistance_ohm if est.track_resistance else 0.0

@@ -16,6 +16,9 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESE
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX,
+                     EST_DK_LEARNING, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
+                     EST_DKE_STAT, EST_DKE_WARM, EST_GATE_OPEN, EST_STEP_DROP, EST_STEP_LET_GO, EST_STEP_WAITED,
+                     EST_STEP_WAIT_MAX, EST_STEP_WARM,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
                      EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
                      EST_K2, EST_K3, EST_K4, EST_KIND, EST_L, EST_MOTION_STATE, EST_MV_A, EST_MV_CC, EST_MV_COUNT,
@@ -78,6 +81,11 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_DK] = 0.0
     ws[b + EST_DK_APPLIED] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
+    ws[b + EST_DK_LEARNING] = 1.0 if ws[b + EST_DKE_LIMIT] == 0.0 else 0.0
+    ws[b + EST_DKE_KR] = 0.0
+    ws[b + EST_DKE_KK] = 0.0
+    ws[b + EST_DKE_STAT] = 0.0
+    ws[b + EST_DK_RATE] = 0.0
     ws[b + EST_EXC_X2] = 0.0
     ws[b + EST_EXC_V2] = 0.0
     ws[b + EST_EXC_W] = 0.0
@@ -181,7 +189,9 @@ def kalman_update_resistance(ws, b):
         _track_rate(ws, b, EST_DR_RATE, new_dr - dr)    # (the force-step detector's guard, _force_step)
         ws[b + EST_P_DR] = p
         ws[b + EST_RESISTANCE] = ws[b + EST_R0] + ws[b + EST_DR]
-    if ws[b + EST_TRACK_K] != 0.0:
+    if ws[b + EST_TRACK_K] != 0.0 and ws[b + EST_DK_LEARNING] == 0.0:
+        _start_stiffness(ws, b)
+    if ws[b + EST_TRACK_K] != 0.0 and ws[b + EST_DK_LEARNING] != 0.0:
         sigma_k = ws[b + EST_SIGMA_K]
         acc_kk = ws[b + EST_ACC_KK]
         m = min(ws[b + EST_P_DK] + ws[b + EST_Q_K] * acc_n, ws[b + EST_P_DK0])
@@ -189,9 +199,38 @@ def kalman_update_resistance(ws, b):
         new_dk = dk + p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * ws[b + EST_ACC_RKW]) / sigma_k
         dk_max = ws[b + EST_DK_MAX]
         new_dk = dk_max if new_dk > dk_max else (-dk_max if new_dk < -dk_max else new_dk)
+        _track_rate(ws, b, EST_DK_RATE, new_dk - dk)     # (the force-step detector's guard, _force_step)
         ws[b + EST_DK] = new_dk
         ws[b + EST_P_DK] = p
     _clear_sums(ws, b)
+
+
+@kernel
+def _start_stiffness(ws, b):
+    """At a block's end, before dk learns: start it once a stiffness error fits the innovations
+    of the last STIFFNESS_EVIDENCE_S by EST_DKE_LIMIT sigma^2, from that fit (the evidence is dk's
+    information so far:  P = (P0^-1 + K'K / s)^-1,  dk = P K'r / s). A step being measured when dk
+    starts, found while the evidence was already warm, was the stiffness error's first
+    innovations: it is dropped (_force_step). On a stage that is its model dk never starts, so a
+    cable pull never meets dk's first learning (benchmarks/README.md, stop 29)."""
+    kk = ws[b + EST_DKE_KK]
+    if kk <= 0.0:
+        return
+    sigma_k = ws[b + EST_SIGMA_K]
+    kr = ws[b + EST_DKE_KR]
+    stat = kr * kr / (kk * sigma_k)
+    ws[b + EST_DKE_STAT] = stat
+    if stat <= ws[b + EST_DKE_LIMIT]:
+        return
+    ws[b + EST_DK_LEARNING] = 1.0
+    p = 1.0 / (1.0 / ws[b + EST_P_DK0] + kk / sigma_k)
+    dk = p * kr / sigma_k
+    dk_max = ws[b + EST_DK_MAX]
+    ws[b + EST_DK] = dk_max if dk > dk_max else (-dk_max if dk < -dk_max else dk)
+    ws[b + EST_P_DK] = p
+    if ws[b + EST_STEP_N] > 0.0 and ws[b + EST_STEP_WARM] != 0.0:
+        ws[b + EST_STEP_DROP] = 1.0
+        ws[b + EST_STEP_N] = max(ws[b + EST_STEP_N], ws[b + EST_STEP_LET_GO])
 
 
 @kernel
@@ -287,8 +326,11 @@ def kalman_update(ws, b, v, i):
         di = ws[b + EST_AMP_DI] if ws[b + EST_AMP_ON] != 0.0 else i - i_prev
         slew_w = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
         wk = slew_w if ws[b + EST_STEP_N] <= 0.0 else 0.0     # (none while a force step is measured)
-        if ws[b + EST_TRACK_K] != 0.0 and not _stiffness_excited(ws, b):
-            wk = 0.0
+        if ws[b + EST_TRACK_K] != 0.0:
+            gate_open = _stiffness_excited(ws, b)
+            ws[b + EST_GATE_OPEN] = 1.0 if gate_open else 0.0
+            if not gate_open or ws[b + EST_DK_LEARNING] == 0.0:
+                wk = 0.0
     if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
         V1 = ws[b + EST_V1]
@@ -336,6 +378,14 @@ def kalman_update(ws, b, v, i):
             ws[b + EST_ACC_KR] += wk * Sk * r
             ws[b + EST_ACC_RK] += S * Sk
             ws[b + EST_INNOVATION] = r - S * dr - Sk * ws[b + EST_DK]
+            if ws[b + EST_DK_LEARNING] == 0.0:
+                # the evidence for a stiffness error, while dk does not learn yet: the innovations
+                # net of dR and of a step as measured, where the gate is open (_start_stiffness)
+                we = slew_w * ws[b + EST_GATE_OPEN]
+                keep = ws[b + EST_DKE_KEEP]
+                net = ws[b + EST_INNOVATION] - ws[b + EST_STEP_SHARE]
+                ws[b + EST_DKE_KR] = keep * ws[b + EST_DKE_KR] + we * Sk * net
+                ws[b + EST_DKE_KK] = keep * ws[b + EST_DKE_KK] + we * Sk * Sk
         else:
             ws[b + EST_INNOVATION] = r - S * dr
         # the biases' filter, in information form over a block of ticks (while a force step is
@@ -544,6 +594,10 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
         # no onset inside the kept innovations: a bias older than they are is no step (an R
         # still converging from its commissioning tolerance leaves one; tests/test_estimators.py)
         return False
+    ws[b + EST_STEP_WARM] = 1.0 if (ws[b + EST_DK_LEARNING] == 0.0 and ws[b + EST_TRACK_K] != 0.0
+                                    and ws[b + EST_DKE_STAT] > ws[b + EST_DKE_WARM]) else 0.0
+    ws[b + EST_STEP_DROP] = 0.0
+    ws[b + EST_STEP_WAITED] = 0.0
     ws[b + EST_SF_SS] = best_ss
     ws[b + EST_SF_SR] = best_sr
     ws[b + EST_STEP_AGE] = best_d
@@ -590,6 +644,8 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         ws[b + EST_SF_SR] += wk * sf * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
         _judge_step(ws, b, df)
+        if ws[b + EST_STEP_DROP] != 0.0:
+            df = 0.0                                     # (dropped: x lets go of it, _start_stiffness)
         # (the model check still judges the innovation with the step's share in it: a stuck
         # stage or a shorted coil leaves innovations a step could partly explain, and must not
         # hide)
@@ -604,12 +660,20 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         dx = ws[b + EST_VF] * applied
         dv = ws[b + EST_VF + 1] * applied
         ws[b + EST_STEP_N] -= 1.0
+        if (ws[b + EST_STEP_N] <= 0.0 and ws[b + EST_STEP_WARM] != 0.0 and ws[b + EST_DK_LEARNING] == 0.0
+                and ws[b + EST_DKE_STAT] > ws[b + EST_DKE_WARM]
+                and ws[b + EST_STEP_WAITED] < ws[b + EST_STEP_WAIT_MAX]):
+            ws[b + EST_STEP_N] = 1.0                     # a warm step's fold waits for dk's verdict
+            ws[b + EST_STEP_WAITED] += 1.0
         if ws[b + EST_STEP_N] <= 0.0:
             ws[b + EST_CUSUM_HI] = 0.0
             ws[b + EST_CUSUM_LO] = 0.0
-            for j in range(4):                           # fold: s += V_f dF, f += dF
-                ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
-            ws[b + EST_F] += applied
+            if ws[b + EST_STEP_DROP] == 0.0:
+                for j in range(4):                       # fold: s += V_f dF, f += dF
+                    ws[b + EST_X + j] += ws[b + EST_VF + j] * applied
+                ws[b + EST_F] += applied
+            ws[b + EST_STEP_DROP] = 0.0
+            ws[b + EST_STEP_WAITED] = 0.0
             ws[b + EST_DF_APPLIED] = 0.0
             ws[b + EST_STEP_SHARE] = 0.0
             ws[b + EST_HIST_N] = 0.0                     # the folded step's innovations date no other
@@ -618,11 +682,14 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
     drift = ws[b + EST_CUSUM_DRIFT]
     hi = max(0.0, ws[b + EST_CUSUM_HI] + y - drift)
     lo = max(0.0, ws[b + EST_CUSUM_LO] - y - drift)
-    if ws[b + EST_DR_RATE] > ws[b + EST_DR_RATE_MAX]:
+    if ws[b + EST_DR_RATE] > ws[b + EST_DR_RATE_MAX] or (ws[b + EST_TRACK_K] != 0.0 and ws[b + EST_DKE_LIMIT] > 0.0
+                                                       and ws[b + EST_DK_RATE] > ws[b + EST_DK_RATE_MAX]):
         # dR is still catching up (a coil warmer than R0 at a start): its error leaves
         # innovations of one sign that the CUSUM takes for steps, and each folded in stays in f
         # for good. On a 5/4 Hz Lissajous a coil 3 % warm passed as six steps adding to 1.26 N,
-        # the estimate 340 um off and no fault. No alarm while dR moves this fast
+        # the estimate 340 um off and no fault. No alarm while dR moves this fast, nor while dk
+        # does after it started on evidence (settling: DK_RATE_MAX_PER_S; dk learning from the
+        # start, stiffness_evidence_sigma2 0, is as before stop 29, without this guard)
         hi = 0.0
         lo = 0.0
     limit = ws[b + EST_CUSUM_LIMIT]

@@ -53,6 +53,16 @@ EST_DK_MAX = _a()         # |dk| is bounded by this [N/m]
 EST_DK_APPLIED = _a()     # dk as x takes it: through a first-order lag (kalman_update)
 EST_DK_BLEND = _a()       # that lag's share per tick, 1 - exp(-dt / STIFFNESS_BLEND_S)
 EST_Q_K = _a()            # dk's random walk per tick [(N/m)^2]
+EST_DK_LEARNING = _a()    # 1 once dk learns: from a reset, or once the evidence below passes its limit
+EST_DKE_KR = _a()         # the evidence for a stiffness error: sum S_k r and S_k S_k, forgotten over
+EST_DKE_KK = _a()         # STIFFNESS_EVIDENCE_S, of the innovations net of dR and of a step measured
+EST_DKE_STAT = _a()       # its fit (sum S_k r)^2 / (sum S_k^2 sigma_k) at the last block end [sigma^2]
+EST_DKE_KEEP = _a()       # the sums' forgetting per tick
+EST_DKE_LIMIT = _a()      # dk starts to learn past this fit (estimator.stiffness_evidence_sigma2)
+EST_DKE_WARM = _a()       # evidence past this is warm: a step found then may be dk's error (STIFFNESS_WARM_SIGMA2)
+EST_GATE_OPEN = _a()      # 1 while the excitation gate lets dk learn (this tick's verdict)
+EST_DK_RATE = _a()        # how fast dk moves: a mean of |its change| per second [N/m/s], forgotten over 0.1 s
+EST_DK_RATE_MAX = _a()    # while dk moves faster than this the CUSUM raises no alarm [N/m/s]
 EST_EXC_LAMBDA = _a()     # the excitation gate's forgetting per tick (1 s)
 EST_EXC_X2 = _a()         # its mean x^2 and x'^2, forgotten: x'^2 / x^2 is the scan's frequency^2
 EST_EXC_V2 = _a()
@@ -124,10 +134,15 @@ EST_DF_MAX = _a()         # a step beyond this is no bench's force but a fault [
 EST_STEP_BAD = _a()       # |dF| of a step beyond it (the model check reports it), else 0
 EST_STEP_AGE = _a()       # how many ticks before it was found the step being measured began
 EST_STEP_ONSET = _a()     # offline (kalman_run): the sample that step began at
+EST_STEP_WARM = _a()      # 1: the step was found while dk's evidence was warm and dk not learning
+EST_STEP_DROP = _a()      # 1: dk started while that step was measured; it is let go, not folded
+EST_STEP_WAITED = _a()    # ticks the step's fold has waited for dk's evidence to cool or start dk
+EST_STEP_WAIT_MAX = _a()  # at most this many (STEP_WAIT_S)
+EST_STEP_LET_GO = _a()    # ticks a dropped step is still measured while x lets go of it (STEP_LET_GO_S)
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
-                        EST_HIST_N)
+                        EST_HIST_N, EST_STEP_WARM, EST_STEP_DROP, EST_STEP_WAITED)
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
