@@ -124,3 +124,19 @@ def test_on_a_stage_that_is_its_model_dk_never_starts():
     for axis in ("x", "y"):
         assert (tracked.summary["axes"][axis]["estimate_error_rms_m"]
                 == pytest.approx(held.summary["axes"][axis]["estimate_error_rms_m"], rel=1e-12)), axis
+
+
+def test_a_payload_past_the_bound_is_a_fault_not_a_silent_error():
+    """10 % more mass than the model on the 5/4 Hz Lissajous is 400-625 N/m of apparent stiffness
+    at 4-5 Hz, past stiffness_bound's 369 N/m. dk sits on its bound, and the estimate was 54 um
+    RMS off with nothing to say so. dk on its bound for 0.3 s is now "model inconsistent", named
+    as such (docs/faults.md), as dk held trips on this stage too."""
+    data = yaml.safe_load(SMALL_XY)
+    data["devices"]["plant"]["channels"] = {ch: {"stage": {"mass_kg": 6.335 * 1.1}} for ch in ("x", "y")}
+    for axis in data["axes"].values():
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": True}
+    result, _ = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 3.0)
+    assert result.faults, "a stage 10 % heavier than its model went unreported"
+    first = result.faults[0]
+    assert first.cause == "model inconsistent" and "stiffness_bound" in first.detail, str(first)
+    assert first.t_s < 2.5, str(first)

@@ -36,6 +36,7 @@ import numpy as np
 from .config import AxisConfig, Config, LimitsConfig
 from .errors import AmplifierLimit, DaqTimeout, DriverError, FrameError, LinkLost, Refused, SafetyTrip, SupplyLost
 from .estimators import make_estimator
+from .estimators.kalman import DK_PINNED_S
 from .kernel import layout as K
 from .kernel.block import BLOCK_FAULT, BLOCK_REDISC, run_block
 from .kernel.compile import direct, warm_up
@@ -769,6 +770,11 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
     if cause is FaultCause.FORCE_IMPLAUSIBLE:
         return (f"an external force of {a:.2f} N measured, beyond the {b:.2f} N a bench may apply "
                 "(estimator.force_step_max_n): stuck, disconnected or mis-wired")
+    if cause is FaultCause.MODEL and b != 0.0:
+        # (the stiffness filter on its bound: a, dk; b, the bound)
+        return (f"the stiffness error track_stiffness learns has sat on its bound ({a:+.0f} N/m, "
+                f"estimator.stiffness_bound {b:.0f} N/m) for {DK_PINNED_S:g} s: the stage's stiffness or "
+                "payload is further from the model than that; commission it again (docs/faults.md)")
     if cause is FaultCause.MODEL:
         # (a healthy stage far enough from its model trips this too, near its resonance: the
         # words name that as well, and docs/faults.md what to do)

@@ -200,6 +200,11 @@ STEP_LET_GO_S = 0.05
 #: as dk settles after its start, the stiffness error left shows as innovations of one sign
 #: (sim-bench's y on the 5/4 Hz Lissajous folded a -0.095 N step at 57 sigma^2, 30 um RMS)
 DK_RATE_MAX_PER_S = 0.01
+#: dk on its bound (``estimator.stiffness_bound``) for this long is a fault, "model inconsistent":
+#: the stage is further from its model than dk may take up, and the estimate off by the rest, with
+#: nothing else to say so (a payload of 10 % on the 5/4 Hz Lissajous, 400-625 N/m of apparent
+#: stiffness against the bound's 369: 54 um RMS, silent) [s]
+DK_PINNED_S = 0.3
 #: the stiffness filter's excitation gate judges the scan's frequency over this long [s]
 EXCITATION_S = 1.0
 #: and takes the stage's excursion as at least this share of its travel (the larger position limit)
@@ -294,6 +299,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_DKE_LIMIT] = est.stiffness_evidence_sigma2
         ws[b + L.EST_DKE_WARM] = STIFFNESS_WARM_SIGMA2
         ws[b + L.EST_DK_RATE_MAX] = DK_RATE_MAX_PER_S * stage.stiffness_n_per_m
+        ws[b + L.EST_DK_PIN_S] = DK_PINNED_S
         ws[b + L.EST_STEP_WAIT_MAX] = round(STEP_WAIT_S / dt)
         ws[b + L.EST_STEP_LET_GO] = round(STEP_LET_GO_S / dt)
         # (0 where dR is not tracked: it never moves, and the reset's presumption that it does,

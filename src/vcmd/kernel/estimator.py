@@ -16,7 +16,7 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESE
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX,
-                     EST_DK_LEARNING, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
+                     EST_DK_BAD, EST_DK_LEARNING, EST_DK_PIN_S, EST_DK_PINNED, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
                      EST_DKE_STAT, EST_DKE_WARM, EST_GATE_OPEN, EST_STEP_DROP, EST_STEP_LET_GO, EST_STEP_WAITED,
                      EST_STEP_WAIT_MAX, EST_STEP_WARM,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
@@ -86,6 +86,8 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     ws[b + EST_DKE_KK] = 0.0
     ws[b + EST_DKE_STAT] = 0.0
     ws[b + EST_DK_RATE] = 0.0
+    ws[b + EST_DK_PINNED] = 0.0
+    ws[b + EST_DK_BAD] = 0.0
     ws[b + EST_EXC_X2] = 0.0
     ws[b + EST_EXC_V2] = 0.0
     ws[b + EST_EXC_W] = 0.0
@@ -202,6 +204,12 @@ def kalman_update_resistance(ws, b):
         _track_rate(ws, b, EST_DK_RATE, new_dk - dk)     # (the force-step detector's guard, _force_step)
         ws[b + EST_DK] = new_dk
         ws[b + EST_P_DK] = p
+        if new_dk == dk_max or new_dk == -dk_max:
+            ws[b + EST_DK_PINNED] += ws[b + EST_BLOCK_S]
+            if ws[b + EST_DK_PINNED] >= ws[b + EST_DK_PIN_S]:
+                ws[b + EST_DK_BAD] = new_dk              # (the model check reports it: DK_PINNED_S)
+        else:
+            ws[b + EST_DK_PINNED] = 0.0
     _clear_sums(ws, b)
 
 
