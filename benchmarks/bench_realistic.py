@@ -59,8 +59,9 @@ DEFAULT_CONFIG = ROOT / "config" / "sim-xy.yaml"
 #: ``"mass": {"track_mass": True}``; a key this checkout does not have is refused with a
 #: message, before anything runs.
 VARIANTS: dict[str, dict] = {
-    "today": {},                                   # the shipped estimator (track_force on, dk held)
-    "stiffness": {"track_stiffness": True},        # the stiffness filter, opt-in (docs/estimator.md)
+    "today": {},                                   # the shipped estimator (track_force on; dk on evidence where the amplifier is modelled)
+    "held": {"track_stiffness": False},           # dk held: the default until stop 29
+    "stiffness": {"track_stiffness": True},        # the stiffness filter on, the amplifier modelled or not (docs/estimator.md)
     "no-force": {"track_force": False},            # without the force-step detector, as up to stop 21
     # the stiffness filter without its excitation gate, as up to stop 24
     "ungated": {"track_stiffness": True, "stiffness_min_frequency_ratio": 0.0},

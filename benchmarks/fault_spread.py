@@ -11,7 +11,7 @@ the budget tests/test_faults.py asserts, the worst excursion, and what a hold do
     python benchmarks/fault_spread.py                      # every fault of the spread
     python benchmarks/fault_spread.py stuck open_coil      # some
     python benchmarks/fault_spread.py --no-track-force     # the estimator's force state off
-    python benchmarks/fault_spread.py --estimator 'track_stiffness: true'   # with an opt-in state on
+    python benchmarks/fault_spread.py --estimator 'track_stiffness: false'  # dk held, the default until stop 29
     python benchmarks/fault_spread.py stuck --scans circle --times 2.5,4,6 --seconds 10
                                                            # later injections, longer runs
     python benchmarks/fault_spread.py --no-track-force --silent-amplifier supply_collapse open_coil

@@ -2,20 +2,21 @@
 
 A force step shows in the back-EMF only during its transient, so the force-step detector has one
 chance at each edge, and a missed edge stays in the estimate for good. Early in a brisk scan the
-stiffness filter (``track_stiffness``) is still learning and competes with the detector for the
+stiffness filter (``track_stiffness``), as it starts to learn, competes with the detector for the
 same innovations. This puts a 0.2 N pull (held 1 s) on x of the test suite's small sim-xy at each
 onset of a grid, on the 5/4 Hz Lissajous, and prints x's estimate RMS over the run for dk held
-(the default) beside dk tracked, in one run. Virtual time: the figures are exact and the same on
-any machine.
+beside dk tracked (the default since stop 29, where dk starts only on evidence of a stiffness
+error), in one run. Virtual time: the figures are exact and the same on any machine.
 
     python benchmarks/pull_onsets.py                            # 0.4 to 2.0 s every 50 ms, 3 s runs
     python benchmarks/pull_onsets.py --from 1.1 --to 1.4 --step 0.01
-    python benchmarks/pull_onsets.py --estimator 'stiffness_drift_per_sqrt_s: 1e-4'
+    python benchmarks/pull_onsets.py --estimator 'stiffness_evidence_sigma2: 0'
                                                                 # the tracked column with other keys
+                                                                # (here: dk learning from the start)
 
 A row is "missed" when the RMS passes --missed (15 um: the pull alone is 54 um off while it lasts;
-its transients, when found, 1-4 um). tests/test_stiffness_gate.py pins four of its cells (0.8 and
-1.2 s, held and tracked).
+its transients, when found, 1-4 um). tests/test_stiffness_gate.py pins six of its cells (0.8 and
+1.2 s, held, tracked and tracked from the start).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--estimator: {err}")
     if "track_stiffness" in extra:
         p.error("--estimator: the tracked column has track_stiffness on already; give the other keys")
-    columns = {"dk held": {}, "dk tracked": {"track_stiffness": True, **extra}}
+    columns = {"dk held": {"track_stiffness": False}, "dk tracked": {"track_stiffness": True, **extra}}
     try:
         for estimator in columns.values():       # (a bad key is one line, before the first run)
             pulled(args.first, args.force, args.hold, estimator)

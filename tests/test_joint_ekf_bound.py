@@ -36,6 +36,8 @@ def test_a_stiffer_stage_is_learned_as_dk_and_the_estimate_follows(tmp_path):
     # is off by the scale, the joint filter's dk climbs towards +184 N/m and its error falls
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["channels"] = {a: {"stage": {"stiffness_n_per_m": 3688.0 * 1.05}} for a in ("x", "y")}
+    for axis in data["axes"].values():                       # (the live estimate with dk held)
+        axis["estimator"] = {**axis["estimator"], "track_stiffness": False}
     cfg_path = tmp_path / "stiff.yaml"
     cfg_path.write_text(yaml.safe_dump(data))
     cfg = config.load(cfg_path)

@@ -67,7 +67,7 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
     """A coil 3 % warmer than at commissioning, on the 5/4 Hz Lissajous: while dR catches up
     its error left innovations the force-step detector took for six steps adding to 1.26 N,
     folded in for good (317 um RMS over 20 s, no fault). The detector now raises no alarm while
-    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s with dk held (the default).
+    dR moves faster than 0.4 % of R per second: 14.6 um RMS over 20 s with dk held (the default until stop 29).
     With track_stiffness on, dk takes up part of dR's error while dR converges (y, at 4 Hz next
     to the resonance, where R shows least): 28 um RMS over 20 s, 41.9 um at worst over these 6 s,
     still no fault (benchmarks/README.md)."""
@@ -82,22 +82,24 @@ def test_a_warm_coil_on_a_brisk_scan_is_not_taken_for_force_steps(track_stiffnes
 
 
 FROM_THE_START = FROM_THE_START_KEYS
+HELD = {"track_stiffness": False}
 
 
-@pytest.mark.parametrize("estimator, at_s, hole", [({}, 0.8, False), ({}, 1.2, False),
+@pytest.mark.parametrize("estimator, at_s, hole", [(HELD, 0.8, False), (HELD, 1.2, False),
                                                    ({"track_stiffness": True}, 0.8, False),
                                                    ({"track_stiffness": True}, 1.2, False),
                                                    (FROM_THE_START, 0.8, False), (FROM_THE_START, 1.2, True)],
                          ids=["held-0.8", "held-1.2", "tracked-0.8", "tracked-1.2", "from-start-0.8", "from-start-1.2"])
 def test_a_cable_pull_early_in_a_brisk_scan(estimator, at_s, hole):
-    """A 0.2 N pull on x early in the 5/4 Hz Lissajous, held 1 s. With dk held (the default) the
+    """A 0.2 N pull on x early in the 5/4 Hz Lissajous, held 1 s. With dk held the
     force-step detector finds it: 2.5 / 3.3 um RMS over the 3 s at 0.8 / 1.2 s (its edges'
     transients). With dk learning from the start (stiffness_evidence_sigma2 0, track_stiffness
     until stop 29) the 1.2 s pull is the hole: dk starts to learn as the pull begins and takes up
     part of its transient, the CUSUM's alarm comes past the detector's 512 kept innovations, where
     a step is taken for a bias older than its history, and the pull is never found (42 um RMS).
     Since stop 29 dk starts only on evidence of a stiffness error, which a stage that is its
-    model never shows: the pull is found as with dk held (the same 3.3 um)."""
+    model never shows: the pull is found as with dk held (the same 3.3 um), and dk tracked is the
+    default where the amplifier is modelled."""
     data = yaml.safe_load(SMALL_XY)
     data["devices"]["plant"]["faults"] = [{"kind": "disturbance", "channel": "x", "at_s": at_s,
                                            "duration_s": 1.0, "force_n": 0.2}]

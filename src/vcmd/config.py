@@ -170,11 +170,13 @@ class EstimatorConfig:
                                      doc="track_force: CUSUM limit on the innovation that detects a step [sigmas]")
     force_step_drift_sigma: float = bounds(ge=0, le=100, default=0.35,
                                            doc="track_force: the CUSUM's allowance per tick [sigmas]")
-    track_stiffness: bool = bounds(
-        default=False,
+    track_stiffness: bool | None = bounds(
+        default=None,
         doc="track the stiffness error dk (docs/estimator.md): holds brisk scans on a stage whose "
-            "stiffness or payload changed; off by default (a payload past stiffness_bound leaves dk at "
-            "its bound, silent, where dk held trips: benchmarks/README.md, stop 29)")
+            "stiffness or payload changed; dk starts only once the innovations show such an error "
+            "(stiffness_evidence_sigma2). Default (null): on where the amplifier's response is modelled "
+            "(axes.<name>.amplifier.bandwidth_hz); without the model the sampled L di error reads as a "
+            "stiffness error (57 um at 2 kHz)")
     stiffness_uncertainty: float = bounds(gt=0, le=0.5, default=0.03,
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,

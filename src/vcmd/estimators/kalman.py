@@ -166,6 +166,15 @@ def track_force_by_default(amplifier: AmplifierConfig | None, dt: float) -> bool
     return modelled or round(1.0 / dt) >= FORCE_STEPS_UNMODELLED_MIN_RATE_HZ
 
 
+def track_stiffness_by_default(amplifier: AmplifierConfig | None) -> bool:
+    """What ``estimator.track_stiffness`` left unset (null) means: on with the amplifier's response
+    modelled. Without the model the sampled L di error reads as a stiffness error on a brisk scan
+    (57 um of estimate error at worst at 2 kHz, against 3.6: stop 26). On since stop 29, when dk
+    began to start only on evidence: on a stage that is its model it never starts, and the
+    estimate is dk held's to the bit (docs/estimator.md)."""
+    return amplifier is not None and amplifier.bandwidth_hz is not None
+
+
 #: how fast dR moves is a mean of |its change| per second forgotten over this long [s]
 RATE_FORGET_S = 0.1
 #: the force-step detector raises no alarm while dR moves faster than this share of R per second
@@ -254,6 +263,8 @@ class KalmanEstimator(KernelState):
         super().__init__()
         if est.track_force is None:
             est = replace(est, track_force=track_force_by_default(amplifier, dt))
+        if est.track_stiffness is None:
+            est = replace(est, track_stiffness=track_stiffness_by_default(amplifier))
         self.coil, self.stage, self.config = coil, stage, est
         self.d = design(coil, stage, est, dt, voltage_noise_v, current_noise_a)
         self.noise = (voltage_noise_v, current_noise_a)     # what it was tuned for
