@@ -256,7 +256,8 @@ def test_closed_without_a_reply_or_no_reply_in_time_is_exit_5(sock, capsys):
 
 
 @pytest.mark.parametrize("argv", [["gains", "--kp", "nan"], ["gains", "--ki", "1e999"], ["move", "x"],
-                                  ["move", "x=1e999mm"], ["frobnicate"]])
+                                  ["move", "x=1e999mm"], ["move", "x=1mm", "x=2mm"], ["watch", "--count", "0"],
+                                  ["watch", "--decimation", "-3"], ["frobnicate"]])
 def test_values_vcmctl_cannot_send_are_usage_errors(sock, argv, capsys):
     try:
         code = vcmctl.main(["--socket", sock, *argv])

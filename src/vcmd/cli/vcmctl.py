@@ -153,15 +153,24 @@ def _acceleration(text: str) -> float:
 def _build(args) -> tuple[str, dict]:
     """The request for the parsed command line."""
     c = args.command
+    if c == "watch":
+        # (0 or less is a mistake, not "the default": said in one line before anything connects)
+        for name, value in (("--decimation", args.decimation), ("--count", args.count)):
+            if value is not None and value < 1:
+                raise VcmdError(f"watch: {name} must be at least 1, got {value}")
     if c in ("enable", "disable", "stop"):
         return c, ({"axes": args.axes} if args.axes else {})
     if c == "move":
         targets = {}
+        targets_text: dict[str, str] = {}
         for item in args.targets:
             if "=" not in item:
                 raise VcmdError(f"move: {item!r} must be AXIS=POSITION, for example x=1mm")
             axis, value = item.split("=", 1)
+            if axis in targets:
+                raise VcmdError(f"move: axis {axis!r} given twice ({axis}={targets_text[axis]} and {item}); give each axis once")
             targets[axis] = _length(value)
+            targets_text[axis] = value
         req: dict = {"positions_m": targets}
         if args.velocity:
             req["velocity_m_per_s"] = parse_quantity(args.velocity, "velocity", name="--velocity")
@@ -292,9 +301,9 @@ def format_reply(cmd: str, r: dict) -> str:
 
 def _watch(client: Client, args) -> int:
     req: dict = {}
-    if args.decimation:
+    if args.decimation is not None:
         req["decimation"] = args.decimation
-    if args.count:
+    if args.count is not None:
         req["count"] = args.count
     first = client.request("watch", **req)
     if not first.get("ok"):
