@@ -17,7 +17,7 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESE
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX,
                      EST_DK_BAD, EST_DK_LEARNING, EST_DK_PIN_S, EST_DK_PINNED, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
-                     EST_DKE_STAT, EST_DKE_WARM, EST_GATE_OPEN, EST_STEP_DROP, EST_STEP_LET_GO, EST_STEP_WAITED,
+                     EST_DKE_STAT, EST_DKE_WARM, EST_STIFFNESS_STATE, EST_STEP_DROP, EST_STEP_LET_GO, EST_STEP_WAITED,
                      EST_STEP_WAIT_MAX, EST_STEP_WARM,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
                      EST_HIST_R, EST_HIST_W, EST_INNOVATION, EST_INV_SIGMA, EST_I_OFFSET, EST_I_PREV, EST_K0, EST_K1,
@@ -78,19 +78,10 @@ def kalman_reset(ws, b, v, i, x0, has_x0):
     # moved it, and the detector took them for a 0.53 N step it kept (open loop, R 2 % off:
     # 83 um RMS; benchmarks/bench_accuracy.py (d))
     ws[b + EST_DR_RATE] = ws[b + EST_DR_RATE_RESET]
-    ws[b + EST_DK] = 0.0
-    ws[b + EST_DK_APPLIED] = 0.0
+    for at in EST_STIFFNESS_STATE:
+        ws[b + at] = 0.0
     ws[b + EST_P_DK] = ws[b + EST_P_DK0]
     ws[b + EST_DK_LEARNING] = 1.0 if ws[b + EST_DKE_LIMIT] == 0.0 else 0.0
-    ws[b + EST_DKE_KR] = 0.0
-    ws[b + EST_DKE_KK] = 0.0
-    ws[b + EST_DKE_STAT] = 0.0
-    ws[b + EST_DK_RATE] = 0.0
-    ws[b + EST_DK_PINNED] = 0.0
-    ws[b + EST_DK_BAD] = 0.0
-    ws[b + EST_EXC_X2] = 0.0
-    ws[b + EST_EXC_V2] = 0.0
-    ws[b + EST_EXC_W] = 0.0
     ws[b + EST_RESISTANCE] = ws[b + EST_R0]
     _clear_sums(ws, b)
     ws[b + EST_V_PREV] = v
@@ -330,14 +321,14 @@ def kalman_update(ws, b, v, i):
     # the sensor's noise, and a weight that depends on the noise in the innovation biases what
     # it weighs (dk on the biflex stage by -25 N/m from 76 uA)
     slew_w = 1.0
+    gate = 0.0                                         # 1 while the excitation gate lets dk learn
     if ws[b + EST_TRACK_K] != 0.0 or ws[b + EST_CUSUM_LIMIT] != 0.0:
         di = ws[b + EST_AMP_DI] if ws[b + EST_AMP_ON] != 0.0 else i - i_prev
         slew_w = 1.0 / (1.0 + ws[b + EST_SLEW_K] * di * di)
         wk = slew_w if ws[b + EST_STEP_N] <= 0.0 else 0.0     # (none while a force step is measured)
         if ws[b + EST_TRACK_K] != 0.0:
-            gate_open = _stiffness_excited(ws, b)
-            ws[b + EST_GATE_OPEN] = 1.0 if gate_open else 0.0
-            if not gate_open or ws[b + EST_DK_LEARNING] == 0.0:
+            gate = 1.0 if _stiffness_excited(ws, b) else 0.0
+            if gate == 0.0 or ws[b + EST_DK_LEARNING] == 0.0:
                 wk = 0.0
     if ws[b + EST_TRACK] != 0.0 or ws[b + EST_TRACK_K] != 0.0:
         V0 = ws[b + EST_V0]
@@ -389,7 +380,7 @@ def kalman_update(ws, b, v, i):
             if ws[b + EST_DK_LEARNING] == 0.0:
                 # the evidence for a stiffness error, while dk does not learn yet: the innovations
                 # net of dR and of a step as measured, where the gate is open (_start_stiffness)
-                we = slew_w * ws[b + EST_GATE_OPEN]
+                we = slew_w * gate
                 keep = ws[b + EST_DKE_KEEP]
                 net = ws[b + EST_INNOVATION] - ws[b + EST_STEP_SHARE]
                 ws[b + EST_DKE_KR] = keep * ws[b + EST_DKE_KR] + we * Sk * net

@@ -60,7 +60,6 @@ EST_DKE_STAT = _a()       # its fit (sum S_k r)^2 / (sum S_k^2 sigma_k) at the l
 EST_DKE_KEEP = _a()       # the sums' forgetting per tick
 EST_DKE_LIMIT = _a()      # dk starts to learn past this fit (estimator.stiffness_evidence_sigma2)
 EST_DKE_WARM = _a()       # evidence past this is warm: a step found then may be dk's error (STIFFNESS_WARM_SIGMA2)
-EST_GATE_OPEN = _a()      # 1 while the excitation gate lets dk learn (this tick's verdict)
 EST_DK_RATE = _a()        # how fast dk moves: a mean of |its change| per second [N/m/s], forgotten over 0.1 s
 EST_DK_RATE_MAX = _a()    # while dk moves faster than this the CUSUM raises no alarm [N/m/s]
 EST_DK_PINNED = _a()      # how long dk has sat on its bound [s]
@@ -142,6 +141,10 @@ EST_STEP_DROP = _a()      # 1: dk started while that step was measured; it is le
 EST_STEP_WAITED = _a()    # ticks the step's fold has waited for dk's evidence to cool or start dk
 EST_STEP_WAIT_MAX = _a()  # at most this many (STEP_WAIT_S)
 EST_STEP_LET_GO = _a()    # ticks a dropped step is still measured while x lets go of it (STEP_LET_GO_S)
+#: what the stiffness filter keeps between ticks that a reset zeroes (dk's variance, and whether dk
+#: learns from the start, are set there too: kalman_reset)
+EST_STIFFNESS_STATE = (EST_DK, EST_DK_APPLIED, EST_DKE_KR, EST_DKE_KK, EST_DKE_STAT, EST_DK_RATE, EST_DK_PINNED,
+                       EST_DK_BAD, EST_EXC_X2, EST_EXC_V2, EST_EXC_W)
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
