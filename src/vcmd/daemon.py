@@ -64,6 +64,11 @@ RECORD_TIMEOUT_S = 5.0
 #: how long the shutdown waits for the recorder's last answer; past it, the recorder finishes
 #: the file on its own and the daemon exits without it
 RECORDER_STOP_S = 3.0
+#: ... but no later than this after the stop began (SIGTERM), however long the ramp took, so the
+#: whole stop stays inside the unit's TimeoutStopSec=5s with room for the interpreter's exit: with
+#: one busy loop per core (a slower machine's stand-in) a stalled recorder's stop took 5.05 s
+#: with the fixed 3 s wait (tests/test_daemon_hostile.py, case 2)
+STOP_BUDGET_S = 3.5
 EXIT_OK, EXIT_CONFIG, EXIT_SOFTWARE = 0, 1, 70
 
 
@@ -303,6 +308,7 @@ class Daemon:
             signal.signal(sig, lambda *_: self.request_stop())
         server = None
         loop_thread = None
+        t_sig = None
         realtime_held = contextlib.ExitStack()    # the session's settings, given back in finally
         code = EXIT_OK
         try:
@@ -370,7 +376,8 @@ class Daemon:
                 dev.disable()
             if server is not None:
                 server.close()
-            self.telemetry.stop(RECORDER_STOP_S)
+            wait = RECORDER_STOP_S if t_sig is None else min(RECORDER_STOP_S, t_sig + STOP_BUDGET_S - time.monotonic())
+            self.telemetry.stop(max(0.5, wait))
             for dev in self._opened:
                 try:
                     dev.close()
