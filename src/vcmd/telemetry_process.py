@@ -485,11 +485,13 @@ class ProcessTelemetry(Telemetry):
         on the way (an interrupt while waiting for the reply included).
         """
         w = self._writer
+        answered = False
         try:
             if w is not None:
                 self._stopping = True
                 try:
                     reply = w.call({"cmd": "stop"}, timeout)
+                    answered = True
                     self.rows_recorded = reply["rows"]
                     self.write_error = reply.get("write_error")
                     self.fsyncs = reply.get("fsyncs", 0)
@@ -500,10 +502,14 @@ class ProcessTelemetry(Telemetry):
         finally:
             if w is not None:
                 w.close()
-                try:
-                    w.proc.wait(timeout=1.0)
-                except subprocess.TimeoutExpired:
-                    pass
+                # one that answered exits at once; one that did not is not waited for (a second
+                # more for a stalled writer took the daemon's stop past TimeoutStopSec=5s under
+                # load: 5.05 s with one busy loop per core, tests/test_daemon_hostile.py case 2)
+                if answered:
+                    try:
+                        w.proc.wait(timeout=1.0)
+                    except subprocess.TimeoutExpired:
+                        pass
                 self.writer_state = "stopped"
             self.path = None
             self._release()
