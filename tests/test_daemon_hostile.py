@@ -555,7 +555,8 @@ COSTLY_SCAN = b'{"version": 1, "cmd": "scan", "spec": "step:axis=x,amplitude=5.9
 def test_a_flood_of_costly_requests_does_not_hold_an_operator_out(scanning):
     """Was: a turn was 32 requests however long they took. 15 clients pipelining scans the check
     refuses after its grid held each pass for 7-12 s: an operator's status timed out after 30 s,
-    or was closed as idle before the server had read it. Now a turn ends after about 5 ms."""
+    or was closed as idle before the server had read it. Now a turn ends after about 5 ms, and a
+    pass of turns after about 20 ms."""
     import threading
 
     floods = [Conn(scanning.socket, timeout=30.0) for _ in range(MAX_CLIENTS - 2)]
@@ -577,8 +578,9 @@ def test_a_flood_of_costly_requests_does_not_hold_an_operator_out(scanning):
             took.append(time.monotonic() - t0)
             assert s.get("ok") is True, s
         print(f"status beside {len(floods)} floods of costly scans: {', '.join(f'{t:.2f}' for t in took)} s")
-        # 2-CPU VM, loaded: 0.6-0.9 s for vcmctl status (0.2 s of it vcmctl's start); before, > 30 s
-        assert max(took) < 5.0, took
+        # 2-CPU VM: 0.07-0.18 s since a pass is bounded (server.PASS_S); 1.2-1.9 s before it, and
+        # 2.5-4.7 s beside the suite's other worker; > 30 s before turns were bounded (TURN_S)
+        assert max(took) < 2.0, took
     finally:
         for c in floods:
             c.sock.shutdown(socket.SHUT_RDWR)

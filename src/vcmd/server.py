@@ -78,6 +78,14 @@ REQUESTS_PER_PASS = 32
 #: each pipelining those held every pass for 7-12 s, and an operator's ``vcmctl status`` timed
 #: out (30 s) or was closed as idle before the server had read it
 TURN_S = 0.005
+#: and the turns of one pass, over every connection left with requests, at most this long: the
+#: ones not reached go first in the next pass. Without it, a pass was a turn for each of up to
+#: ``max_clients`` connections, and a turn always takes its first request however long: with 14
+#: clients pipelining scans the check refuses (8-16 ms each, more beside the 10 kHz loop), a pass
+#: took about a second, and an operator who connected waited one pass to be accepted and another
+#: to be read (``status`` 1.2-1.9 s on the 2-CPU VM, 2.5-4.7 s beside the test suite's other
+#: worker). Between passes the server accepts and reads, so a newcomer waits about two of them.
+PASS_S = 0.02
 #: the most request bytes one connection may have queued, read but not yet answered (at least
 #: four of the longest requests). A connection waiting on the loop or the recorder is not
 #: answered, but it is still read: without a bound, a client that sent a command the loop was
@@ -189,7 +197,12 @@ class Server:
                     if events & selectors.EVENT_WRITE and conn.number in self.conns:
                         self._flush(conn)
             self._completions()
+            # (a connection pumped here and left with requests goes back in at the end of
+            # _pending, so the ones a pass does not reach are the first of the next: PASS_S)
+            until = time.monotonic() + PASS_S
             for conn in list(self._pending.values()):
+                if time.monotonic() >= until:
+                    break
                 del self._pending[conn.number]
                 self._pump(conn)
             self._watches()
