@@ -16,6 +16,8 @@ CIRCLE = "circle:diameter=2mm,frequency=0.15Hz"
 #: dk learning from the start, as track_stiffness did until stop 29
 FROM_THE_START_KEYS = {"track_stiffness": True, "stiffness_evidence_sigma2": 0.0}
 BOUND_ON_EVIDENCE_M = 5e-6
+#: the 10 % payload's estimate RMS over 6 s on the Lissajous (20.6 um: dk converging)
+PAYLOAD_RMS_M = 30e-6
 
 
 def _bench(estimator: dict, stiffness: float | None = None, heating: bool = False) -> config.Config:
@@ -128,17 +130,40 @@ def test_on_a_stage_that_is_its_model_dk_never_starts():
                 == pytest.approx(held.summary["axes"][axis]["estimate_error_rms_m"], rel=1e-12)), axis
 
 
-def test_a_payload_past_the_bound_is_a_fault_not_a_silent_error():
-    """10 % more mass than the model on the 5/4 Hz Lissajous is 400-625 N/m of apparent stiffness
-    at 4-5 Hz, past stiffness_bound's 369 N/m. dk sits on its bound, and the estimate was 54 um
-    RMS off with nothing to say so. dk on its bound for 0.3 s is now "model inconsistent", named
-    as such (docs/faults.md), as dk held trips on this stage too."""
+def _payload(scale: float) -> config.Config:
     data = yaml.safe_load(SMALL_XY)
-    data["devices"]["plant"]["channels"] = {ch: {"stage": {"mass_kg": 6.335 * 1.1}} for ch in ("x", "y")}
+    data["devices"]["plant"]["channels"] = {ch: {"stage": {"mass_kg": 6.335 * scale}} for ch in ("x", "y")}
     for axis in data["axes"].values():
         axis["estimator"] = {**axis["estimator"], "track_stiffness": True}
-    result, _ = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 3.0)
-    assert result.faults, "a stage 10 % heavier than its model went unreported"
+    return config.loads(yaml.safe_dump(data))
+
+
+def test_a_ten_percent_payload_is_taken_up_on_a_brisk_scan():
+    """10 % more mass than the model on the 5/4 Hz Lissajous is 400-625 N/m of apparent stiffness
+    at 4-5 Hz (-w^2 dm), past stiffness_bound's 369 N/m. Until stop 30 dk sat on that bound and
+    the job latched "model inconsistent" at 1.6 s (39 um RMS). payload_bound (15 % of the
+    moving mass) lets dk below it by w^2 dm: no fault, and dk converges (sim-xy over 20 s:
+    10.95 um RMS, benchmarks/README.md, stop 30)."""
+    result, worst = _run(_payload(1.1), LISSAJOUS, 6.0)
+    assert result.faults == [], [str(f) for f in result.faults]
+    assert worst < PAYLOAD_RMS_M, worst
+
+
+def test_a_payload_past_both_bounds_is_a_fault_not_a_silent_error():
+    """40 % more mass is -2500 N/m at 5 Hz, past the 369 N/m bound and the 15 % payload's 937:
+    "model inconsistent" (here the model check's, at 0.85 s, before dk has sat on its bound)."""
+    result, _ = _run(_payload(1.4), LISSAJOUS, 3.0)
+    assert result.faults, "a stage 40 % heavier than its model went unreported"
+    first = result.faults[0]
+    assert first.cause == "model inconsistent" and first.t_s < 2.5, str(first)
+
+
+def test_a_stage_stiffer_than_the_bound_is_a_fault_named_so():
+    """15 % stiffer is +553 N/m, past the 369 N/m bound (payload_bound widens only the other
+    side): dk on its bound for 0.3 s is "model inconsistent", named as such (docs/faults.md)."""
+    result, _ = _run(_bench({"track_stiffness": True}, stiffness=1.15), LISSAJOUS, 3.0)
+    assert result.faults, "a stage 15 % stiffer than its model went unreported"
     first = result.faults[0]
     assert first.cause == "model inconsistent" and "stiffness_bound" in first.detail, str(first)
+    assert "+369 N/m" in first.detail, str(first)
     assert first.t_s < 2.5, str(first)

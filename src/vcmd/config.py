@@ -181,6 +181,11 @@ class EstimatorConfig:
                                           doc="track_stiffness: 1-sigma relative error of the commissioned k")
     stiffness_bound: float = bounds(gt=0, le=0.5, default=0.1,
                                     doc="track_stiffness: |k - k0| / k0 is held within this")
+    payload_bound: float = bounds(
+        ge=0, le=1, default=0.15,
+        doc="track_stiffness: on a brisk scan dk may also take up a payload added since commissioning, up "
+            "to this share of the moving mass: a mass dm reads as a stiffness error of -w^2 dm at the "
+            "scan's frequency w, so dk may go below -stiffness_bound k0 by that much")
     stiffness_drift_per_sqrt_s: float = bounds(ge=0, le=1, default=1e-3,
                                                doc="track_stiffness: relative random-walk rate of k; also how "
                                                    "fast dk forgets what it learned while it converged")

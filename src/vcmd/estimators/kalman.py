@@ -305,6 +305,7 @@ class KalmanEstimator(KernelState):
         ws[b + L.EST_SLEW_K] = (sampled_l_error * coil.inductance_h / self.alpha) ** 2 / float(self.d.innovation_var)
         ws[b + L.EST_SIGMA_K] = float(self.d.stiffness_innovation_var)
         ws[b + L.EST_DK_MAX] = est.stiffness_bound * stage.stiffness_n_per_m
+        ws[b + L.EST_DK_MASS] = est.payload_bound * stage.mass_kg
         ws[b + L.EST_DK_BLEND] = 1.0 - math.exp(-dt / STIFFNESS_BLEND_S)
         ws[b + L.EST_DKE_KEEP] = math.exp(-dt / STIFFNESS_EVIDENCE_S)
         ws[b + L.EST_DKE_LIMIT] = est.stiffness_evidence_sigma2
