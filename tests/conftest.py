@@ -34,6 +34,39 @@ def run_cli(*args: str, cwd: Path = ROOT, timeout: float = 300) -> subprocess.Co
                           capture_output=True, text=True, timeout=timeout)
 
 
+def run_cli_here(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    """The same ``vcmd`` command in this process: its ``main()`` with stdout and stderr captured,
+    an argparse exit as its return code, Python's default warning filters printing to that
+    stderr as they would in the process. For offline commands (``identify``, ``estimate``,
+    ``plot``, ``check``) whose tests are about their answers and messages: a subprocess costs 2-3 s
+    of imports each, and test_identify.py made 17. An exception that escapes ``main()``
+    propagates and fails the test, where the subprocess would have printed a traceback.
+    ``run_cli`` stays the test of the real entry point, and of anything that could hang."""
+    import contextlib
+    import io
+    import warnings
+
+    from vcmd.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    try:
+        os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+            warnings.resetwarnings()                  # as a fresh interpreter has them
+            warnings.simplefilter("default")
+            for quiet in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+                warnings.filterwarnings("ignore", category=quiet)
+            warnings.showwarning = warnings._showwarning_orig     # (not pytest's recorder)
+            try:
+                code = main(list(args))
+            except SystemExit as stop:            # argparse: usage errors, --help
+                code = stop.code if isinstance(stop.code, int) else 1
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(["vcmd", *args], code, out.getvalue(), err.getvalue())
+
+
 SMALL_XY = (CONFIG / "sim-xy.yaml").read_text(encoding="utf-8")
 
 

@@ -7,7 +7,7 @@ import pytest
 from vcmd import config, schema
 from vcmd.errors import ConfigError
 
-from .conftest import CONFIG, SMALL_XY, run_cli
+from .conftest import CONFIG, SMALL_XY, run_cli, run_cli_here
 
 
 def test_shipped_configs_load():
@@ -71,7 +71,7 @@ def test_malformed_config_names_the_key(write_config, old, new, path, words):
 
 def test_check_cli_prints_one_line_and_fails(write_config):
     file = write_config(SMALL_XY.replace("resistance_ohm: 9.1", "resistance_ohm: -1", 1))
-    proc = run_cli("check", str(file))
+    proc = run_cli_here("check", str(file))
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -79,7 +79,7 @@ def test_check_cli_prints_one_line_and_fails(write_config):
 
 
 def test_check_cli_prints_resolved_config():
-    proc = run_cli("check", str(CONFIG / "sim-xy.yaml"))
+    proc = run_cli_here("check", str(CONFIG / "sim-xy.yaml"))
     assert proc.returncode == 0, proc.stderr
     assert "OK" in proc.stdout
     assert "track_resistance" in proc.stdout      # defaults are filled in
@@ -87,7 +87,7 @@ def test_check_cli_prints_resolved_config():
 
 @pytest.mark.parametrize("name, counts", [("sim-dpf.yaml", "1 axis, 1 device,"), ("sim-xy.yaml", "2 axes, 1 device,")])
 def test_check_counts_in_words_that_agree(name, counts):
-    proc = run_cli("check", str(CONFIG / name))
+    proc = run_cli_here("check", str(CONFIG / name))
     assert proc.returncode == 0, proc.stderr
     assert f"OK ({counts} " in proc.stdout.splitlines()[0], proc.stdout
 
@@ -106,7 +106,7 @@ def test_whole_file_problems(write_config, text, words):
 
 
 def test_missing_file_is_one_line():
-    proc = run_cli("check", "no/such/file.yaml")
+    proc = run_cli_here("check", "no/such/file.yaml")
     assert proc.returncode == 1
     assert proc.stderr.strip() == ("vcmd: error: no/such/file.yaml: no such file (the example configs ship "
                                    "with vcmd: `vcmd example` lists them, `vcmd example sim-xy > sim-xy.yaml` "

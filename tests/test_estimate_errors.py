@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from .conftest import CONFIG, run_cli
+from .conftest import CONFIG, run_cli, run_cli_here
 
 GOOD = "t,v,i\n0,0,0\n0.0001,0.01,0.001\n0.0002,0.02,0.002\n"
 
@@ -22,7 +22,7 @@ GOOD = "t,v,i\n0,0,0\n0.0001,0.01,0.001\n0.0002,0.02,0.002\n"
 def test_bad_recordings(tmp_path, text, words):
     rec = tmp_path / "rec.csv"
     rec.write_text(text)
-    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
+    proc = run_cli_here("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -33,7 +33,7 @@ def test_plain_t_v_i_recording_works(tmp_path):
     rec = tmp_path / "rec.csv"
     rec.write_text(GOOD)
     out = tmp_path / "o.csv"
-    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    proc = run_cli_here("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     lines = out.read_text().splitlines()
     assert lines[0] == "t_s,x_m" and len(lines) == 4
@@ -44,7 +44,7 @@ def test_partial_last_line_is_dropped(tmp_path):
     rec = tmp_path / "rec.csv"
     rec.write_text(GOOD + "0.0003,0.0")         # cut by a crash mid-line
     out = tmp_path / "o.csv"
-    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    proc = run_cli_here("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "partial line" in proc.stderr
     assert len(out.read_text().splitlines()) == 4
@@ -53,7 +53,7 @@ def test_partial_last_line_is_dropped(tmp_path):
 def test_multi_axis_needs_axis(tmp_path):
     rec = tmp_path / "rec.csv"
     rec.write_text("t_s,x.v_V,x.i_A,y.v_V,y.i_A\n0,0,0,0,0\n0.0001,0,0,0,0\n")
-    proc = run_cli("estimate", str(CONFIG / "sim-xy.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
+    proc = run_cli_here("estimate", str(CONFIG / "sim-xy.yaml"), str(rec), "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 1 and "choose one with --axis" in proc.stderr
 
 
@@ -75,7 +75,7 @@ def test_readings_that_overflow_the_model_are_refused_not_written(tmp_path, big)
     rec = tmp_path / "rec.csv"
     rec.write_text("t,v,i\n" + rows)
     out = tmp_path / "o.csv"
-    proc = run_cli("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
+    proc = run_cli_here("estimate", str(CONFIG / "sim-dpf.yaml"), str(rec), "-o", str(out))
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1 and "Warning" not in proc.stderr, proc.stderr    # no numpy warnings
     assert "the estimate of axis x is not a finite number from data row" in proc.stderr

@@ -16,7 +16,7 @@ import yaml
 from vcmd import config, identify, recording
 from vcmd.job import resolve_scan, run_job
 
-from .conftest import CONFIG, run_cli
+from .conftest import CONFIG, run_cli, run_cli_here
 
 XY, DPF = CONFIG / "sim-xy.yaml", CONFIG / "sim-dpf.yaml"
 
@@ -265,7 +265,7 @@ def _one_line_error(proc, words):
 
 
 def _identify(tmp_path, rec_path, test, *extra):
-    return run_cli("identify", str(XY), str(rec_path), "--axis", "x", "--test", test,
+    return run_cli_here("identify", str(XY), str(rec_path), "--axis", "x", "--test", test,
                    "-o", str(tmp_path / "out.yaml"), *extra)
 
 
@@ -319,8 +319,8 @@ def test_sweep_refuses_a_recording_that_is_not_a_sweep(tmp_path):
 
     rec = tmp_path / "hold.csv"
     assert run_cli("run", "config/sim-xy.yaml", "--duration", "0.3", "--record", str(rec)).returncode == 0
-    proc = run_cli("identify", "config/sim-xy.yaml", str(rec), "--axis", "x", "--test", "sweep",
-                   "--mass-kg", "6.335", "-o", str(tmp_path / "o.yaml"))
+    proc = run_cli_here("identify", "config/sim-xy.yaml", str(rec), "--axis", "x", "--test", "sweep",
+                        "--mass-kg", "6.335", "-o", str(tmp_path / "o.yaml"))
     assert proc.returncode == 1 and "not a current chirp" in proc.stderr
     assert "Traceback" not in proc.stderr
 

@@ -23,7 +23,7 @@ from vcmd import plot, recording, telemetry
 from vcmd.errors import VcmdError
 from vcmd.recording import Recording
 
-from .conftest import CONFIG, ROOT, run_cli
+from .conftest import CONFIG, ROOT, run_cli, run_cli_here
 
 LISSAJOUS = "lissajous:amplitude=1mm,fx=5Hz,fy=4Hz"
 TIME_PANELS = ("position", "estimate_error", "tracking_error")
@@ -269,7 +269,7 @@ def test_millions_of_rows_plot_quickly_and_the_statistics_see_every_row(tmp_path
 
 def test_cli_writes_a_png_of_the_expected_size(tmp_path, xy_run):
     out = tmp_path / "liss.png"
-    done = run_cli("plot", str(xy_run[0]), "-o", str(out))
+    done = run_cli_here("plot", str(xy_run[0]), "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
     # one line on stdout: the file, and what it shows (the axes, the XY path, the enabled rows)
@@ -281,7 +281,7 @@ def test_cli_writes_a_png_of_the_expected_size(tmp_path, xy_run):
     assert [float(g) for g in line.groups()] == pytest.approx([t_on[0], t_on[-1]])
     assert png_size(out) == (1940, 800)        # 19.4 x 8 in at the default 100 dpi
     small = tmp_path / "x.png"
-    done = run_cli("plot", str(xy_run[0]), "-o", str(small), "--axis", "x", "--dpi", "50",
+    done = run_cli_here("plot", str(xy_run[0]), "-o", str(small), "--axis", "x", "--dpi", "50",
                    "--from", "200ms", "--to", "0.4")
     assert done.returncode == 0, done.stderr
     assert png_size(small) == (500, 375)       # one axis: 10 x 7.5 in
@@ -292,7 +292,7 @@ def test_cli_writes_a_png_of_the_expected_size(tmp_path, xy_run):
 @pytest.mark.parametrize("ext, magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_cli_writes_pdf_and_svg(tmp_path, xy_run, ext, magic):
     out = tmp_path / f"fig.{ext}"
-    done = run_cli("plot", str(xy_run[0]), "-o", str(out), "--no-xy")
+    done = run_cli_here("plot", str(xy_run[0]), "-o", str(out), "--no-xy")
     assert done.returncode == 0, done.stderr
     assert out.read_bytes().startswith(magic)
 
@@ -301,7 +301,7 @@ def test_cli_notes_a_partial_last_line(tmp_path, xy_run):
     cut = tmp_path / "cut.csv"
     text = xy_run[0].read_text(encoding="ascii")
     cut.write_text(text[: len(text) - 40], encoding="ascii")        # killed mid-line
-    done = run_cli("plot", str(cut), "-o", str(tmp_path / "cut.png"))
+    done = run_cli_here("plot", str(cut), "-o", str(tmp_path / "cut.png"))
     assert done.returncode == 0, done.stderr
     assert "partial line" in done.stderr
     assert (tmp_path / "cut.png").exists()
@@ -327,7 +327,7 @@ def one_line_error(done: subprocess.CompletedProcess, *needles: str) -> None:
 def test_cli_input_errors_are_one_line(tmp_path, xy_run, args, needles):
     args = [a.replace("{rec}", str(xy_run[0])) for a in args]
     out = tmp_path / "fig.png"
-    one_line_error(run_cli("plot", *args, "-o", str(out)), *needles)
+    one_line_error(run_cli_here("plot", *args, "-o", str(out)), *needles)
     assert not out.exists()
 
 
@@ -340,14 +340,14 @@ def test_cli_input_errors_are_one_line(tmp_path, xy_run, args, needles):
 def test_cli_output_errors_are_one_line(tmp_path, xy_run, output, needles):
     (tmp_path / "adir.png").mkdir()
     start = time.perf_counter()
-    done = run_cli("plot", str(xy_run[0]), "-o", str(tmp_path / output))
+    done = run_cli_here("plot", str(xy_run[0]), "-o", str(tmp_path / output))
     one_line_error(done, *needles)
     assert time.perf_counter() - start < 30
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.png"]     # nothing left behind
 
 
 def test_cli_help_teaches():
-    done = run_cli("plot", "--help")
+    done = run_cli_here("plot", "--help")
     assert done.returncode == 0
     for needle in ("estimate error", "tracking error", "XY path", "--from", "--no-xy", "examples:",
                    "vcmd[plot]", ".pdf"):
@@ -404,5 +404,5 @@ def test_from_zero_shows_the_settle_time_greyed(xy_run):
 def test_cli_unusable_recordings_are_one_line_errors(tmp_path, text, needle):
     rec = tmp_path / "odd.csv"
     rec.write_text(text, encoding="ascii")
-    one_line_error(run_cli("plot", str(rec), "-o", str(tmp_path / "odd.png")), needle)
+    one_line_error(run_cli_here("plot", str(rec), "-o", str(tmp_path / "odd.png")), needle)
     assert not (tmp_path / "odd.png").exists()
