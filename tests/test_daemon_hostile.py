@@ -578,8 +578,9 @@ def test_a_flood_of_costly_requests_does_not_hold_an_operator_out(scanning):
             took.append(time.monotonic() - t0)
             assert s.get("ok") is True, s
         print(f"status beside {len(floods)} floods of costly scans: {', '.join(f'{t:.2f}' for t in took)} s")
-        # 2-CPU VM: 0.07-0.18 s since a pass is bounded (server.PASS_S); 1.2-1.9 s before it, and
-        # 2.5-4.7 s beside the suite's other worker; > 30 s before turns were bounded (TURN_S)
+        # 2-CPU VM: 0.04-0.08 s since a pass is bounded and a pipeline read again is no new turn
+        # (server.PASS_S), with a busy loop on each core too; 1.2-1.9 s before, 2.5-4.7 s beside
+        # the suite's other worker; > 30 s before turns were bounded (TURN_S)
         assert max(took) < 2.0, took
     finally:
         for c in floods:

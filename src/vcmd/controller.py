@@ -772,10 +772,10 @@ def _detail(axis: Axis, cause: FaultCause, a: float, b: float) -> str:
                 "(estimator.force_step_max_n): stuck, disconnected or mis-wired")
     if cause is FaultCause.MODEL and b != 0.0:
         # (the stiffness filter on its bound: a, dk; b, the bound's size then)
-        return (f"the stiffness error track_stiffness learns has sat on its bound ({a:+.0f} N/m, at most "
-                f"{b:.0f} N/m: estimator.stiffness_bound, and below it payload_bound on a brisk scan) for "
-                f"{DK_PINNED_S:g} s: the stage's stiffness or payload is further from the model than that; "
-                "commission it again (docs/faults.md)")
+        return (f"the stiffness error track_stiffness learns has sat on its bound ({a:+.0f} N/m; the bound "
+                f"{b:.0f} N/m from estimator.stiffness_bound, widened below by payload_bound on a brisk "
+                f"scan) for {DK_PINNED_S:g} s: the stage's stiffness or payload is further from the model "
+                "than that; commission it again (docs/faults.md)")
     if cause is FaultCause.MODEL:
         # (a healthy stage far enough from its model trips this too, near its resonance: the
         # words name that as well, and docs/faults.md what to do)

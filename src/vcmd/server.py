@@ -311,7 +311,12 @@ class Server:
             conn.active = time.monotonic()
         if conn.watch is not None and conn.lines:
             self._end_watch(conn)
-        self._pump(conn)
+        if conn.number not in self._pending:
+            # (one with requests left over waits for its turn in the pass, PASS_S: more of a
+            # pipeline read is no new turn. Fourteen floods still sending were each pumped here
+            # on every read, and a pass took a turn for each, over the bound: an operator's first
+            # status waited 2.5 s)
+            self._pump(conn)
         if conn.number in self.conns and not conn.closing and (
                 len(conn.lines) > MAX_QUEUED_REQUESTS or conn.queued > self.max_queued):
             self._reply(conn, pr.error(None, "busy", f"too many requests queued on this connection ("
