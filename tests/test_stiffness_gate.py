@@ -18,6 +18,8 @@ FROM_THE_START_KEYS = {"track_stiffness": True, "stiffness_evidence_sigma2": 0.0
 BOUND_ON_EVIDENCE_M = 5e-6
 #: the 10 % payload's estimate RMS over 6 s on the Lissajous (20.6 um: dk converging)
 PAYLOAD_RMS_M = 30e-6
+#: the warm coil's estimate RMS over 6 s on the Lissajous, worse axis (27.8 um; 38.0 before stop 30)
+WARM_START_RMS_M = 33e-6
 
 
 def _bench(estimator: dict, stiffness: float | None = None, heating: bool = False) -> config.Config:
@@ -167,3 +169,18 @@ def test_a_stage_stiffer_than_the_bound_is_a_fault_named_so():
     assert first.cause == "model inconsistent" and "stiffness_bound" in first.detail, str(first)
     assert "+369 N/m" in first.detail, str(first)
     assert first.t_s < 2.5, str(first)
+
+
+def test_a_warm_coil_at_a_brisk_start_is_not_taken_for_force_steps():
+    """A coil 3 % warm on the 5/4 Hz Lissajous: as the scan's current starts, dR still knows
+    nothing, and a force step and the R error fit the first innovations alike (44.4 against
+    44.3 sigma^2). The detector took them for 116 and 169 mN steps, and dk chased what they left:
+    38.0 um RMS on the worse axis over 6 s (34.1 over 20 s in bench_realistic.py). A step dated
+    while dR knows nothing is judged again at its fold, over all its innovations, and dropped if
+    a change of R fits them about as well: 27.8 um (15.6 over 20 s). A pull at the scan's first
+    tick is still found (benchmarks/pull_onsets.py: 0 of 33 missed)."""
+    data = yaml.safe_load(SMALL_XY)
+    data["devices"]["plant"]["channels"] = {ch: {"coil": {"resistance_ohm": 9.1 * 1.03}} for ch in ("x", "y")}
+    result, worst = _run(config.loads(yaml.safe_dump(data)), LISSAJOUS, 6.0)
+    assert result.faults == [], [str(f) for f in result.faults]
+    assert worst < WARM_START_RMS_M, worst

@@ -28,7 +28,8 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESE
                      EST_SLEW_K, EST_STARTED, EST_STEP, EST_STEP_AGE, EST_STEP_BAD, EST_STEP_BLEND, EST_STEP_N,
                      EST_STEP_ONSET, EST_STEP_SHARE, EST_STEP_TICKS, EST_STIFFNESS, EST_TRACK, EST_TRACK_K, EST_V0,
                      EST_V1, EST_V2, EST_V3, EST_V4, EST_VELOCITY, EST_VF, EST_V_OFFSET, EST_V_PREV, EST_W0, EST_W1,
-                     EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY)
+                     EST_W2, EST_W3, EST_W4, EST_X, EST_XD, EST_XP, STEP_HISTORY, EST_STEP_R_OPEN, EST_STEP_RR,
+                     EST_STEP_RS, R_FIT_SHARE, R_UNKNOWN_SHARE)
 from .poly import model_scales
 
 KIND_KALMAN = 0
@@ -614,6 +615,14 @@ def _date_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3):
                                     and ws[b + EST_DKE_STAT] > ws[b + EST_DKE_WARM]) else 0.0
     ws[b + EST_STEP_DROP] = 0.0
     ws[b + EST_STEP_WAITED] = 0.0
+    # while dR knows nothing (a start, before the current has flowed long), a step and an R off
+    # its commissioning value fit the first innovations alike: a coil 3 % warm on the 5/4 Hz
+    # Lissajous was taken for 116 and 169 mN steps at 44.4 and 39.6 sigma^2, R fitting 44.3 and
+    # 39.5, and dk then chased what they left (34 um RMS). Refusing here also refused a real pull
+    # at the scan's first tick; over the whole measurement the two part (_force_step's fold)
+    ws[b + EST_STEP_R_OPEN] = 1.0 if ws[b + EST_P_DR] > R_UNKNOWN_SHARE * ws[b + EST_P_DR0] else 0.0
+    ws[b + EST_STEP_RR] = rr
+    ws[b + EST_STEP_RS] = rs
     ws[b + EST_SF_SS] = best_ss
     ws[b + EST_SF_SR] = best_sr
     ws[b + EST_STEP_AGE] = best_d
@@ -658,6 +667,9 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
         prior = ws[b + EST_DF_PRIOR]
         ws[b + EST_SF_SS] += wk * sf * sf
         ws[b + EST_SF_SR] += wk * sf * r
+        if ws[b + EST_STEP_R_OPEN] != 0.0:
+            ws[b + EST_STEP_RR] += wk * s_r * s_r
+            ws[b + EST_STEP_RS] += wk * s_r * r
         df = ws[b + EST_SF_SR] / (ws[b + EST_SF_SS] + prior)
         _judge_step(ws, b, df)
         if ws[b + EST_STEP_DROP] != 0.0:
@@ -681,6 +693,15 @@ def _force_step(ws, b, p00, p01, p10, p11, gf0, gf1, dt, k0, k1, k2, k3, wk, s_r
                 and ws[b + EST_STEP_WAITED] < ws[b + EST_STEP_WAIT_MAX]):
             ws[b + EST_STEP_N] = 1.0                     # a warm step's fold waits for dk's verdict
             ws[b + EST_STEP_WAITED] += 1.0
+        if ws[b + EST_STEP_N] <= 0.0 and ws[b + EST_STEP_R_OPEN] != 0.0 and ws[b + EST_STEP_DROP] == 0.0:
+            # a step dated while dR knew nothing, at its fold: dropped (x lets go of it, dR
+            # learns) if a change of R fits its innovations about as well
+            ws[b + EST_STEP_R_OPEN] = 0.0
+            rr = ws[b + EST_STEP_RR]
+            ss = ws[b + EST_SF_SS]
+            if rr > 0.0 and ss > 0.0 and ws[b + EST_STEP_RS] ** 2 / rr >= R_FIT_SHARE * ws[b + EST_SF_SR] ** 2 / ss:
+                ws[b + EST_STEP_DROP] = 1.0
+                ws[b + EST_STEP_N] = ws[b + EST_STEP_LET_GO]
         if ws[b + EST_STEP_N] <= 0.0:
             ws[b + EST_CUSUM_HI] = 0.0
             ws[b + EST_CUSUM_LO] = 0.0

@@ -110,6 +110,13 @@ EST_K4 = _a()
 # innovations dates it, the filter's sensitivity to a unit step measures it -----------------
 #: innovations kept to date a step: its onset is searched this far back [ticks]
 STEP_HISTORY = 512
+#: dR knows nothing yet while its variance is over this share of its prior (EST_STEP_R_OPEN). At
+#: 0.5 a 0.5 N pull 0.75 s into the 5/4 Hz Lissajous was dropped (93 um); a warm coil's false
+#: steps come at 1.008 of the prior, before dR has seen any current
+R_UNKNOWN_SHARE = 0.9
+#: such a step is dropped at its fold if a change of R fits its innovations this well, as a share
+#: of the step's own fit (benchmarks/README.md, stop 30)
+R_FIT_SHARE = 0.9
 EST_HIST = _a(STEP_HISTORY)   # the latest innovations, a ring indexed by EST_HIST_N
 EST_HIST_N = _a()             # innovations written so far
 EST_HIST_R = _a(STEP_HISTORY) # beside each, S: what a resistance change would have shown there
@@ -118,6 +125,11 @@ EST_SIG = _a(STEP_HISTORY)    # S_f(j): the innovation j ticks after a unit step
 EST_VF = _a(5)            # d s / d step, since the step's onset
 EST_SF_SS = _a()          # sum S_f^2 and sum S_f r since the onset
 EST_SF_SR = _a()
+#: a step dated while dR knew nothing (its variance over R_UNKNOWN_SHARE of its prior) is judged
+#: at its fold against a change of R over all its innovations: sum S^2 and sum S r since the onset
+EST_STEP_R_OPEN = _a()    # 1: that step is being measured
+EST_STEP_RR = _a()
+EST_STEP_RS = _a()
 EST_CUSUM_HI = _a()       # [sigmas]
 EST_CUSUM_LO = _a()
 EST_CUSUM_DRIFT = _a()
@@ -150,7 +162,7 @@ EST_STIFFNESS_STATE = (EST_DK, EST_DK_APPLIED, EST_DKE_KR, EST_DKE_KK, EST_DKE_S
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,
-                        EST_HIST_N, EST_STEP_WARM, EST_STEP_DROP, EST_STEP_WAITED)
+                        EST_HIST_N, EST_STEP_WARM, EST_STEP_DROP, EST_STEP_WAITED, EST_STEP_R_OPEN)
 #: one model step: Phi00 Phi01 Phi10 Phi11 B00 B01 B10 B11 h h/2 G0 G1 lambda, where G is how a
 #: force held over the step moves [x, x'] and lambda what is left of f after it
 EST_STEP = _a(13)
