@@ -16,7 +16,7 @@ from .layout import (EST_ALPHA_X, EST_DR_RATE, EST_DR_RATE_MAX, EST_DR_RATE_RESE
                      EST_AMP_COEF, EST_AMP_CORR, EST_AMP_D, EST_AMP_DI, EST_AMP_I, EST_AMP_ON, EST_BLOCK, EST_BLOCK_S,
                      EST_CUSUM_DRIFT, EST_CUSUM_HI, EST_CUSUM_LIMIT, EST_CUSUM_LO, EST_DF_APPLIED, EST_DF_MAX,
                      EST_DF_PRIOR, EST_DK, EST_DK_APPLIED, EST_DK_BLEND, EST_DK_MAX,
-                     EST_DK_BAD, EST_DK_BAD_BOUND, EST_DK_LEARNING, EST_DK_MASS, EST_DK_PIN_S, EST_DK_PINNED, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
+                     EST_DK_BAD, EST_DK_LEARNING, EST_DK_MASS, EST_DK_PIN_S, EST_DK_PINNED, EST_DK_RATE, EST_DK_RATE_MAX, EST_DKE_KEEP, EST_DKE_KK, EST_DKE_KR, EST_DKE_LIMIT,
                      EST_DKE_STAT, EST_DKE_WARM, EST_STIFFNESS_STATE, EST_STEP_DROP, EST_STEP_LET_GO, EST_STEP_WAITED,
                      EST_STEP_WAIT_MAX, EST_STEP_WARM,
                      EST_DR, EST_DT, EST_E, EST_F, EST_FORCE_STEP_STATE, EST_HIST, EST_HIST_N,
@@ -191,8 +191,7 @@ def kalman_update_resistance(ws, b):
         m = min(ws[b + EST_P_DK] + ws[b + EST_Q_K] * acc_n, ws[b + EST_P_DK0])
         p = 1.0 / (1.0 / m + acc_kk / sigma_k)
         new_dk = dk + p * (ws[b + EST_ACC_KR] - dk * acc_kk - dr * ws[b + EST_ACC_RKW]) / sigma_k
-        dk_max = ws[b + EST_DK_MAX]
-        dk_min = _dk_floor(ws, b)
+        dk_min, dk_max = _dk_bounds(ws, b)
         new_dk = dk_max if new_dk > dk_max else (dk_min if new_dk < dk_min else new_dk)
         _track_rate(ws, b, EST_DK_RATE, new_dk - dk)     # (the force-step detector's guard, _force_step)
         ws[b + EST_DK] = new_dk
@@ -201,16 +200,15 @@ def kalman_update_resistance(ws, b):
             ws[b + EST_DK_PINNED] += ws[b + EST_BLOCK_S]
             if ws[b + EST_DK_PINNED] >= ws[b + EST_DK_PIN_S]:
                 ws[b + EST_DK_BAD] = new_dk              # (the model check reports it: DK_PINNED_S)
-                ws[b + EST_DK_BAD_BOUND] = abs(new_dk)
         else:
             ws[b + EST_DK_PINNED] = 0.0
     _clear_sums(ws, b)
 
 
 @kernel
-def _dk_floor(ws, b):
-    """The least dk may be: -stiffness_bound k0, less the payload a brisk scan lets dk take up.
-    A mass dm beyond the model reads at the scan's frequency w as a stiffness error of -w^2 dm
+def _dk_bounds(ws, b):
+    """(least, most) dk may be: +-stiffness_bound k0, the least less the payload a brisk scan
+    lets dk take up. A mass dm beyond the model reads at the scan's frequency w as a stiffness error of -w^2 dm
     (on the 5/4 Hz Lissajous, 10 % of sim-xy's 6.3 kg is 400-625 N/m, past the 369 N/m bound, and
     dk on its bound tripped a stage the filter could follow: benchmarks/README.md, stop 30). w^2
     is the excitation gate's sqrt(mean x'^2 / x^2) squared, x^2 floored as there. A payload
@@ -218,7 +216,7 @@ def _dk_floor(ws, b):
     stiffer-looking stage (stuck, or dk chasing a warm coil's dR) keeps the plain bound above."""
     x2 = max(ws[b + EST_EXC_X2], ws[b + EST_EXC_W] * ws[b + EST_EXC_X2_MIN])
     w2 = ws[b + EST_EXC_V2] / x2 if x2 > 0.0 else 0.0
-    return -ws[b + EST_DK_MAX] - ws[b + EST_DK_MASS] * w2
+    return -ws[b + EST_DK_MAX] - ws[b + EST_DK_MASS] * w2, ws[b + EST_DK_MAX]
 
 
 @kernel
@@ -241,8 +239,7 @@ def _start_stiffness(ws, b):
     ws[b + EST_DK_LEARNING] = 1.0
     p = 1.0 / (1.0 / ws[b + EST_P_DK0] + kk / sigma_k)
     dk = p * kr / sigma_k
-    dk_max = ws[b + EST_DK_MAX]
-    dk_min = _dk_floor(ws, b)
+    dk_min, dk_max = _dk_bounds(ws, b)
     ws[b + EST_DK] = dk_max if dk > dk_max else (dk_min if dk < dk_min else dk)
     ws[b + EST_P_DK] = p
     if ws[b + EST_STEP_N] > 0.0 and ws[b + EST_STEP_WARM] != 0.0:

@@ -65,8 +65,8 @@ EST_DK_RATE = _a()        # how fast dk moves: a mean of |its change| per second
 EST_DK_RATE_MAX = _a()    # while dk moves faster than this the CUSUM raises no alarm [N/m/s]
 EST_DK_PINNED = _a()      # how long dk has sat on its bound [s]
 EST_DK_PIN_S = _a()       # that long on it is a fault (DK_PINNED_S)
-EST_DK_BAD = _a()         # dk, once it has sat on its bound that long (the model check reports it), else 0
-EST_DK_BAD_BOUND = _a()   # |the bound| it sat on then [N/m]
+EST_DK_BAD = _a()         # dk, once it has sat on its bound that long (the model check reports it), else 0:
+                          # |dk| is then the bound it sat on
 EST_EXC_LAMBDA = _a()     # the excitation gate's forgetting per tick (1 s)
 EST_EXC_X2 = _a()         # its mean x^2 and x'^2, forgotten: x'^2 / x^2 is the scan's frequency^2
 EST_EXC_V2 = _a()
@@ -158,7 +158,7 @@ EST_STEP_LET_GO = _a()    # ticks a dropped step is still measured while x lets 
 #: what the stiffness filter keeps between ticks that a reset zeroes (dk's variance, and whether dk
 #: learns from the start, are set there too: kalman_reset)
 EST_STIFFNESS_STATE = (EST_DK, EST_DK_APPLIED, EST_DKE_KR, EST_DKE_KK, EST_DKE_STAT, EST_DK_RATE, EST_DK_PINNED,
-                       EST_DK_BAD, EST_DK_BAD_BOUND, EST_EXC_X2, EST_EXC_V2, EST_EXC_W)
+                       EST_DK_BAD, EST_EXC_X2, EST_EXC_V2, EST_EXC_W)
 #: what the force-step detector keeps between ticks besides f: cleared at a reset, and when it is
 #: held or restarted (KalmanEstimator.hold_force_steps)
 EST_FORCE_STEP_STATE = (EST_STEP_N, EST_DF_APPLIED, EST_STEP_SHARE, EST_STEP_BAD, EST_CUSUM_HI, EST_CUSUM_LO,

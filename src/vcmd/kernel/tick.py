@@ -24,7 +24,7 @@ from .layout import (AXIS_BLOCK, AX_DELAYED, AX_DRIVE_AT, AX_ENABLED, AX_FF_C, A
                      AX_I_MAX, AX_I_RANGE, AX_OPEN_LOOP, AX_R, AX_SENSE_AT, AX_U, AX_U_EXC, AX_U_OLD, AX_V_RANGE,
                      AX_XHAT, AX_X_HIGH, AX_X_LOW, EST_ALPHA_X, EST_NL_ON, EST_AMP_D, EST_AMP_I, EST_AMP_ON,
                      EST_DF_MAX, EST_INNOVATION, EST_I_OFFSET, EST_L, EST_MV_A, EST_MV_FRACTION, EST_MV_Z,
-                     EST_DK_BAD, EST_DK_BAD_BOUND, EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE,
+                     EST_DK_BAD, EST_POSITION, EST_RESISTANCE, EST_STARTED, EST_STEP_BAD, EST_VELOCITY, EST_V_OFFSET, EVENT_SIZE,
                      LATCH, MAX_EVENTS, PID_D, PID_I, PID_P, PR_AMP_DECAY, PR_AMP_FRAC, PR_AMP_MISS, PR_AMP_N,
                      PR_AMP_PEAK, PR_AMP_SUPPLY, PR_AMP_TICKS, PR_FROZEN_N, PR_FROZEN_TICKS, PR_I2T, PR_I2T_GAIN,
                      PR_I2T_LIMIT, PR_LAST_I, PR_LAST_V, PR_MC, PR_MC_GAIN, PR_MC_LIMIT, PR_MC_MISS, PR_MC_SLEW,
@@ -144,7 +144,7 @@ def _check_model(ws, b, k, v, i, repeated):
     elif ws[b + EST_DK_BAD] != 0.0:
         # the stiffness filter (track_stiffness) sat on its bound: the stage is further from its
         # model than dk may take up, and nothing else would say so
-        _model_fault(ws, b, k, v, i, MODEL, ws[b + EST_DK_BAD], ws[b + EST_DK_BAD_BOUND])
+        _model_fault(ws, b, k, v, i, MODEL, ws[b + EST_DK_BAD], abs(ws[b + EST_DK_BAD]))
     elif ws[b + EST_MV_Z] > ws[b + PR_MV_LIMIT]:
         # the motion check: the back-EMF shows a small share of the motion the model predicts
         _model_fault(ws, b, k, v, i, NOT_MOVING, ws[b + EST_MV_A], ws[b + EST_MV_FRACTION])
